@@ -1,0 +1,46 @@
+# mtlpose: `make sweep` runs the main job, `make test` the tests. Each installs what is missing first.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+GRID ?= quick
+ARGS ?=
+export MTLPOSE_ROOT := $(CURDIR)
+
+.DEFAULT_GOAL := help
+.PHONY: help install data sweep report ui test test-fast bench clean
+
+help: ## list the targets
+	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
+
+install: $(STAMP) ## create .venv with mtlpose and its dependencies (a second run does nothing)
+
+$(STAMP): pyproject.toml
+	@command -v python3.11 >/dev/null || { echo "python3.11 is required"; exit 1; }
+	test -x $(PY) || python3.11 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	bash render/install_llvm.sh
+	touch $(STAMP)
+
+data: $(STAMP) ## render the quick dataset into data/quick (skips what is already rendered)
+	$(VENV)/bin/mtlpose-render preset=quick
+
+sweep: data ## the main job: the quick task x weighting grid, tracked in MLflow, then the report
+	$(VENV)/bin/mtlpose-train sweep=$(GRID) $(ARGS)
+
+report: $(STAMP) ## rebuild the report of the latest sweep from MLflow
+	$(VENV)/bin/mtlpose-report $(ARGS)
+
+ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store
+	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/outputs/mlflow.db --host 127.0.0.1 --port 5000
+
+test: $(STAMP) ## run the test suite
+	$(PY) -m pytest -q $(ARGS)
+
+bench: $(STAMP) ## benchmarks: ratios measured side by side in one run
+	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+clean: ## remove outputs, rendered data and caches (keeps .venv)
+	rm -rf outputs multirun data .pytest_cache .ruff_cache
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +
