@@ -32,7 +32,8 @@ class StepContext:
 
     Attributes:
         backward: runs the backward pass of a scalar loss (Lightning's ``manual_backward``, which
-            applies AMP loss scaling); use it for the final backward of every step.
+            applies AMP loss scaling); use it for the final backward of every step. Keyword
+            arguments go on to ``Tensor.backward`` (``retain_graph=True`` for per-task passes).
         shared_params: parameters shared by all tasks (backbone + neck) that require grad.
         last_shared_params: the parameters of the last shared layer (GradNorm's choice).
         recompute_losses: a no-grad forward on the same batch after the optimiser step; returns the
@@ -99,6 +100,11 @@ class Weighting(nn.Module, abc.ABC):
 
     # -- helpers for gradient-level strategies -------------------------------------------------
 
+    def sum_backward(self, losses: Tensor, ctx: StepContext) -> Tensor:
+        """Backward of ``sum_k L_k`` (weights 1): what every strategy does with a single task."""
+        ctx.backward(losses.sum())
+        return torch.ones_like(losses.detach())
+
     @staticmethod
     def task_gradients(losses: Tensor, params: Sequence[nn.Parameter]) -> Tensor:
         """(T, P) matrix of per-task gradients of ``params``, flattened (graph retained)."""
@@ -119,3 +125,105 @@ class Weighting(nn.Module, abc.ABC):
             g = direction[offset : offset + n].view_as(p).to(p.dtype) * grad_scale
             p.grad = g.clone() if p.grad is None else p.grad.copy_(g)
             offset += n
+
+    @staticmethod
+    def per_task_backward(losses: Tensor, ctx: StepContext) -> Tensor:
+        """One backward pass per task; returns the (T, P) unscaled gradients of ``ctx.shared_params``.
+
+        Each pass goes through ``ctx.backward`` (so AMP scaling applies and activations do not
+        underflow); the shared ``.grad`` is read and cleared after each pass, so on return the shared
+        parameters hold no gradient and every other parameter (the heads, disjoint per task) holds
+        its own task's unweighted gradient. Costs T backward passes, the graph freed by the last.
+        Expects the gradients to have been zeroed before the step.
+        """
+        params = ctx.shared_params
+        rows = []
+        for k in range(losses.shape[0]):
+            ctx.backward(losses[k], retain_graph=k < losses.shape[0] - 1)
+            row = []
+            for p in params:
+                row.append(p.grad.reshape(-1) if p.grad is not None else p.new_zeros(p.numel()))
+                p.grad = None
+            rows.append(torch.cat(row).float() / ctx.grad_scale)
+        return torch.stack(rows)
+
+
+class GradientWeighting(Weighting):
+    """Base of gradient-level strategies that combine per-task gradients of the shared parameters.
+
+    One step: T backward passes give the (T, P) matrix ``J`` of shared gradients (heads keep their
+    own task's unweighted gradient, as in LibMTL's ``backward`` mode), :meth:`weigh` turns ``J`` into
+    weights ``w`` (T,), and ``d = w @ J`` is written into the shared ``.grad`` (times
+    ``ctx.grad_scale``, which the optimiser step divides out). The returned weights are those of the
+    shared update. A single task takes the plain ``sum_backward`` path (weight 1).
+    """
+
+    requires_grads = True
+
+    @abc.abstractmethod
+    def weigh(self, grads: Tensor, losses: Tensor) -> Tensor:
+        """Weights of the shared update.
+
+        Args:
+            grads: (T, P) per-task gradients of the shared parameters, unscaled, float32.
+            losses: (T,) this step's unweighted losses, detached.
+
+        Returns:
+            (T,) weights ``w`` of the update ``d = sum_k w_k g_k``.
+        """
+
+    def backward(self, losses: Tensor, ctx: StepContext) -> Tensor:
+        if losses.shape[0] == 1:
+            return self.sum_backward(losses, ctx)
+        grads = self.per_task_backward(losses, ctx)
+        weights = self.weigh(grads, losses.detach()).to(grads)
+        self.write_gradient(weights @ grads, ctx.shared_params, ctx.grad_scale)
+        return weights.to(losses.dtype)
+
+
+def gram(grads: Tensor) -> Tensor:
+    """(T, T) Gram matrix ``J J^T`` of (T, P) gradients, in float64 on the CPU (solvers are tiny)."""
+    return (grads @ grads.T).double().cpu()
+
+
+class AdamLogits(nn.Module):
+    """A (T,) logit vector with its own Adam step, all state in buffers (checkpointed, moved by ``.to``).
+
+    Same update as ``torch.optim.Adam`` with L2 ``weight_decay`` added to the gradient; used for
+    strategy weights that are stepped inside the strategy rather than by the model's optimiser.
+
+    Args:
+        num: number of logits (T).
+        lr: Adam learning rate.
+        weight_decay: L2 coefficient added to the gradient (``torch.optim.Adam`` semantics).
+        betas: Adam moment decays.
+        eps: Adam denominator epsilon.
+    """
+
+    def __init__(
+        self,
+        num: int,
+        *,
+        lr: float,
+        weight_decay: float = 0.0,
+        betas: tuple[float, float] = (0.9, 0.999),
+        eps: float = 1e-8,
+    ) -> None:
+        super().__init__()
+        self.lr, self.weight_decay, self.betas, self.eps = lr, weight_decay, tuple(betas), eps
+        self.register_buffer("value", torch.zeros(num))
+        self.register_buffer("exp_avg", torch.zeros(num))
+        self.register_buffer("exp_avg_sq", torch.zeros(num))
+        self.register_buffer("steps", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def step(self, grad: Tensor) -> None:
+        """One Adam step along the (T,) gradient ``grad``."""
+        b1, b2 = self.betas
+        grad = grad.to(self.value) + self.weight_decay * self.value
+        self.steps += 1
+        t = self.steps.item()
+        self.exp_avg.lerp_(grad, 1 - b1)
+        self.exp_avg_sq.mul_(b2).addcmul_(grad, grad, value=1 - b2)
+        denom = (self.exp_avg_sq / (1 - b2**t)).sqrt_().add_(self.eps)
+        self.value.addcdiv_(self.exp_avg, denom, value=-self.lr / (1 - b1**t))

@@ -1,0 +1,67 @@
+"""Hydra callback that brackets a multirun with an MLflow parent run and writes the report.
+
+It runs in the launching process, which under joblib/submitit/ray sees none of the jobs' results:
+everything it reports is read back from MLflow.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig
+
+from mtlpose.sweep import report, tracking
+
+log = logging.getLogger(__name__)
+
+SWEEP_ENV = "MTLPOSE_SWEEP_ID"
+
+
+def sweep_id_of(sweep_dir: str) -> str:
+    return Path(sweep_dir).name
+
+
+class SweepCallback(Callback):
+    """``on_multirun_start``: parent run (fails fast if the tracking store is unreachable);
+    ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table."""
+
+    def __init__(self) -> None:
+        self.parent_id: str | None = None
+        self.t0 = 0.0
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        uri = config.tracking.uri
+        tracking.check_reachable(uri)
+        client = tracking.client_for(uri)
+        exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
+        sweep_id = sweep_id_of(config.hydra.sweep.dir)
+        # Jobs find their parent by this id; launchers that start workers later inherit it.
+        os.environ[SWEEP_ENV] = sweep_id
+        grid = config.hydra.runtime.choices.get("sweep") or "custom"
+        run = client.create_run(
+            exp_id,
+            tags={"kind": tracking.SWEEP_KIND, "sweep_id": sweep_id, "grid": grid,
+                  "mlflow.runName": f"sweep-{grid}-{sweep_id}", "git_sha": tracking.git_sha(config.paths.root),
+                  "sweep_dir": str(config.hydra.sweep.dir)},
+        )
+        self.parent_id = run.info.run_id
+        self.t0 = time.time()
+        log.info("sweep %s: parent run %s in experiment %s", sweep_id, self.parent_id, config.tracking.experiment_name)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        if self.parent_id is None:
+            return
+        client = tracking.client_for(config.tracking.uri)
+        exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
+        out = Path(config.hydra.sweep.dir) / "report"
+        rep = report.build(client, exp_id, self.parent_id, out)
+        wall = time.time() - self.t0
+        client.log_metric(self.parent_id, "sweep/wall_s", wall)
+        n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
+        client.set_terminated(self.parent_id, "FINISHED")
+        print((out / "report.md").read_text())
+        print(f"sweep wall time {wall:.1f} s; {len(rep.cells)} cells, {n_bad} failed; report in {out}")

@@ -1,0 +1,220 @@
+"""MLflow bookkeeping of grid cells: identity, tags, parent runs, resume and failure records.
+
+A *cell* is one (task configuration, weighting strategy, seed, profile). Its identity is the hash of
+its resolved config without the keys that do not change results (paths, tracking, sweep); for a
+single-task configuration the weighting is dropped too, since every strategy reduces to weight 1 —
+so P and H train once per grid however many strategies the grid lists.
+
+Runs: one parent per sweep launch (tag ``kind=sweep``, ``sweep_id``), one child per cell
+(tags ``tasks``, ``weighting``, ``seed``, ``profile``, ``git_sha``, ``config_hash``). A relaunch
+finds FINISHED runs by ``config_hash`` and records them in the new sweep as *reused* children
+(``reused_from`` tag, final metrics copied) instead of training again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import subprocess
+import traceback
+import urllib.error
+import urllib.request
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+VOLATILE_KEYS = ("paths", "tracking", "sweep")
+SWEEP_KIND = "sweep"
+
+
+class TrackingUnreachable(RuntimeError):
+    """The tracking server does not answer: raised before any training starts."""
+
+
+def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a tracking URI that cannot work (an HTTP server that does not answer)."""
+    if uri.startswith(("http://", "https://")):
+        try:
+            with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout_s) as r:
+                if r.status != 200:
+                    raise TrackingUnreachable(f"MLflow server {uri} answered /health with HTTP {r.status}")
+        except (urllib.error.URLError, OSError) as e:
+            raise TrackingUnreachable(
+                f"MLflow tracking server {uri} cannot be reached ({e}). Start it, or unset "
+                "MLFLOW_TRACKING_URI to use the local sqlite store."
+            ) from e
+    elif uri.startswith("sqlite:///"):
+        Path(uri[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
+    elif uri.startswith("file:") or "://" not in uri:
+        raise TrackingUnreachable(
+            f"tracking uri {uri!r} is a file store, which MLflow >= 3.13 rejects: use sqlite:///PATH/mlflow.db "
+            "or an http:// server"
+        )
+
+
+def git_sha(root: str | Path) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=root, capture_output=True, text=True, timeout=10, check=True,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The identity of one grid cell."""
+
+    tasks: str
+    weighting: str
+    seed: int
+    profile: str
+    single_task: bool
+    config_hash: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.tasks}-{self.weighting}-s{self.seed}"
+
+    def tags(self) -> dict[str, str]:
+        return {
+            "tasks": self.tasks,
+            "weighting": self.weighting,
+            "seed": str(self.seed),
+            "profile": self.profile,
+            "single_task": str(self.single_task).lower(),
+            "config_hash": self.config_hash,
+        }
+
+
+def cell_of(cfg: DictConfig, choices: dict[str, str]) -> Cell:
+    """The cell a resolved job config describes (``choices``: Hydra's runtime choices)."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    for k in VOLATILE_KEYS:
+        data.pop(k, None)
+    single = len(cfg.tasks) == 1
+    if single:
+        data.pop("weighting", None)
+    digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return Cell(
+        tasks=choices.get("tasks", "custom"),
+        weighting=choices.get("weighting", "custom"),
+        seed=int(cfg.get("seed", 0)),
+        profile=choices.get("experiment", "custom"),
+        single_task=single,
+        config_hash=digest,
+    )
+
+
+def client_for(uri: str):
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    mlflow.set_tracking_uri(uri)
+    return MlflowClient(tracking_uri=uri)
+
+
+def experiment_id(client, name: str) -> str:
+    exp = client.get_experiment_by_name(name)
+    return exp.experiment_id if exp is not None else client.create_experiment(name)
+
+
+def find_parent(client, exp_id: str, sweep_id: str) -> str | None:
+    runs = client.search_runs(
+        [exp_id], filter_string=f"tags.sweep_id = '{sweep_id}' and tags.kind = '{SWEEP_KIND}'", max_results=1
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def finished_runs(client, exp_id: str, config_hash: str):
+    return client.search_runs(
+        [exp_id],
+        filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+    )
+
+
+def latest_parent(client, exp_id: str) -> str | None:
+    runs = client.search_runs(
+        [exp_id], filter_string=f"tags.kind = '{SWEEP_KIND}'", order_by=["attributes.start_time DESC"], max_results=1
+    )
+    return runs[0].info.run_id if runs else None
+
+
+def children(client, exp_id: str, parent_id: str):
+    return client.search_runs([exp_id], filter_string=f"tags.mlflow.parentRunId = '{parent_id}'", max_results=5000)
+
+
+@dataclass
+class CellRun:
+    """What :func:`cell_run` hands the job: the run to log into, or why nothing needs training."""
+
+    run_id: str | None
+    cell: Cell
+    skipped: str | None = None  # None: train; otherwise the reason the cell needs no training
+
+
+@contextmanager
+def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, swallow_errors: bool):
+    """Open (or reuse) the MLflow run of one cell and record how it ends.
+
+    Yields a :class:`CellRun`. When ``skipped`` is set the body must not train. An exception in the
+    body marks the run FAILED with the error as tag ``error`` and ``error.txt``; with
+    ``swallow_errors`` (inside a sweep) it is logged and not re-raised, so the sweep goes on. Ctrl-C or
+    SIGTERM marks it KILLED and propagates.
+    """
+    uri = cfg.tracking.uri
+    check_reachable(uri)
+    client = client_for(uri)
+    exp_id = experiment_id(client, cfg.tracking.experiment_name)
+    cell = cell_of(cfg, choices)
+    parent = find_parent(client, exp_id, sweep_id) if sweep_id else None
+    if sweep_id and parent is None:
+        log.warning("no parent run for sweep %s (launched without a sweep= grid?): a standalone run", sweep_id)
+    tags = {**cell.tags(), "git_sha": git_sha(cfg.paths.root), "mlflow.runName": cell.name}
+    if parent:
+        tags.update({"mlflow.parentRunId": parent, "sweep_id": sweep_id})
+
+    done = finished_runs(client, exp_id, cell.config_hash)
+    if parent and any(r.data.tags.get("mlflow.parentRunId") == parent for r in done):
+        # A single-task cell under another strategy name: already in this sweep.
+        yield CellRun(None, cell, skipped="already run in this sweep")
+        return
+    if done:
+        src = done[0]
+        origin = src.data.tags.get("reused_from", src.info.run_id)  # always point at the run that trained
+        run = client.create_run(exp_id, tags={**tags, "reused_from": origin})
+        for key, value in src.data.metrics.items():
+            if key.startswith(("test/", "n_params")):
+                client.log_metric(run.info.run_id, key, value)
+        for key, value in src.data.params.items():
+            client.log_param(run.info.run_id, key, value)
+        client.set_terminated(run.info.run_id, "FINISHED")
+        log.info("cell %s: finished before as run %s, reused", cell.name, origin)
+        yield CellRun(run.info.run_id, cell, skipped=f"reused run {origin}")
+        return
+
+    run = client.create_run(exp_id, tags=tags)
+    run_id = run.info.run_id
+    try:
+        yield CellRun(run_id, cell)
+    except (KeyboardInterrupt, SystemExit):
+        client.set_tag(run_id, "error", "interrupted")
+        client.set_terminated(run_id, "KILLED")
+        raise
+    except Exception as e:  # noqa: BLE001 - any failure of a cell is recorded, the sweep goes on
+        client.set_tag(run_id, "error", f"{type(e).__name__}: {e}"[:4000])
+        client.log_text(run_id, traceback.format_exc(), "error.txt")
+        client.set_terminated(run_id, "FAILED")
+        log.error("cell %s FAILED: %s", cell.name, e)
+        if not swallow_errors:
+            raise
+    else:
+        client.set_terminated(run_id, "FINISHED")

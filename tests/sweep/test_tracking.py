@@ -1,0 +1,105 @@
+"""Cell identity, reuse of finished cells and failure records, against a real MLflow store."""
+
+import pytest
+from omegaconf import OmegaConf
+
+from mtlpose.sweep import tracking
+
+
+def _cfg(uri, tmp_path, tasks=("pose", "heatmap"), weighting="ew", seed=0, lr=1e-3, exp="t"):
+    return OmegaConf.create({
+        "tasks": {t: {"_target_": f"x.{t}"} for t in tasks},
+        "weighting": {"_target_": f"w.{weighting}"},
+        "seed": seed,
+        "model": {"lr": lr},
+        "paths": {"root": str(tmp_path), "output_dir": str(tmp_path / "o")},
+        "tracking": {"uri": uri, "experiment_name": exp},
+    })
+
+
+def _choices(tasks="ph", weighting="ew"):
+    return {"tasks": tasks, "weighting": weighting, "experiment": "quick"}
+
+
+def test_cell_hash_ignores_paths_and_weighting_of_single_task(tmp_path, store):
+    uri, _ = store
+    a = tracking.cell_of(_cfg(uri, tmp_path), _choices())
+    b = tracking.cell_of(_cfg(uri, tmp_path / "elsewhere"), _choices())
+    assert a.config_hash == b.config_hash
+    assert tracking.cell_of(_cfg(uri, tmp_path, lr=2e-3), _choices()).config_hash != a.config_hash
+    assert tracking.cell_of(_cfg(uri, tmp_path, weighting="dwa"), _choices(weighting="dwa")).config_hash != a.config_hash
+    p_ew = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",)), _choices("p"))
+    p_dwa = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa"), _choices("p", "dwa"))
+    assert p_ew.single_task and p_ew.config_hash == p_dwa.config_hash
+
+
+def _parent(client, exp_name, sweep_id):
+    exp_id = tracking.experiment_id(client, exp_name)
+    client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": sweep_id})
+    return exp_id
+
+
+def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
+    uri, client = store
+    cfg = _cfg(uri, tmp_path, exp="reuse")
+    exp_id = _parent(client, "reuse", "s1")
+    trained = []
+    with tracking.cell_run(cfg, _choices(), "s1", swallow_errors=True) as run:
+        assert run.skipped is None
+        client.log_metric(run.run_id, "test/P/speed_median", 0.25)
+        trained.append(run.run_id)
+    first = client.get_run(trained[0])
+    assert first.info.status == "FINISHED"
+    assert first.data.tags["tasks"] == "ph" and first.data.tags["weighting"] == "ew"
+    assert first.data.tags["seed"] == "0" and first.data.tags["profile"] == "quick" and "git_sha" in first.data.tags
+
+    _parent(client, "reuse", "s2")
+    with tracking.cell_run(cfg, _choices(), "s2", swallow_errors=True) as run:
+        assert run.skipped and trained[0] in run.skipped
+        reused = client.get_run(run.run_id)
+    assert reused.data.tags["reused_from"] == trained[0]
+    assert reused.data.metrics["test/P/speed_median"] == 0.25
+    assert reused.data.tags["mlflow.parentRunId"] == tracking.find_parent(client, exp_id, "s2")
+    # a single-task duplicate inside the same sweep is skipped without another child
+    p_cfg = _cfg(uri, tmp_path, tasks=("pose",), exp="reuse")
+    with tracking.cell_run(p_cfg, _choices("p"), "s2", swallow_errors=True) as run:
+        assert run.skipped is None
+    with tracking.cell_run(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa", exp="reuse"),
+                           _choices("p", "dwa"), "s2", swallow_errors=True) as run:
+        assert run.skipped == "already run in this sweep"
+    parent2 = tracking.find_parent(client, exp_id, "s2")
+    assert len(tracking.children(client, exp_id, parent2)) == 2
+
+
+def test_failure_is_recorded_and_swallowed_in_a_sweep(tmp_path, store):
+    uri, client = store
+    cfg = _cfg(uri, tmp_path, lr=5.0, exp="fail")
+    exp_id = _parent(client, "fail", "s1")
+    with tracking.cell_run(cfg, _choices(), "s1", swallow_errors=True) as run:
+        raise FloatingPointError("loss is NaN at step 3")
+    r = client.get_run(run.run_id)
+    assert r.info.status == "FAILED" and "loss is NaN" in r.data.tags["error"]
+    # a failed cell is not reused: the relaunch trains it again
+    assert not tracking.finished_runs(client, exp_id, run.cell.config_hash)
+    with pytest.raises(FloatingPointError):
+        with tracking.cell_run(cfg, _choices(), None, swallow_errors=False):
+            raise FloatingPointError("again")
+
+
+def test_interrupt_marks_killed(tmp_path, store):
+    uri, client = store
+    with pytest.raises(KeyboardInterrupt):
+        with tracking.cell_run(_cfg(uri, tmp_path, lr=7.0, exp="kill"), _choices(), None, swallow_errors=True) as run:
+            raise KeyboardInterrupt
+    assert client.get_run(run.run_id).info.status == "KILLED"
+
+
+def test_unreachable_server_fails_fast():
+    import time
+
+    t0 = time.time()
+    with pytest.raises(tracking.TrackingUnreachable, match="cannot be reached"):
+        tracking.check_reachable("http://127.0.0.1:9", timeout_s=2)
+    assert time.time() - t0 < 5
+    with pytest.raises(tracking.TrackingUnreachable, match="file store"):
+        tracking.check_reachable("./mlruns")
