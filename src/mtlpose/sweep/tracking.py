@@ -121,9 +121,18 @@ def client_for(uri: str):
     return MlflowClient(tracking_uri=uri)
 
 
+def artifact_location(uri: str) -> str | None:
+    """Artifacts of a sqlite store live beside the database (MLflow would use ./mlruns in the CWD)."""
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///") :]).resolve().parent / "mlartifacts").as_uri()
+    return None  # a server decides (--artifacts-destination / --default-artifact-root)
+
+
 def experiment_id(client, name: str) -> str:
     exp = client.get_experiment_by_name(name)
-    return exp.experiment_id if exp is not None else client.create_experiment(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, artifact_location=artifact_location(client.tracking_uri))
 
 
 def find_parent(client, exp_id: str, sweep_id: str) -> str | None:
