@@ -16,6 +16,8 @@ defaults:
   - _self_
 
 seed: 0
+profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)
+eval_untrained: false    # also test the untrained network first (logged as untrained/<code>/<metric>)
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile
 paths:

@@ -89,8 +89,8 @@ def speed_subset() -> np.ndarray:
 # Physically based materials (Mitsuba BSDF dicts). MLI foil is a rough conductor; solar cells are a
 # dark substrate under a smooth glass cover, i.e. a specular dielectric coating.
 MATERIALS: dict[str, dict] = {
-    "gold_mli": {"type": "roughconductor", "material": "Au", "distribution": "ggx", "alpha": 0.25},
-    "silver_mli": {"type": "roughconductor", "material": "Ag", "distribution": "ggx", "alpha": 0.2},
+    "gold_mli": {"type": "roughconductor", "material": "Au", "distribution": "ggx", "alpha": 0.4},
+    "silver_mli": {"type": "roughconductor", "material": "Ag", "distribution": "ggx", "alpha": 0.35},
     "aluminium": {"type": "roughconductor", "material": "Al", "distribution": "ggx", "alpha": 0.3},
     "solar_cell": {
         "type": "roughplastic",
@@ -101,6 +101,8 @@ MATERIALS: dict[str, dict] = {
     },
     "black_paint": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.03, 0.03, 0.03]}},
     "white_paint": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.8, 0.8, 0.8]}},
+    # Black surface that glows with unit radiance (markers for camera checks).
+    "emitter": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
 }
 
 

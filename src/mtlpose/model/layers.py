@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from torch import Tensor, nn
 
-__all__ = ["ConvNorm", "SeparableConv", "get_act"]
+__all__ = ["ConvNorm", "LevelConvs", "MapHead", "SeparableConv", "get_act"]
 
 _ACTS = {"silu": nn.SiLU, "relu": nn.ReLU, "identity": nn.Identity}
 
@@ -75,3 +75,68 @@ class ConvNorm(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.bn(self.conv(x))
+
+
+class LevelConvs(nn.Module):
+    """``depth`` separable convs (no bias) shared across pyramid levels, with a BatchNorm per level.
+
+    EfficientDet's head body: the convs see every level, the norms do not (level statistics differ).
+    ``num_sets`` gives separate norms per refinement iteration (SPNv2's iterative subnets).
+
+    Args:
+        in_channels: channels of the first conv's input.
+        width: channels of every conv's output.
+        depth: number of conv + BN + SiLU blocks.
+        num_levels: pyramid levels served (5 for P3-P7).
+        num_sets: independent sets of norms.
+        bn_momentum, bn_eps: BatchNorm settings (SPNv2 heads: 0.003, 1e-5).
+
+    Shape:
+        (B, in_channels, h, w) -> (B, width, h, w)
+    """
+
+    def __init__(self, in_channels: int, width: int, depth: int, num_levels: int, *, num_sets: int = 1,
+                 bn_momentum: float = 0.003, bn_eps: float = 1e-5) -> None:
+        super().__init__()
+        self.convs = nn.ModuleList(
+            [SeparableConv(in_channels if i == 0 else width, width, bias=False) for i in range(depth)]
+        )
+        self.bns = nn.ModuleList([
+            nn.ModuleList([
+                nn.ModuleList([nn.BatchNorm2d(width, momentum=bn_momentum, eps=bn_eps) for _ in range(depth)])
+                for _ in range(num_levels)
+            ])
+            for _ in range(num_sets)
+        ])
+        self.act = nn.SiLU()
+
+    def forward(self, x: Tensor, level: int, set_index: int = 0) -> Tensor:
+        for conv, bn in zip(self.convs, self.bns[set_index][level]):
+            x = self.act(bn(conv(x)))
+        return x
+
+
+class MapHead(nn.Module):
+    """Dense head on the stride-4 map (SPNv2's heatmap and segmentation heads).
+
+    Three separable convs without bias, each + BN + SiLU (widths C -> 2C -> 2C -> 2C, capped at 256),
+    then a linear separable conv with bias to ``out_channels``. Parameter count at C = 64:
+    45,760 + 129 * out_channels.
+
+    Shape:
+        (B, C, H/4, W/4) -> (B, out_channels, H/4, W/4)
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, *, depth: int = 3, bn_momentum: float = 0.003,
+                 bn_eps: float = 1e-4) -> None:
+        super().__init__()
+        mid = min(2 * in_channels, 256)
+        self.body = nn.Sequential(*[
+            SeparableConv(in_channels if i == 0 else mid, mid, bias=False, norm=True, act="silu",
+                          bn_momentum=bn_momentum, bn_eps=bn_eps)
+            for i in range(depth)
+        ])
+        self.out = SeparableConv(mid, out_channels, bias=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.out(self.body(x))

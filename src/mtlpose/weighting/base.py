@@ -112,7 +112,12 @@ class Weighting(nn.Module, abc.ABC):
         for k in range(losses.shape[0]):
             grads = torch.autograd.grad(losses[k], params, retain_graph=True, allow_unused=True)
             rows.append(
-                torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1) for g, p in zip(grads, params)])
+                torch.cat(
+                    [
+                        (g if g is not None else torch.zeros_like(p)).reshape(-1)
+                        for g, p in zip(grads, params, strict=True)
+                    ]
+                )
             )
         return torch.stack(rows)
 

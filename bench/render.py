@@ -1,0 +1,123 @@
+"""Render benchmark: pipeline overhead, throughput per resolution and method, one process vs two shards.
+
+    python bench/render.py [--n 60]
+
+Poses are the dataset's own (seed 0, random mode, 1-25 m), 16 spp, black space. Every timing is
+steady state: each configuration first renders two images so that no kernel compile is counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mtlpose.render.dataset import DatasetRenderer, RenderSettings
+
+
+def _settings(out: Path, render: int, write: int, method: str = "auto", **kw) -> RenderSettings:
+    return RenderSettings(
+        out_dir=out, num_images=10_000, seed=0, render_resolution=(render, render),
+        write_resolution=(write, write), spp=16, method=method, progress=False, **kw,
+    )  # fmt: skip
+
+
+def _pipeline(r: DatasetRenderer, indices) -> float:
+    """Seconds for mask + render + labels + writes of ``indices``."""
+    t0 = time.perf_counter()
+    for i in indices:
+        r.write(i, *r.render_image(i))
+    return time.perf_counter() - t0
+
+
+def _bare(r: DatasetRenderer, indices, window: bool) -> float:
+    """Seconds for only moving the scene and rendering (no mask, labels, conversion or files)."""
+    shots = [r.sampler.shot(r.s.seed, i) for i in indices]
+    scene = r.scene
+    t0 = time.perf_counter()
+    for s in shots:
+        scene.set_pose(s.R, s.t, s.light)
+        scene.render(s.seed, scene.window(s.R, s.t) if window else None)
+    return time.perf_counter() - t0
+
+
+def _warm(r: DatasetRenderer) -> None:
+    r.prepare()
+    _pipeline(r, [9998, 9999])
+    _bare(r, [9998], window=False)
+
+
+def shard_worker(out: str, shard: int, n: int, start_at: float) -> None:
+    """One of two side-by-side processes: warm up, wait for the common start, render its share."""
+    r = DatasetRenderer(_settings(Path(out), 512, 512, shard=shard, num_shards=2))
+    _warm(r)
+    while time.time() < start_at:
+        time.sleep(0.01)
+    _pipeline(r, [i for i in range(n) if i % 2 == shard])
+    print(json.dumps({"end": time.time()}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=60, help="images per 512 px measurement")
+    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.worker:
+        out, shard, n, start = a.worker
+        shard_worker(out, int(shard), int(n), float(start))
+        return
+    n, n_big = a.n, max(8, a.n // 3)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        r512 = DatasetRenderer(_settings(tmp / "w512", 512, 512))
+        _warm(r512)
+        idx = list(range(n))
+        pipe = _pipeline(r512, idx)
+        bare_w = _bare(r512, idx, window=True)
+        bare_f = _bare(r512, idx, window=False)
+        variant = r512.scene.variant
+        rows.append(("512 -> 512, window: pipeline", pipe, n))
+        rows.append(("512 -> 512, window: bare render", bare_w, n))
+        rows.append(("512 -> 512, full frame: bare mi.render", bare_f, n))
+        rf = DatasetRenderer(_settings(tmp / "f512", 512, 512, method="full"))
+        _warm(rf)
+        rows.append(("512 -> 512, full frame: pipeline", _pipeline(rf, idx), n))
+        r1k = DatasetRenderer(_settings(tmp / "w1024", 1024, 512))
+        _warm(r1k)
+        big = list(range(n_big))
+        pipe_1k = _pipeline(r1k, big)
+        bare_1k = _bare(r1k, big, window=True)
+        rows.append(("1024 -> 512, window: pipeline", pipe_1k, n_big))
+        rows.append(("1024 -> 512, window: bare render", bare_1k, n_big))
+
+        start_at = time.time() + 25.0
+        procs = [
+            subprocess.Popen(
+                [sys.executable, __file__, "--worker", str(tmp / "shards"), str(k), str(n), str(start_at)],
+                stdout=subprocess.PIPE,
+                text=True,
+            )
+            for k in range(2)
+        ]
+        ends = [json.loads(p.communicate()[0].strip().splitlines()[-1])["end"] for p in procs]
+        two = max(ends) - start_at
+
+    print(f"\nrender benchmark ({variant}, 16 spp, dataset poses 1-25 m, black space)\n")
+    print(f"{'configuration':45s} {'images':>6s} {'s/image':>8s} {'images/min':>10s}")
+    for name, sec, k in rows:
+        print(f"{name:45s} {k:6d} {sec / k:8.4f} {60 * k / sec:10.0f}")
+    print(f"{'512 -> 512, window: pipeline, 2 shards':45s} {n:6d} {two / n:8.4f} {60 * n / two:10.0f}")
+    print()
+    print(f"pipeline / bare render, window, 512       : {pipe / bare_w:.3f}  (goal <= 1.10)")
+    print(f"pipeline / bare render, window, 1024->512 : {pipe_1k / bare_1k:.3f}")
+    print(f"pipeline (window) / bare mi.render (full) : {pipe / bare_f:.3f}")
+    print(f"two shards / one process, images/min      : {pipe / two:.2f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,173 @@
+"""Time per training step of every weighting strategy relative to EW, on the same batch.
+
+The network is the project's (EfficientNet-B0 features + BiFPN P2-P7, width 64, depth 3) with the
+four heads (pose and box nets on P3-P7, heatmap and segmentation map heads on P2); each head is
+trained on a squared error to fixed random targets of its output's shape, so the step has the real
+forward/backward graph without a dataset. One step is what the training module does: zero grads,
+forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``.
+Strategies are timed in interleaved rounds (each round runs every strategy for ``--steps`` steps)
+so that drifting machine load hits them alike; the table gives the median step time and its
+ratio to EW's. Prints a markdown table.
+
+    python bench/weighting.py [--size 256] [--batch 4] [--steps 3] [--rounds 5] [--device cpu]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+from torch import Tensor, nn
+
+from mtlpose.model.backbone import Backbone
+from mtlpose.model.bifpn import BiFPN
+from mtlpose.model.layers import MapHead
+from mtlpose.model.network import MultiTaskNet
+from mtlpose.tasks.bbox import BoxHead
+from mtlpose.tasks.pose import PoseHead
+from mtlpose.weighting.base import StepContext
+
+CONF = Path(__file__).resolve().parents[1] / "conf" / "weighting"
+# Loss-level goal 1.05x, GradNorm 1.5x (issue 5); gradient-level methods have no goal (T backwards).
+GOALS = {"rlw": 1.05, "dwa": 1.05, "uw": 1.05, "famo": 1.05, "gradnorm": 1.5}
+
+
+class _P2(nn.Module):
+    def __init__(self, width: int, out: int) -> None:
+        super().__init__()
+        self.head = MapHead(width, out)
+
+    def forward(self, feats: list[Tensor]) -> Tensor:
+        return self.head(feats[0])
+
+
+def build_net() -> MultiTaskNet:
+    backbone = Backbone("efficientnet_b0", pretrained=False)
+    neck = BiFPN(backbone.channels, 64, 3)
+    heads = {
+        "pose": PoseHead(64, 9, 3, 1),
+        "heatmap": _P2(64, 11),
+        "bbox": BoxHead(64, 9, 3),
+        "segmentation": _P2(64, 1),
+    }
+    return MultiTaskNet(backbone, neck, heads)
+
+
+def _leaves(out) -> list[Tensor]:
+    return list(out.values()) if isinstance(out, dict) else [out]
+
+
+class Bench:
+    """One strategy on its own copy of the network, stepping on a fixed batch."""
+
+    def __init__(self, name: str, net: MultiTaskNet, image: Tensor, targets: dict, seed: int) -> None:
+        cfg = OmegaConf.create({"seed": seed, "weighting": OmegaConf.load(CONF / f"{name}.yaml")})
+        self.strategy = instantiate(cfg.weighting)
+        self.net = copy.deepcopy(net)
+        self.strategy.setup(["P", "H", "B", "S"])
+        self.strategy.to(image.device)
+        groups = [{"params": list(self.net.parameters()), "weight_decay": 1e-4}]
+        own = list(self.strategy.parameters())
+        if own:
+            groups.append({"params": own, "lr": self.strategy.param_lr or 1e-3, "weight_decay": 0.0})
+        self.opt = torch.optim.AdamW(groups, lr=1e-3)
+        self.image, self.targets = image, targets
+        self.ctx = StepContext(
+            backward=lambda loss, **kw: loss.backward(**kw),
+            shared_params=self.net.shared_params(),
+            last_shared_params=self.net.last_shared_params(),
+            recompute_losses=self._recompute,
+        )
+
+    def losses(self) -> Tensor:
+        out = self.net(self.image)
+        return torch.stack(
+            [
+                sum(((p - t) ** 2).mean() for p, t in zip(_leaves(out[k]), self.targets[k], strict=True))
+                for k in self.targets
+            ]
+        )
+
+    def _recompute(self) -> Tensor:
+        with torch.no_grad():
+            return self.losses()
+
+    def step(self) -> None:
+        self.opt.zero_grad(set_to_none=True)
+        losses = self.losses()
+        self.strategy.backward(losses, self.ctx)
+        torch.nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], 1.0)
+        self.opt.step()
+        self.strategy.on_after_optimizer_step(losses.detach(), self.ctx)
+        self.ctx.step += 1
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=256, help="square input size in pixels")
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=3, help="timed steps per strategy per round")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--only", nargs="*", help="strategy names (default: every conf/weighting yaml)")
+    args = ap.parse_args(argv)
+
+    torch.manual_seed(0)
+    device = torch.device(args.device)
+    names = args.only or sorted(p.stem for p in CONF.glob("*.yaml"))
+    names = ["ew"] + [n for n in names if n != "ew"]
+    net = build_net().to(device).train()
+    image = torch.rand(args.batch, 3, args.size, args.size, device=device)
+    with torch.no_grad():
+        out = net(image)
+    targets = {k: [torch.randn_like(t) for t in _leaves(v)] for k, v in out.items()}
+    benches = {n: Bench(n, net, image, targets, seed=0) for n in names}
+    for b in benches.values():  # warm-up (allocator, cudnn autotune, first-step state)
+        b.step()
+        b.step()
+    times: dict[str, list[float]] = {n: [] for n in names}
+    for _ in range(args.rounds):
+        for n, b in benches.items():
+            for _ in range(args.steps):
+                _sync(device)
+                t0 = time.perf_counter()
+                b.step()
+                _sync(device)
+                times[n].append(time.perf_counter() - t0)
+
+    med = {n: statistics.median(v) for n, v in times.items()}
+    dev = (
+        torch.cuda.get_device_name(device)
+        if device.type == "cuda"
+        else f"CPU ({torch.get_num_threads()} threads)"
+    )
+    print(
+        f"Step time per strategy, 4 tasks (P, H, B, S), batch {args.batch} x {args.size}^2, {dev}; "
+        f"median of {args.rounds * args.steps} steps.\n"
+    )
+    print("| strategy | family | step (ms) | x EW | goal |")
+    print("|---|---|---:|---:|---|")
+    for n in names:
+        s = benches[n].strategy
+        family = "gradient" if s.requires_grads else "loss"
+        ratio = med[n] / med["ew"]
+        goal = GOALS.get(n)
+        mark = "" if goal is None else (f"<= {goal} ok" if ratio <= goal else f"<= {goal} MISSED")
+        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio:.2f} | {mark} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

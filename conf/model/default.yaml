@@ -1,0 +1,16 @@
+# SPNv2 at phi = 0: EfficientNet-B0 + BiFPN (P2-P7, width 64, depth 3); optimiser of the paper's Table 1.
+backbone:
+  name: efficientnet_b0      # any timm model with features_only taps at strides 4-32
+  pretrained: false          # true: timm weights (must be available offline); or a checkpoint path
+neck:
+  width: 64
+  depth: 3
+bn_momentum:                 # null keeps SPNv2's (neck 0.01, heads 0.003); short runs want ~0.1
+  neck: null
+  heads: null
+optim:
+  lr: 5.0e-4
+  weight_decay: 1.0e-4
+  milestones: [0.75, 0.9]    # fractions of the epochs where the LR is multiplied by gamma
+  gamma: 0.1
+  grad_clip: 1.0

@@ -1,0 +1,74 @@
+# mtlpose-render: the Mitsuba dataset generator. Without a preset: the paper-like setup, 40,000
+# random poses rendered at 1024 px and written at 512 px (area filter), 70/20/10 splits, black space.
+#   mtlpose-render out_dir=PATH num_images=N seed=S
+#   mtlpose-render preset=quick          (480 images at 256 px into data/quick; preset=learn: 3000)
+#   mtlpose-render -m shard=0,1 num_shards=2 hydra/launcher=joblib     (shards side by side)
+# Presets live in conf/render/preset/ and override only what differs.
+defaults:
+  - _self_
+  - optional preset: null
+
+repo: ${oc.env:MTLPOSE_ROOT}
+name: paper                  # dataset folder name under data/
+out_dir: ${repo}/data/${name}
+num_images: 40000
+seed: 0
+mode: random                 # random | trajectory
+resolution:
+  render: 1024               # rendered (int, or [W, H])
+  write: 512                 # written; labels refer to this one
+camera:
+  fov_deg: 35.0              # horizontal = vertical on a square sensor
+spp: 16
+max_depth: 4
+variant: auto                # auto (llvm_ad_rgb, else scalar_rgb) | llvm_ad_rgb | cuda_ad_rgb | scalar_rgb
+method: auto                 # window (only the target's pixels; black space) | full | auto
+background:
+  earth: false               # a textured Earth at the right angular size for altitude_km
+  earth_probability: 0.5
+  altitude_km: 500
+  stars: false
+  star_count: 3000
+  star_brightness: 1.0
+poses:
+  range_m: [1.0, 25.0]       # random mode: distance to the target centre, uniform
+  center_margin: 0.1         # the target centre projects inside [m, 1 - m] of the frame
+  trajectory:
+    sequence_length: 100
+    start_range_m: 25.0
+    end_range_m: 2.0
+    tumble_deg_per_frame: [0.0, 2.0]
+    orbit_deg: [0.0, 90.0]
+sun:
+  max_phase_deg: 110         # sun-target-camera angle, 0 = lit from behind the camera
+  irradiance: [5.0, 12.0]
+sensor:
+  exposure_stops: 0.0        # exposure jitter 2**U(-s, s)
+  noise_std: [0.0, 0.0]      # Gaussian read noise std on [0, 1] values, drawn per image
+model:
+  kind: tango                # tango | cad
+  parts: []                  # cad: [{file: PATH.obj|ply, material: gold_mli}, ...], one per material
+  keypoints: null            # cad: a keypoints.json-format file
+  scale: 1.0                 # file units to metres
+splits:
+  train: 0.7
+  validation: 0.2
+  test: 0.1
+shard: 0
+num_shards: 1
+merge: true                  # write the split files once every image exists
+merge_only: false
+png_compression: 1
+contact_sheet: 16            # images on contact_sheet.png
+progress: true
+
+hydra:
+  searchpath:
+    - file://${oc.env:MTLPOSE_ROOT}/conf/render
+  job:
+    chdir: false
+  run:
+    dir: ${repo}/outputs/render/${name}/${now:%Y%m%d-%H%M%S}
+  sweep:
+    dir: ${repo}/outputs/render/${name}/multirun-${now:%Y%m%d-%H%M%S}
+    subdir: shard${shard}

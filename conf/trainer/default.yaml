@@ -1,0 +1,10 @@
+# Lightning Trainer arguments (CPU or a single GPU, picked automatically).
+accelerator: auto
+devices: 1
+max_epochs: 40
+precision: 32-true
+log_every_n_steps: 10
+num_sanity_val_steps: 0
+check_val_every_n_epoch: 1
+enable_progress_bar: false
+enable_model_summary: false

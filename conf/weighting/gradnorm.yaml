@@ -1,0 +1,5 @@
+# GradNorm (Chen et al. 2018) on the last shared layer; weights T*softmax(s), positive, sum T.
+_target_: mtlpose.weighting.gradnorm.GradNorm
+alpha: 1.5                 # the paper's value for NYUv2
+lr: 0.025                  # internal Adam on the logits (the method-parameter lr of nash-mtl)
+initial_loss: first_step   # L(0): first_step (the paper) | epoch_mean (LibMTL; epoch 0 unweighted)

@@ -1,0 +1,447 @@
+"""Rendering a dataset: settings, sharding, resume, labels, and the merge into split files.
+
+Layout written (``mtlpose.data.format``)::
+
+    out_dir/
+      camera.json  keypoints.json  render_settings.json
+      images/img000000.png ...      masks/img000000.png ... (0/255)
+      labels/img000000.json ...     one record per image, written last (marks it done)
+      train.json validation.json test.json  contact_sheet.png      (by the merge)
+
+Image ``i`` depends only on ``(seed, i)`` and the settings, so shards (``i % num_shards ==
+shard``) are disjoint and can run anywhere; a rerun skips every image whose label exists; the
+merge runs once all labels are there, in whichever shard finishes last (or with ``merge_only``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mtlpose.data.format import (
+    SPLITS,
+    CameraInfo,
+    Record,
+    atomic_write_text,
+    write_camera,
+    write_keypoints,
+    write_split,
+)
+from mtlpose.geometry import Camera, project_body_points
+from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
+from mtlpose.render.scene import Background, Scene
+from mtlpose.render.tango import Model, cad_model, tango_model
+from mtlpose.render.writer import (
+    add_noise,
+    contact_sheet,
+    downsample_area,
+    linear_to_srgb8,
+    mask_bbox,
+    read_label,
+    write_label,
+    write_png,
+)
+
+log = logging.getLogger(__name__)
+
+METHODS = ("auto", "window", "full")
+
+
+class RenderConfigError(ValueError):
+    """Render settings that cannot work; the message names the option."""
+
+
+@dataclass
+class RenderSettings:
+    """All options of a dataset render (the ``mtlpose-render`` config, as plain values).
+
+    Attributes:
+        out_dir: dataset root.
+        num_images: images in the whole dataset (all shards).
+        seed: dataset seed; image i depends only on (seed, i).
+        render_resolution: (W, H) rendered.
+        write_resolution: (W, H) written; labels refer to it. A smaller size is an area filter.
+        fov_deg: horizontal field of view.
+        spp: samples per pixel.
+        max_depth: path tracer depth.
+        variant: Mitsuba variant (``auto``, ``llvm_ad_rgb``, ``cuda_ad_rgb``, ``scalar_rgb``).
+        method: ``window`` renders only the target's window (black background), ``full`` the whole
+            frame, ``auto`` the window where allowed.
+        poses: pose and light settings.
+        background: background switches.
+        model: ``{"kind": "tango"}`` or ``{"kind": "cad", "parts": [...], "keypoints": path, "scale": s}``.
+        splits: fractions per split, summing to 1.
+        shard, num_shards: this process renders indices ``i % num_shards == shard``.
+        merge: write split files and contact sheet when the dataset is complete.
+        png_compression: zlib level of the PNGs (0-9).
+        contact_sheet: images on the contact sheet (0: none).
+        progress: show a progress bar.
+    """
+
+    out_dir: Path
+    num_images: int
+    seed: int = 0
+    render_resolution: tuple[int, int] = (1024, 1024)
+    write_resolution: tuple[int, int] = (512, 512)
+    fov_deg: float = 35.0
+    spp: int = 16
+    max_depth: int = 4
+    variant: str = "auto"
+    method: str = "auto"
+    poses: PoseConfig = field(default_factory=PoseConfig)
+    background: Background = field(default_factory=Background)
+    model: dict = field(default_factory=lambda: {"kind": "tango"})
+    splits: dict = field(default_factory=lambda: {"train": 0.7, "validation": 0.2, "test": 0.1})
+    shard: int = 0
+    num_shards: int = 1
+    merge: bool = True
+    png_compression: int = 1
+    contact_sheet: int = 16
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        self.out_dir = Path(self.out_dir)
+        self.render_resolution = tuple(int(x) for x in self.render_resolution)
+        self.write_resolution = tuple(int(x) for x in self.write_resolution)
+        self.splits = dict(self.splits)
+        self.model = dict(self.model)
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`RenderConfigError` for the first option that cannot work."""
+        if self.num_images < 1:
+            raise RenderConfigError(f"num_images must be >= 1, got {self.num_images}")
+        if not isinstance(self.spp, int) or self.spp <= 0:
+            raise RenderConfigError(f"spp must be a positive integer, got {self.spp}")
+        if self.max_depth < 1:
+            raise RenderConfigError(f"max_depth must be >= 1, got {self.max_depth}")
+        (rw, rh), (ww, wh) = self.render_resolution, self.write_resolution
+        if min(rw, rh, ww, wh) <= 0:
+            raise RenderConfigError(f"resolutions must be positive, got render {rw}x{rh}, write {ww}x{wh}")
+        if ww > rw or wh > rh or ww * rh != wh * rw:
+            raise RenderConfigError(
+                f"write resolution {ww}x{wh} must not exceed render resolution {rw}x{rh} and must keep its aspect"
+            )
+        if self.method not in METHODS:
+            raise RenderConfigError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
+        if self.method == "window" and not self.background.black:
+            raise RenderConfigError("method=window needs a black background (earth and stars off)")
+        if set(self.splits) != set(SPLITS) or any(v < 0 for v in self.splits.values()):
+            raise RenderConfigError(f"splits must give non-negative fractions for {', '.join(SPLITS)}, got {self.splits}")
+        if abs(sum(self.splits.values()) - 1.0) > 1e-6:
+            raise RenderConfigError(f"split fractions must sum to 1, got {sum(self.splits.values())}")
+        if not 0 <= self.shard < self.num_shards:
+            raise RenderConfigError(f"need 0 <= shard < num_shards, got shard={self.shard} num_shards={self.num_shards}")
+        if not 0 <= self.png_compression <= 9:
+            raise RenderConfigError(f"png_compression must lie in 0..9, got {self.png_compression}")
+        if self.model.get("kind") not in ("tango", "cad"):
+            raise RenderConfigError(f"unknown model.kind {self.model.get('kind')!r}; choose tango or cad")
+
+    def fingerprint(self) -> dict:
+        """The settings that determine the dataset's content (a resumed render must match them)."""
+        d = asdict(self)
+        for k in ("out_dir", "shard", "num_shards", "merge", "progress", "variant", "contact_sheet"):
+            d.pop(k)
+        return json.loads(json.dumps(d, default=str))
+
+
+def build_model(spec: dict) -> Model:
+    if spec.get("kind", "tango") == "tango":
+        return tango_model()
+    try:
+        return cad_model(list(spec.get("parts") or []), spec.get("keypoints") or "", float(spec.get("scale", 1.0)))
+    except ValueError as e:
+        raise RenderConfigError(str(e)) from e
+
+
+def shard_indices(num_images: int, shard: int, num_shards: int) -> range:
+    """The image indices of one shard: disjoint across shards, their union is ``range(num_images)``."""
+    return range(shard, num_images, num_shards)
+
+
+def image_name(index: int) -> str:
+    return f"img{index:06d}.png"
+
+
+def assign_splits(settings: RenderSettings) -> dict[str, list[int]]:
+    """Indices per split. Random mode shuffles images; trajectory mode keeps whole sequences in one
+    split (frames of one approach are too alike to sit on both sides of a split)."""
+    n = settings.num_images
+    rng = np.random.default_rng([settings.seed, 0x5EED])
+    fracs = [settings.splits[s] for s in SPLITS]
+    if settings.poses.mode == "trajectory":
+        L = settings.poses.sequence_length
+        units = [list(range(s, min(s + L, n))) for s in range(0, n, L)]
+    else:
+        units = [[i] for i in range(n)]
+    order = rng.permutation(len(units))
+    bounds = np.rint(np.cumsum(fracs) * n).astype(int)
+    out: dict[str, list[int]] = {s: [] for s in SPLITS}
+    count = 0
+    for u in order:
+        split = SPLITS[min(int(np.searchsorted(bounds, count, side="right")), len(SPLITS) - 1)]
+        out[split] += units[u]
+        count += len(units[u])
+    return {s: sorted(v) for s, v in out.items()}
+
+
+class DatasetRenderer:
+    """Renders the images of one shard of a dataset (see the module docstring).
+
+    Args:
+        settings: validated settings.
+    """
+
+    def __init__(self, settings: RenderSettings) -> None:
+        self.s = settings
+        self.model = build_model(settings.model)
+        rw, rh = settings.render_resolution
+        ww, wh = settings.write_resolution
+        self.render_camera = Camera(rw, rh, settings.fov_deg)
+        self.camera = self.render_camera.scaled(ww, wh)
+        centre = (self.model.keypoints_m.min(0) + self.model.keypoints_m.max(0)) / 2
+        self.sampler = PoseSampler(settings.poses, self.camera, centre, earth=settings.background.earth)
+        self._scene: Scene | None = None
+        self.root = settings.out_dir
+
+    @property
+    def scene(self) -> Scene:
+        if self._scene is None:
+            try:
+                self._scene = Scene(
+                    self.model,
+                    self.render_camera,
+                    spp=self.s.spp,
+                    max_depth=self.s.max_depth,
+                    background=self.s.background,
+                    variant=self.s.variant,
+                )
+            except ValueError as e:
+                raise RenderConfigError(str(e)) from e
+        return self._scene
+
+    @property
+    def use_window(self) -> bool:
+        return self.s.method != "full" and self.s.background.black and self.scene.jit
+
+    def label_path(self, index: int) -> Path:
+        return self.root / "labels" / image_name(index).replace(".png", ".json")
+
+    def is_done(self, index: int) -> bool:
+        name = image_name(index)
+        return (
+            self.label_path(index).is_file()
+            and (self.root / "images" / name).is_file()
+            and (self.root / "masks" / name).is_file()
+        )
+
+    def check_settings(self) -> None:
+        """Refuse a folder that holds a dataset rendered with other settings."""
+        settings_file = self.root / "render_settings.json"
+        fp = self.s.fingerprint()
+        if settings_file.is_file():
+            old = json.loads(settings_file.read_text())
+            diff = sorted(k for k in set(old) | set(fp) if old.get(k) != fp.get(k))
+            if diff:
+                raise RenderConfigError(
+                    f"{self.root} holds a dataset rendered with other settings ({', '.join(diff)} differ); "
+                    "choose another out_dir or delete it"
+                )
+
+    def prepare(self) -> None:
+        """Create the folders and the dataset-level files (after :meth:`check_settings`)."""
+        self.check_settings()
+        root, fp = self.root, self.s.fingerprint()
+        settings_file = root / "render_settings.json"
+        for sub in ("images", "masks", "labels"):
+            (root / sub).mkdir(parents=True, exist_ok=True)
+        if not settings_file.is_file():
+            atomic_write_text(settings_file, json.dumps(fp, indent=2))
+        write_camera(root, CameraInfo.from_camera(self.camera, self.s.render_resolution))
+        write_keypoints(root, self.model.keypoint_names, self.model.keypoints_m)
+
+    def labels_of(self, shot: Shot) -> tuple[list[list[float]], list[bool]]:
+        uv = project_body_points(self.model.keypoints_m, shot.q, shot.t, self.camera.K).numpy()
+        z = (self.model.keypoints_m @ shot.R.T + shot.t)[:, 2]
+        W, H = self.camera.width, self.camera.height
+        vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        return uv.tolist(), vis.tolist()
+
+    def render_image(self, index: int) -> tuple[np.ndarray, np.ndarray, Record]:
+        """Render image ``index``.
+
+        Returns:
+            (H, W, 3) uint8 RGB and (H, W) bool mask at the written resolution, and its record.
+        """
+        shot = self.sampler.shot(self.s.seed, index)
+        scene = self.scene
+        scene.set_pose(shot.R, shot.t, shot.light)
+        mask = scene.mask(self.camera.width, self.camera.height)
+        window = scene.window(shot.R, shot.t) if self.use_window else None
+        linear = scene.render(shot.seed, window)
+        linear = downsample_area(linear, self.camera.width, self.camera.height) * shot.exposure
+        image = add_noise(linear_to_srgb8(linear), shot.noise_std, np.random.default_rng([self.s.seed, index, 2]))
+        kp, vis = self.labels_of(shot)
+        name = image_name(index)
+        bbox = mask_bbox(mask)
+        if bbox is None:
+            log.warning("%s: the target covers no pixel centre; written without a bbox", name)
+        extra = {"index": index}
+        if self.s.poses.mode == "trajectory":
+            extra.update(sequence=shot.sequence, frame=shot.frame)
+        rec = Record(
+            filename=name,
+            q_vbs2tango_true=shot.q.tolist(),
+            r_Vo2To_vbs_true=shot.t.tolist(),
+            keypoints_px=kp,
+            keypoints_visible=vis,
+            bbox_xyxy=bbox,
+            mask=f"masks/{name}",
+            extra=extra,
+        )
+        return image, mask, rec
+
+    def write(self, index: int, image: np.ndarray, mask: np.ndarray, rec: Record) -> None:
+        name = image_name(index)
+        write_png(self.root / "images" / name, image, self.s.png_compression)
+        write_png(self.root / "masks" / name, mask.astype(np.uint8) * 255, self.s.png_compression)
+        write_label(self.label_path(index), rec)
+
+    def run(self, limit: int | None = None) -> int:
+        """Render this shard's missing images (at most ``limit``). Returns the number rendered."""
+        self.prepare()
+        todo = [i for i in shard_indices(self.s.num_images, self.s.shard, self.s.num_shards) if not self.is_done(i)]
+        if limit is not None:
+            todo = todo[:limit]
+        if not todo:
+            return 0
+        from tqdm import tqdm
+
+        log.info(
+            "rendering %d images (shard %d/%d) with %s, %s, %d spp, %dx%d -> %dx%d",
+            len(todo), self.s.shard, self.s.num_shards, self.scene.variant,
+            "window" if self.use_window else "full frame", self.s.spp,
+            *self.s.render_resolution, *self.s.write_resolution,
+        )  # fmt: skip
+        t0 = time.perf_counter()
+        for i in tqdm(todo, unit="img", disable=not self.s.progress, smoothing=0.1):
+            self.write(i, *self.render_image(i))
+        dt = time.perf_counter() - t0
+        log.info("rendered %d images in %.1f s (%.1f images/min)", len(todo), dt, 60 * len(todo) / dt)
+        return len(todo)
+
+    def complete(self) -> bool:
+        return all(self.label_path(i).is_file() for i in range(self.s.num_images))
+
+    def merged(self) -> bool:
+        return self.complete() and all((self.root / f"{s}.json").is_file() for s in SPLITS)
+
+    def merge(self) -> dict[str, int]:
+        """Write the split files and the contact sheet from the per-image labels."""
+        missing = [i for i in range(self.s.num_images) if not self.label_path(i).is_file()]
+        if missing:
+            raise RuntimeError(f"cannot merge {self.root}: {len(missing)} images missing (first: {missing[0]})")
+        counts = {}
+        every: list[Record] = []
+        for split, idx in assign_splits(self.s).items():
+            records = [_record(read_label(self.label_path(i))) for i in idx]
+            write_split(self.root, split, records)
+            counts[split] = len(records)
+            every += records
+        if self.s.contact_sheet > 0:
+            every.sort(key=lambda r: r.filename)
+            pick = np.linspace(0, len(every) - 1, min(self.s.contact_sheet, len(every))).round().astype(int)
+            write_png(self.root / "contact_sheet.png", contact_sheet(self.root, [every[k] for k in pick]), 6)
+        log.info("merged %s: %s", self.root, counts)
+        return counts
+
+
+def _record(d: dict) -> Record:
+    known = {"filename", "q_vbs2tango_true", "r_Vo2To_vbs_true", "keypoints_px", "keypoints_visible", "bbox_xyxy", "mask"}
+    return Record(**{k: d.get(k) for k in known}, extra={k: v for k, v in d.items() if k not in known})
+
+
+def render_dataset(settings: RenderSettings, merge_only: bool = False) -> DatasetRenderer:
+    """Render (this shard of) a dataset, resuming where a previous run stopped, then merge if complete."""
+    r = DatasetRenderer(settings)
+    if r.merged() and Path(settings.out_dir / "render_settings.json").is_file():
+        r.check_settings()
+        log.info("dataset %s is complete (%d images): nothing to do", settings.out_dir, settings.num_images)
+        return r
+    if not merge_only:
+        r.run()
+    else:
+        r.prepare()
+    if settings.merge and r.complete():
+        r.merge()
+    elif settings.merge:
+        log.info("shard %d done; the merge runs once every shard has finished", settings.shard)
+    return r
+
+
+def settings_from_config(cfg: dict) -> RenderSettings:
+    """Build :class:`RenderSettings` from the ``mtlpose-render`` config (a plain dict)."""
+    try:
+        p, sun, sensor, traj, bg = cfg["poses"], cfg["sun"], cfg["sensor"], cfg["poses"]["trajectory"], cfg["background"]
+        poses = PoseConfig(
+            mode=cfg["mode"],
+            range_m=tuple(p["range_m"]),
+            center_margin=p["center_margin"],
+            sequence_length=traj["sequence_length"],
+            start_range_m=traj["start_range_m"],
+            end_range_m=traj["end_range_m"],
+            tumble_deg_per_frame=tuple(traj["tumble_deg_per_frame"]),
+            orbit_deg=tuple(traj["orbit_deg"]),
+            sun_max_phase_deg=sun["max_phase_deg"],
+            irradiance=tuple(sun["irradiance"]),
+            earth_probability=bg["earth_probability"],
+            altitude_km=bg["altitude_km"],
+            exposure_stops=sensor["exposure_stops"],
+            noise_std=tuple(sensor["noise_std"]),
+        )
+        background = Background(
+            earth=bool(bg["earth"]),
+            earth_probability=bg["earth_probability"],
+            altitude_km=bg["altitude_km"],
+            stars=bool(bg["stars"]),
+            star_count=bg["star_count"],
+            star_brightness=bg["star_brightness"],
+        )
+        res = cfg["resolution"]
+        return RenderSettings(
+            out_dir=Path(cfg["out_dir"]),
+            num_images=int(cfg["num_images"]),
+            seed=int(cfg["seed"]),
+            render_resolution=_pair(res["render"]),
+            write_resolution=_pair(res["write"]),
+            fov_deg=float(cfg["camera"]["fov_deg"]),
+            spp=cfg["spp"],
+            max_depth=int(cfg["max_depth"]),
+            variant=str(cfg["variant"]),
+            method=str(cfg["method"]),
+            poses=poses,
+            background=background,
+            model=dict(cfg["model"]),
+            splits=dict(cfg["splits"]),
+            shard=int(cfg["shard"]),
+            num_shards=int(cfg["num_shards"]),
+            merge=bool(cfg["merge"]),
+            png_compression=int(cfg["png_compression"]),
+            contact_sheet=int(cfg["contact_sheet"]),
+            progress=bool(cfg["progress"]),
+        )
+    except RenderConfigError:
+        raise
+    except ValueError as e:
+        raise RenderConfigError(str(e)) from e
+    except (KeyError, TypeError) as e:
+        raise RenderConfigError(f"malformed render config: {e!r}") from e
+
+
+def _pair(x) -> tuple[int, int]:
+    return (int(x), int(x)) if isinstance(x, int | float) else (int(x[0]), int(x[1]))

@@ -1,0 +1,387 @@
+"""The Mitsuba scene: loaded once, then moved per image through ``mi.traverse``.
+
+The target stays at the identity in its body frame; each image places the camera at the inverse of
+the label pose and the sun (and the optional Earth) around it, so no image recompiles a kernel.
+
+Convention:
+    Poses and directions are in the OpenCV camera frame (``mtlpose.geometry``). Mitsuba's camera
+    looks along +z with x left and y up, so the sensor gets ``T_body_from_cam @ diag(-1, -1, 1, 1)``;
+    with the principal point at W/2 the rendered pixel of a point is ``floor(K p / z)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from mtlpose.geometry import Camera
+from mtlpose.render.tango import MATERIALS, Model
+from mtlpose.render.variant import select_variant
+
+log = logging.getLogger(__name__)
+
+EARTH_RADIUS_KM = 6371.0
+# The Earth is drawn to scale in angle but at this distance (m), far behind any target (<= ~50 m)
+# and small enough for single-precision intersections.
+EARTH_DISTANCE_M = 2000.0
+_FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class Background:
+    """Background switches (all off: black space, the default).
+
+    Attributes:
+        earth: draw the Earth (a textured sphere lit by the sun) in some images.
+        earth_probability: fraction of images that have the Earth in view.
+        altitude_km: orbit altitude; sets the Earth's angular radius asin(R / (R + h)).
+        stars: add a star field (an environment map of point-like stars).
+        star_count: number of stars on the sky.
+        star_brightness: radiance scale of the star map.
+    """
+
+    earth: bool = False
+    earth_probability: float = 0.5
+    altitude_km: float = 500.0
+    stars: bool = False
+    star_count: int = 3000
+    star_brightness: float = 1.0
+
+    @property
+    def black(self) -> bool:
+        return not (self.earth or self.stars)
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """Sun placed per image, in the camera frame.
+
+    Attributes:
+        direction_cam: (3,) unit vector, the direction the light travels.
+        irradiance: sun irradiance (Mitsuba units; about 3 gives a mid-grey gold bus).
+        earth_dir_cam: (3,) unit vector to the Earth's centre, or None for no Earth in this image.
+        earth_spin: (3, 3) rotation of the Earth texture (varies the continents seen).
+    """
+
+    direction_cam: np.ndarray
+    irradiance: float
+    earth_dir_cam: np.ndarray | None = None
+    earth_spin: np.ndarray | None = None
+
+
+def _mesh(mi, part, scale: float):
+    bsdf = mi.load_dict(MATERIALS[part.material])
+    if part.file is not None:
+        kind = "obj" if part.file.suffix.lower() == ".obj" else "ply"
+        try:
+            return mi.load_dict(
+                {
+                    "type": kind,
+                    "filename": str(part.file),
+                    "face_normals": True,
+                    "to_world": mi.ScalarTransform4f().scale(scale),
+                    "bsdf": bsdf,
+                }
+            )
+        except Exception as e:  # Mitsuba raises RuntimeError or ValueError with a parser message
+            raise ValueError(f"cannot load CAD file {part.file}: {str(e).splitlines()[-1]}") from e
+    props = mi.Properties()
+    props["bsdf"] = bsdf
+    if part.material == "emitter":
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": 1.0})
+    mesh = mi.Mesh(part.name, len(part.vertices), len(part.faces), props=props)
+    p = mi.traverse(mesh)
+    # The buffer types differ per variant (JIT Float vs scalar ArrayXf): reuse the mesh's own.
+    p["vertex_positions"] = type(p["vertex_positions"])(np.ascontiguousarray(part.vertices * scale, np.float32).ravel())
+    p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
+    p.update()
+    return mesh
+
+
+def _noise_field(points: np.ndarray, rng: np.random.Generator, octaves: int, base: float) -> np.ndarray:
+    """Smooth random field on the unit sphere: a sum of random plane waves, seamless by construction."""
+    out = np.zeros(points.shape[:-1])
+    for o in range(octaves):
+        freq, amp = base * 2.0**o, 0.55**o
+        for _ in range(8):
+            w = rng.normal(size=3) * freq
+            out += amp * np.cos(points @ w + rng.uniform(0, 2 * np.pi))
+    return out / np.abs(out).max()
+
+
+def earth_texture(height: int = 256, seed: int = 7) -> np.ndarray:
+    """(H, 2H, 3) float32 equirectangular albedo: oceans, continents, ice caps and clouds."""
+    rng = np.random.default_rng(seed)
+    th = (np.arange(height) + 0.5) / height * np.pi
+    ph = (np.arange(2 * height) + 0.5) / (2 * height) * 2 * np.pi
+    th, ph = np.meshgrid(th, ph, indexing="ij")
+    p = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
+    land = _noise_field(p, rng, 4, 1.5) > 0.15
+    cloud = np.clip((_noise_field(p, rng, 4, 2.5) - 0.1) * 2.5, 0, 1)[..., None]
+    ocean, green, desert = np.array([0.02, 0.05, 0.14]), np.array([0.08, 0.12, 0.05]), np.array([0.3, 0.24, 0.15])
+    dry = (_noise_field(p, rng, 2, 1.0) > 0.2)[..., None]
+    albedo = np.where(land[..., None], np.where(dry, desert, green), ocean)
+    albedo = np.where((np.abs(np.cos(th)) > 0.93)[..., None], 0.8, albedo)
+    return (albedo * (1 - cloud) + 0.75 * cloud).astype(np.float32)
+
+
+def star_map(count: int, height: int = 1024, seed: int = 11) -> np.ndarray:
+    """(H, 2H, 3) float32 equirectangular map with ``count`` single-texel stars of random brightness."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((height, 2 * height, 3), np.float32)
+    z = rng.uniform(-1, 1, count)
+    phi = rng.uniform(0, 2 * np.pi, count)
+    i = np.minimum((np.arccos(z) / np.pi * height).astype(int), height - 1)
+    j = np.minimum((phi / (2 * np.pi) * 2 * height).astype(int), 2 * height - 1)
+    # Equal-area texels would need a sin(theta) correction: a texel's solid angle shrinks at the poles.
+    weight = 1.0 / np.maximum(np.sin((i + 0.5) / height * np.pi), 0.05)
+    flux = 10 ** rng.uniform(0, 2, count) * weight
+    tint = rng.uniform(0.8, 1.0, (count, 3))
+    img[i, j] = flux[:, None] * tint
+    return img
+
+
+def look_at_matrix(direction: np.ndarray) -> np.ndarray:
+    """(4, 4) rotation whose +z axis is ``direction`` (the frame Mitsuba's directional emitter uses)."""
+    z = direction / np.linalg.norm(direction)
+    up = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(up, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    m = np.eye(4)
+    m[:3, :3] = np.stack([x, y, z], axis=1)
+    return m
+
+
+class Scene:
+    """A loaded Mitsuba scene of one target, rendered at a fixed resolution.
+
+    Args:
+        model: the target (procedural Tango or CAD parts).
+        camera: the camera at the render resolution.
+        spp: samples per pixel (> 0).
+        max_depth: path length of the path tracer.
+        background: background switches.
+        variant: Mitsuba variant or ``auto`` (see :func:`mtlpose.render.variant.select_variant`).
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        camera: Camera,
+        *,
+        spp: int,
+        max_depth: int = 4,
+        background: Background = Background(),
+        variant: str = "auto",
+    ) -> None:
+        if spp <= 0:
+            raise ValueError(f"spp must be a positive integer, got {spp}")
+        self.variant = select_variant(variant)
+        import drjit as dr
+        import mitsuba as mi
+
+        self.mi, self.dr = mi, dr
+        self.jit = not self.variant.startswith("scalar")
+        self.model, self.camera, self.spp, self.background = model, camera, spp, background
+        d = {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": max_depth},
+            "sensor": {
+                "type": "perspective",
+                "fov": camera.fov_deg,
+                "fov_axis": "x",
+                "near_clip": 0.01,
+                "far_clip": 4 * EARTH_DISTANCE_M,
+                "film": {
+                    "type": "hdrfilm",
+                    "width": camera.width,
+                    "height": camera.height,
+                    "pixel_format": "rgb",
+                    "rfilter": {"type": "box"},
+                    "sample_border": False,
+                },
+                "sampler": {"type": "independent", "sample_count": spp},
+            },
+            "sun": {"type": "directional", "direction": [0.0, 0.0, 1.0], "irradiance": 1.0},
+        }
+        for part in model.parts:
+            d[part.name] = _mesh(mi, part, model.scale)
+        if background.earth:
+            d["earth"] = {
+                "type": "sphere",
+                "bsdf": {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(earth_texture())}},
+            }
+        if background.stars:
+            d["stars"] = {
+                "type": "envmap",
+                "bitmap": mi.Bitmap(star_map(background.star_count)),
+                "scale": background.star_brightness,
+            }
+        self.scene = mi.load_dict(d)
+        self.sensor = self.scene.sensors()[0]
+        self.integrator = self.scene.integrator()
+        self.params = mi.traverse(self.scene)
+        self._earth_id = None
+        if background.earth:
+            earth = next(s for s in self.scene.shapes() if s.id() == "earth")
+            self._earth_id = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(earth))[0]) if self.jit else earth
+        self.vertices_m = self._vertices()
+        self._mask_rays: dict[tuple[int, int], object] = {}
+        self._scalar_mask = None
+
+    def _vertices(self) -> np.ndarray:
+        """(V, 3) all target vertices in the body frame (bounds the silhouette for window rendering)."""
+        vs = []
+        for shape in self.scene.shapes():
+            if shape.id() in ("earth",) or not shape.is_mesh():
+                continue
+            vs.append(np.array(self.mi.traverse(shape)["vertex_positions"]).reshape(-1, 3))
+        return np.concatenate(vs)
+
+    def set_pose(self, R: np.ndarray, t: np.ndarray, light: Lighting) -> None:
+        """Place camera, sun and Earth for a label pose ``p_cam = R p_body + t`` (R (3, 3), t (3,) m)."""
+        mi = self.mi
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R.T, -R.T @ t  # body from camera
+        self.params["sensor.to_world"] = mi.ScalarTransform4f((T @ _FLIP).tolist())
+        sun = look_at_matrix(R.T @ np.asarray(light.direction_cam, float))
+        self.params["sun.to_world"] = mi.ScalarTransform4f(sun.tolist())
+        self.params["sun.irradiance.value"] = float(light.irradiance)
+        if self.background.earth:
+            self.params["earth.to_world"] = mi.ScalarTransform4f(self._earth_matrix(R, t, light).tolist())
+        self.params.update()
+
+    def _earth_matrix(self, R, t, light: Lighting) -> np.ndarray:
+        ang = np.arcsin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + self.background.altitude_km))
+        radius = EARTH_DISTANCE_M * np.sin(ang)
+        m = np.eye(4)
+        if light.earth_dir_cam is None:  # out of view: far behind the camera
+            centre_cam = np.array([0.0, 0.0, -EARTH_DISTANCE_M])
+        else:
+            centre_cam = EARTH_DISTANCE_M * np.asarray(light.earth_dir_cam, float)
+        spin = light.earth_spin if light.earth_spin is not None else np.eye(3)
+        m[:3, :3] = R.T @ spin * radius
+        m[:3, 3] = R.T @ (centre_cam - t)
+        return m
+
+    def window(self, R: np.ndarray, t: np.ndarray, margin_px: int = 2) -> tuple[int, int, int, int] | None:
+        """Pixel window ``(x0, y0, x1, y1)`` (exclusive end) at render resolution that holds every
+        pixel the target can touch, from the projected vertices; None when it spans the frame or a
+        vertex lies behind the camera."""
+        p = self.vertices_m @ R.T + t
+        if np.any(p[:, 2] <= 0.02):
+            return None
+        uv = p[:, :2] / p[:, 2:] @ np.diag([self.camera.fx, self.camera.fy]) + [
+            self.camera.width / 2,
+            self.camera.height / 2,
+        ]
+        W, H = self.camera.width, self.camera.height
+        x0 = int(np.clip(np.floor(uv[:, 0].min()) - margin_px, 0, W))
+        y0 = int(np.clip(np.floor(uv[:, 1].min()) - margin_px, 0, H))
+        x1 = int(np.clip(np.floor(uv[:, 0].max()) + 1 + margin_px, 0, W))
+        y1 = int(np.clip(np.floor(uv[:, 1].max()) + 1 + margin_px, 0, H))
+        return x0, y0, x1, y1
+
+    def render(self, seed: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Render the current pose.
+
+        Args:
+            seed: sampler seed (the same seed and pose give the same pixels on the same variant).
+            window: render only these pixels (black background only; JIT variants only); the rest
+                of the frame is exactly 0, as it would be in a full render of black space.
+
+        Returns:
+            (H, W, 3) float32 linear RGB radiance at the render resolution.
+        """
+        if window is None or not self.jit:
+            return np.array(self.mi.render(self.scene, spp=self.spp, seed=seed), dtype=np.float32)
+        x0, y0, x1, y1 = window
+        W, H = self.camera.width, self.camera.height
+        img = np.zeros((H, W, 3), np.float32)
+        if x1 > x0 and y1 > y0:
+            img[y0:y1, x0:x1] = self._render_window(seed, x0, y0, x1 - x0, y1 - y0)
+        return img
+
+    def _render_window(self, seed: int, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+        # mi.render with a film crop recompiles for every new crop size; calling the integrator on
+        # the window's rays with opaque scalars compiles one kernel for all windows.
+        mi, dr = self.mi, self.dr
+        spp, n = self.spp, w * h * self.spp
+        sampler = self.sensor.sampler().clone()
+        sampler.set_sample_count(spp)
+        sampler.seed(dr.opaque(mi.UInt32, seed), n)
+        idx = dr.arange(mi.UInt32, n) // dr.opaque(mi.UInt32, spp)
+        wo = dr.opaque(mi.UInt32, w)
+        px = mi.Float(idx % wo + dr.opaque(mi.UInt32, x0))
+        py = mi.Float(idx // wo + dr.opaque(mi.UInt32, y0))
+        res = mi.ScalarVector2f(self.camera.width, self.camera.height)
+        ray, weight = self.sensor.sample_ray(
+            0.0, sampler.next_1d(), (mi.Point2f(px, py) + sampler.next_2d()) / res, sampler.next_2d()
+        )
+        L, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
+        L = mi.Color3f(L) * weight
+        dr.eval(L)
+        out = np.stack([np.array(dr.block_sum(L[c], spp)) for c in range(3)], -1) / spp
+        return out.reshape(h, w, 3).astype(np.float32)
+
+    def mask(self, width: int, height: int) -> np.ndarray:
+        """Exact binary mask of the target at ``width`` x ``height`` (same FOV), one ray per pixel
+        centre. The Earth is not part of it.
+
+        Returns:
+            (height, width) bool.
+        """
+        if not self.jit:
+            return self._mask_scalar(width, height)
+        mi, dr = self.mi, self.dr
+        key = (width, height)
+        if key not in self._mask_rays:
+            j = dr.arange(mi.UInt32, width * height)
+            pos = mi.Point2f(
+                (mi.Float(j % width) + 0.5) / width, (mi.Float(j // width) + 0.5) / height
+            )
+            self._mask_rays[key] = pos
+        ray, _ = self.sensor.sample_ray(0.0, 0.5, self._mask_rays[key], mi.Point2f(0.5, 0.5))
+        if self._earth_id is None:
+            hit = self.scene.ray_test(ray)
+        else:
+            si = self.scene.ray_intersect(ray)
+            hit = si.is_valid() & (dr.reinterpret_array(mi.UInt32, si.shape) != self._earth_id)
+        return np.array(hit, dtype=bool).reshape(height, width)
+
+    def _mask_scalar(self, width: int, height: int) -> np.ndarray:
+        # Scalar variants cannot cast rays in bulk from Python: render a shape-index AOV through a
+        # second sensor whose one sample per pixel sits at the pixel centre (stratified, no jitter).
+        mi = self.mi
+        if self._scalar_mask is None or self._scalar_mask[0] != (width, height):
+            sensor = mi.load_dict(
+                {
+                    "type": "perspective",
+                    "fov": self.camera.fov_deg,
+                    "fov_axis": "x",
+                    "near_clip": 0.01,
+                    "far_clip": 4 * EARTH_DISTANCE_M,
+                    "film": {
+                        "type": "hdrfilm",
+                        "width": width,
+                        "height": height,
+                        "pixel_format": "luminance",
+                        "rfilter": {"type": "box"},
+                        "sample_border": False,
+                    },
+                    "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
+                }
+            )
+            aov = mi.load_dict({"type": "aov", "aovs": "dd:depth,sid:shape_index"})
+            self._scalar_mask = ((width, height), sensor, aov)
+        _, sensor, aov = self._scalar_mask
+        p = mi.traverse(sensor)
+        p["to_world"] = self.params["sensor.to_world"]
+        p.update()
+        out = np.array(mi.render(self.scene, sensor=sensor, integrator=aov, spp=1))
+        depth, sid = out[..., -2], np.rint(out[..., -1]).astype(int)
+        earth = [i for i, sh in enumerate(self.scene.shapes()) if sh.id() == "earth"]
+        return (depth > 0) & ~np.isin(sid, earth)

@@ -1,0 +1,106 @@
+"""MultiTaskNet: timm backbone -> BiFPN (P2-P7) -> one head per active task."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from mtlpose.model.backbone import Backbone
+from mtlpose.model.bifpn import BiFPN
+
+__all__ = ["MultiTaskNet", "build_network", "count_params"]
+
+# ImageNet statistics: timm backbones (and their pretrained weights) expect them.
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+
+
+def count_params(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+class MultiTaskNet(nn.Module):
+    """Shared encoder (backbone + neck) and a ``ModuleDict`` of heads keyed by task name.
+
+    Args:
+        backbone: feature extractor with four maps at strides 4-32.
+        neck: BiFPN producing six maps at strides 4-128.
+        heads: task name -> head (takes the six maps).
+
+    Shape:
+        (B, 3, H, W) image in [0, 1] (normalised inside) -> {task name: head output}.
+    """
+
+    def __init__(self, backbone: Backbone, neck: BiFPN, heads: Mapping[str, nn.Module]):
+        super().__init__()
+        self.backbone = backbone
+        self.neck = neck
+        self.heads = nn.ModuleDict(dict(heads))
+        self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
+
+    def features(self, image: Tensor) -> list[Tensor]:
+        return self.neck(self.backbone((image - self.mean) / self.std))
+
+    def forward(self, image: Tensor) -> dict:
+        feats = self.features(image)
+        return {name: head(feats) for name, head in self.heads.items()}
+
+    def shared_params(self) -> list[nn.Parameter]:
+        """Backbone + neck parameters (shared by every task) that require grad."""
+        return [p for m in (self.backbone, self.neck) for p in m.parameters() if p.requires_grad]
+
+    def last_shared_params(self) -> list[nn.Parameter]:
+        """The final BiFPN layer's output convs (see :meth:`BiFPN.last_shared_params`)."""
+        return [p for p in self.neck.last_shared_params() if p.requires_grad]
+
+    def param_counts(self, codes: Mapping[str, str]) -> dict[str, int]:
+        """Parameters per block, as in the paper's Table 2.
+
+        Args:
+            codes: task name -> code letter.
+
+        Returns:
+            ``backbone`` (timm backbone + BiFPN, the paper's meaning), ``encoder`` (timm part),
+            ``bifpn``, one entry per task code, and ``total``.
+        """
+        out = {
+            "encoder": count_params(self.backbone),
+            "bifpn": count_params(self.neck),
+        }
+        out["backbone"] = out["encoder"] + out["bifpn"]
+        for name, head in self.heads.items():
+            out[codes[name]] = count_params(head)
+        out["total"] = count_params(self)
+        return out
+
+
+def build_network(
+    tasks: Sequence, *, backbone: Mapping, neck: Mapping, bn_momentum: Mapping | None = None
+) -> MultiTaskNet:
+    """Build the network for a set of (set-up) tasks.
+
+    Args:
+        tasks: :class:`mtlpose.tasks.base.Task` objects, already given their data facts.
+        backbone: ``name`` (timm) and ``pretrained`` (False, True or a checkpoint path).
+        neck: BiFPN ``width`` and ``depth``.
+        bn_momentum: optional ``{neck: m, heads: m}`` overriding the BatchNorm momentum of the
+            neck (SPNv2: 0.01) or of the heads (0.003); None keeps those. Short runs need a larger
+            one (e.g. 0.1): at 0.003 the running statistics need ~1000 steps to settle.
+    """
+    bb = Backbone(backbone["name"], backbone.get("pretrained", False))
+    fpn = BiFPN(bb.channels, int(neck["width"]), int(neck["depth"]))
+    heads = {t.name: t.build_head(fpn.width, fpn.strides) for t in tasks}
+    net = MultiTaskNet(bb, fpn, heads)
+    bn_momentum = bn_momentum or {}
+    for part, modules in (("neck", [fpn]), ("heads", list(net.heads.values()))):
+        m = bn_momentum.get(part)
+        if m is None:
+            continue
+        for mod in modules:
+            for layer in mod.modules():
+                if isinstance(layer, nn.BatchNorm2d):
+                    layer.momentum = float(m)
+    return net

@@ -1,0 +1,122 @@
+"""The Task interface: one task = one head + its targets, loss, decoder and metrics.
+
+A task is one file here plus one ``conf/task/<name>.yaml``. The network, the training module and
+the logging loop only iterate over task objects; nothing outside a task's file names a task.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping, Sequence
+from typing import ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from mtlpose.data.dataset import DataInfo
+from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score
+
+__all__ = ["Task", "pose_metrics", "summarize_pose"]
+
+# A failed pose (too few keypoints for PnP) scores as the worst rotation and a zero translation.
+FAILURE_ROT_RAD = float(np.pi)
+
+
+class Task(abc.ABC):
+    """Base of the P, H, B and S tasks.
+
+    Class attributes:
+        code: one letter (the paper's P, H, B, S) used in configuration names, run names, metric keys.
+        produces_pose: the decoder returns a pose (``R``, ``t``, ``ok``); such tasks get the SPEED
+            metrics and stay in the deployed model, the others are auxiliary.
+
+    Attributes:
+        name: the task's key in ``cfg.tasks`` (set by :func:`mtlpose.training.module.build_tasks`).
+        info: the data facts (keypoints, input size), set by :meth:`setup`.
+    """
+
+    code: ClassVar[str]
+    produces_pose: ClassVar[bool] = False
+
+    def __init__(self) -> None:
+        self.name = type(self).__name__
+        self.info: DataInfo | None = None
+
+    def setup(self, info: DataInfo) -> None:
+        """Receive what only the data knows (keypoint count, body keypoints, input size)."""
+        self.info = info
+
+    @property
+    @abc.abstractmethod
+    def targets(self) -> Mapping[str, Mapping]:
+        """Sample keys this task needs beyond the always-present labels, with builder parameters."""
+
+    @abc.abstractmethod
+    def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
+        """The head: takes the neck's 6 maps (B, channels, H/s, W/s), s in ``strides``; returns ``pred``."""
+
+    @abc.abstractmethod
+    def loss(self, pred, batch: Mapping[str, Tensor]) -> Tensor:
+        """Scalar training loss (attached to the graph; finite even without positive anchors)."""
+
+    @abc.abstractmethod
+    def decode(self, pred, batch: Mapping[str, Tensor], outputs: Mapping | None = None) -> dict[str, Tensor]:
+        """Predictions in label units. ``outputs`` holds every head's ``pred`` by task name."""
+
+    @abc.abstractmethod
+    def metrics(self, decoded: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, np.ndarray]:
+        """Per-image errors: each value a (B,) array."""
+
+    def summarize(self, per_image: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """Aggregates over a split: median and mean of every per-image error."""
+        out = {}
+        for key, v in per_image.items():
+            out[f"{key}_median"] = float(np.median(v))
+            out[f"{key}_mean"] = float(np.mean(v))
+        return out
+
+    def panels(self, decoded, batch, i: int, image: np.ndarray) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """Figure panels for image ``i``: (title, ground truth, prediction), each (H, W) or (H, W, 3)."""
+        return []
+
+
+def pose_metrics(R: Tensor, t: Tensor, ok: Tensor, batch: Mapping[str, Tensor]) -> dict[str, np.ndarray]:
+    """Per-image SPEED errors of a pose output against the labels.
+
+    Args:
+        R: (B, 3, 3) predicted rotation, body to camera.
+        t: (B, 3) predicted translation, metres.
+        ok: (B,) bool; False marks a failure, scored as rotation error pi and translation error ||t||
+            (a zero translation), so failures count in medians and means instead of being dropped.
+        batch: labels ``q`` (B, 4) and ``t`` (B, 3).
+
+    Returns:
+        (B,) float64 arrays ``rot_rad``, ``rot_deg``, ``trans_m``, ``trans_rel``, ``speed``, ``failure``.
+    """
+    R_true = quaternion_to_rotation_matrix(batch["q"].double())
+    t_true = batch["t"].double()
+    okd = ok.to(R_true.device)
+    R = torch.where(okd[:, None, None], R.double().to(R_true.device), R_true)
+    t = torch.where(okd[:, None], t.double().to(t_true.device), torch.zeros_like(t_true))
+    s = speed_score(R, t, R_true, t_true)
+    fail = ~okd
+    s["rot_rad"] = torch.where(fail, torch.full_like(s["rot_rad"], FAILURE_ROT_RAD), s["rot_rad"])
+    s["rot_deg"] = torch.rad2deg(s["rot_rad"])
+    s["speed"] = s["rot_rad"] + s["trans_rel"]
+    out = {k: v.detach().cpu().numpy() for k, v in s.items()}
+    out["failure"] = fail.cpu().numpy().astype(np.float64)
+    return out
+
+
+def summarize_pose(per_image: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Median, IQR and mean of each SPEED error (the paper's and Kelvins'), plus the failure count."""
+    out = {}
+    for key in ("speed", "rot_deg", "rot_rad", "trans_m", "trans_rel"):
+        v = np.asarray(per_image[key])
+        q1, med, q3 = np.percentile(v, [25, 50, 75])
+        out[f"{key}_median"] = float(med)
+        out[f"{key}_iqr"] = float(q3 - q1)
+        out[f"{key}_mean"] = float(v.mean())
+    out["failures"] = float(np.sum(per_image["failure"]))
+    return out

@@ -1,0 +1,179 @@
+"""B: bounding-box regression on the P3-P7 anchors (SPNv2's BoxNet, split off its EfficientPose head).
+
+Method: EfficientDet's box net (Tan et al. 2020) as in SPNv2: three separable convs shared across
+levels with a BN per level, then a separable conv to 4 values per anchor (18,852 parameters at width
+64 with 9 anchors), decoded RetinaNet-style; loss: Complete IoU (Zheng et al. 2020) on positive
+anchors, summed and divided by max(#positives, 1).
+
+Deviations: SPNv2's box net shares its anchor classifier with the pose net; here B has none. At
+inference B takes the anchor chosen by another head's ``anchor_logits`` when one is active (P), and
+otherwise averages the boxes of the anchors assigned to the ground-truth box (an oracle choice of
+anchors, so B's IoU without P measures regression only). Assignment is as in
+:mod:`mtlpose.tasks.pose` (``match_best``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from mtlpose.model.layers import LevelConvs, SeparableConv
+from mtlpose.tasks.anchors import AnchorGrid, assign_anchors, box_iou
+from mtlpose.tasks.base import Task
+
+__all__ = ["BBoxTask", "BoxHead", "ciou_loss", "decode_boxes"]
+
+_MAX_LOG_SIZE = math.log(1000.0 / 16)  # clamp of the size deltas before exp (as in detectron2)
+
+
+class BoxHead(nn.Module):
+    """Box net over P3-P7.
+
+    Shape:
+        6 maps (B, C, H/s, W/s) (P2 unused) -> (B, N, 4) raw (dx, dy, dw, dh) per anchor.
+    """
+
+    def __init__(self, width: int, num_anchors: int, depth: int, num_levels: int = 5):
+        super().__init__()
+        self.num_anchors = num_anchors
+        self.body = LevelConvs(width, width, depth, num_levels)
+        self.out = SeparableConv(width, 4 * num_anchors)
+
+    def forward(self, feats: list[Tensor]) -> Tensor:
+        outs = []
+        for level, x in enumerate(feats[1:]):
+            y = self.out(self.body(x, level))
+            b, _, h, w = y.shape
+            outs.append(y.permute(0, 2, 3, 1).reshape(b, h * w * self.num_anchors, 4))
+        return torch.cat(outs, 1)
+
+
+def decode_boxes(raw: Tensor, anchors: Tensor, image_size: tuple[int, int] | None = None) -> Tensor:
+    """RetinaNet decoding: centre + (dx, dy) * anchor size, size * exp(dw, dh).
+
+    Args:
+        raw: (..., 4) raw outputs; anchors: (..., 4) xyxy; image_size: (W, H) to clip to, or None.
+
+    Returns:
+        (..., 4) xyxy boxes, input pixels.
+    """
+    wa, ha = anchors[..., 2] - anchors[..., 0], anchors[..., 3] - anchors[..., 1]
+    xa, ya = anchors[..., 0] + wa / 2, anchors[..., 1] + ha / 2
+    cx, cy = xa + raw[..., 0] * wa, ya + raw[..., 1] * ha
+    w = wa * torch.exp(raw[..., 2].clamp(max=_MAX_LOG_SIZE))
+    h = ha * torch.exp(raw[..., 3].clamp(max=_MAX_LOG_SIZE))
+    box = torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], dim=-1)
+    if image_size is not None:
+        W, H = image_size
+        box = torch.stack([box[..., 0].clamp(0, W), box[..., 1].clamp(0, H), box[..., 2].clamp(0, W),
+                           box[..., 3].clamp(0, H)], dim=-1)
+    return box
+
+
+def ciou_loss(pred: Tensor, target: Tensor, eps: float = 1e-7) -> Tensor:
+    """Per-box Complete-IoU loss ``1 - CIoU`` with CIoU clamped to [-1, 1].
+
+    CIoU = IoU - rho^2 / c^2 - alpha v, with v the aspect-ratio term (atan form) and alpha active only
+    where IoU > 0.5, as in SPNv2.
+
+    Args:
+        pred, target: (N, 4) xyxy boxes.
+
+    Returns:
+        (N,) losses in [0, 2].
+    """
+    px1, py1, px2, py2 = pred.unbind(-1)
+    tx1, ty1, tx2, ty2 = target.unbind(-1)
+    pw, ph = (px2 - px1).clamp(min=eps), (py2 - py1).clamp(min=eps)
+    tw, th = (tx2 - tx1).clamp(min=eps), (ty2 - ty1).clamp(min=eps)
+    iw = (torch.minimum(px2, tx2) - torch.maximum(px1, tx1)).clamp(min=0)
+    ih = (torch.minimum(py2, ty2) - torch.maximum(py1, ty1)).clamp(min=0)
+    inter = iw * ih
+    iou = inter / (pw * ph + tw * th - inter + eps)
+    cw = torch.maximum(px2, tx2) - torch.minimum(px1, tx1)
+    ch = torch.maximum(py2, ty2) - torch.minimum(py1, ty1)
+    c2 = cw**2 + ch**2 + eps
+    rho2 = ((px1 + px2 - tx1 - tx2) ** 2 + (py1 + py2 - ty1 - ty2) ** 2) / 4
+    v = (4 / math.pi**2) * (torch.atan2(tw, th) - torch.atan2(pw, ph)) ** 2
+    with torch.no_grad():
+        alpha = torch.where(iou > 0.5, v / (1 - iou + v + eps), torch.zeros_like(v))
+    ciou = (iou - rho2 / c2 - alpha * v).clamp(-1.0, 1.0)
+    return 1 - ciou
+
+
+class BBoxTask(Task):
+    """Bounding-box estimation (B).
+
+    Args:
+        num_anchors, depth, anchor_scale, anchor_scales, anchor_ratios, pos_iou, neg_iou, match_best:
+            as in :class:`mtlpose.tasks.pose.PoseTask` (keep them equal so both use the same anchors).
+    """
+
+    code = "B"
+    anchor_strides = (8, 16, 32, 64, 128)
+
+    def __init__(self, *, num_anchors: int, depth: int, anchor_scale: float, anchor_scales: Sequence[float],
+                 anchor_ratios: Sequence[Sequence[float]], pos_iou: float, neg_iou: float,
+                 match_best: bool) -> None:
+        super().__init__()
+        if num_anchors != len(anchor_scales) * len(anchor_ratios):
+            raise ValueError(f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios")
+        self.num_anchors, self.depth = num_anchors, depth
+        self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
+        self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
+        self.grid: AnchorGrid | None = None
+
+    def setup(self, info) -> None:
+        super().setup(info)
+        scales, ratios, anchor_scale = self.anchor_args
+        self.grid = AnchorGrid(info.image_size, self.anchor_strides, scales, ratios, anchor_scale)
+
+    @property
+    def targets(self) -> Mapping[str, Mapping]:
+        return {"bbox": {}}
+
+    def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
+        return BoxHead(channels, self.num_anchors, self.depth)
+
+    def _state(self, pred, batch):
+        self.grid.check(pred.shape[1])
+        anchors, _ = self.grid.on(pred.device)
+        return anchors, assign_anchors(anchors, batch["bbox"].float(), self.pos_iou, self.neg_iou, self.match_best)
+
+    def loss(self, pred, batch) -> Tensor:
+        anchors, state = self._state(pred, batch)
+        idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
+        boxes = decode_boxes(pred[idx_b, idx_n].float(), anchors[idx_n])
+        return ciou_loss(boxes, batch["bbox"].float()[idx_b]).sum() / max(idx_b.numel(), 1)
+
+    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
+        """``box`` (B, 4) xyxy input pixels (see the module docstring for the anchor choice)."""
+        anchors, state = self._state(pred, batch)
+        boxes = decode_boxes(pred.detach().float(), anchors, self.info.image_size)  # (B, N, 4)
+        logits = next((o["anchor_logits"] for o in (outputs or {}).values()
+                       if isinstance(o, Mapping) and "anchor_logits" in o), None)
+        if logits is not None:
+            best = logits.argmax(dim=1)
+            box = boxes[torch.arange(boxes.shape[0], device=boxes.device), best]
+        else:
+            pos = (state == 1).float()
+            box = (boxes * pos[..., None]).sum(1) / pos.sum(1, keepdim=True).clamp(min=1)
+        return {"box": box}
+
+    def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
+        iou = box_iou(decoded["box"].float(), batch["bbox"].float().to(decoded["box"].device)).diagonal()
+        return {"iou": iou.cpu().double().numpy()}
+
+    def panels(self, decoded, batch, i, image):
+        out = []
+        for box, colour in ((batch["bbox"][i], (0, 255, 0)), (decoded["box"][i], (255, 64, 64))):
+            img = image.copy()
+            x1, y1, x2, y2 = (int(round(float(v))) for v in box)
+            cv2.rectangle(img, (x1, y1), (x2, y2), colour, 1)
+            out.append(img)
+        return [(f"{self.code}: box", out[0], out[1])]

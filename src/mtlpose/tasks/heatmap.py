@@ -1,0 +1,223 @@
+"""H: keypoint heatmaps, and pose by PnP on their peaks (SPNv2's heatmap head).
+
+Method: Park & D'Amico, SPNv2 (2023), heatmap head at phi = 0 with K = 18 keypoints (the paper's
+count): three separable conv + BN + SiLU blocks on the stride-4 BiFPN level, then a linear separable
+conv to K maps (48,082 parameters at width 64). Targets are unnormalised Gaussians (sigma 2 cells);
+the loss is the squared error summed over pixels, averaged over keypoints and images.
+
+Deviations from SPNv2, all deliberate:
+    * Peaks are decoded with sub-pixel precision (a parabola through the log of the peak and its
+      neighbours, exact for a Gaussian) in the continuous-pixel convention shared with the targets,
+      so target building and decoding invert each other (SPNv2 floors and takes the hard argmax,
+      a bias of half a cell).
+    * PnP is EPnP inside RANSAC, then Levenberg-Marquardt on the inliers (SPNv2: plain EPnP).
+    * An image with too few confident keypoints is a failure that counts in the metrics (scored in
+      :func:`mtlpose.tasks.base.pose_metrics`), never dropped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mtlpose.model.layers import MapHead
+from mtlpose.tasks.base import Task, pose_metrics, summarize_pose
+
+__all__ = ["HeatmapTask", "decode_heatmaps", "heatmap_loss", "solve_pnp"]
+
+
+class _P2Head(nn.Module):
+    """A :class:`MapHead` applied to the neck's stride-4 level."""
+
+    def __init__(self, channels: int, out_channels: int):
+        super().__init__()
+        self.head = MapHead(channels, out_channels)
+
+    def forward(self, feats: list[Tensor]) -> Tensor:
+        return self.head(feats[0])
+
+
+def heatmap_loss(pred: Tensor, target: Tensor, reduction: str = "sum") -> Tensor:
+    """Pixel MSE of heatmaps.
+
+    Args:
+        pred, target: (B, K, h, w).
+        reduction: ``sum`` over pixels then mean over keypoints and images (SPNv2), or ``mean`` over all.
+    """
+    err = (pred.float() - target.float()) ** 2
+    if reduction == "sum":
+        return err.sum(dim=(-2, -1)).mean()
+    if reduction == "mean":
+        return err.mean()
+    raise ValueError(f"heatmap loss reduction must be 'sum' or 'mean', got {reduction!r}")
+
+
+def decode_heatmaps(maps: Tensor, stride: tuple[float, float]) -> tuple[Tensor, Tensor]:
+    """Sub-pixel peaks of heatmaps.
+
+    Args:
+        maps: (B, K, h, w) heatmaps.
+        stride: (sx, sy) input pixels per cell.
+
+    Returns:
+        keypoints (B, K, 2) in input pixels (continuous convention) and peak values (B, K).
+
+    Convention:
+        Cell (j, i) is centred on map coordinate (j + 0.5, i + 0.5); the sub-pixel offset is the
+        vertex of the parabola through log-values at j - 1, j, j + 1 (0 at a border or a flat peak).
+    """
+    B, K, h, w = maps.shape
+    flat = maps.float().reshape(B, K, -1)
+    val, idx = flat.max(dim=-1)
+    iy, ix = idx // w, idx % w
+    padded = F.pad(maps.float(), (1, 1, 1, 1), value=0.0)
+    bi = torch.arange(B, device=maps.device)[:, None].expand(B, K)
+    ki = torch.arange(K, device=maps.device)[None, :].expand(B, K)
+
+    def at(dy, dx):
+        return padded[bi, ki, iy + 1 + dy, ix + 1 + dx]
+
+    def offset(lo, mid, hi, inside):
+        lo, mid, hi = (torch.log(v.clamp(min=1e-6)) for v in (lo, mid, hi))
+        den = lo - 2 * mid + hi
+        off = torch.where(den < -1e-9, 0.5 * (lo - hi) / den.clamp(max=-1e-9), torch.zeros_like(den))
+        return torch.where(inside, off.clamp(-0.5, 0.5), torch.zeros_like(off))
+
+    c = at(0, 0)
+    dx = offset(at(0, -1), c, at(0, 1), (ix > 0) & (ix < w - 1))
+    dy = offset(at(-1, 0), c, at(1, 0), (iy > 0) & (iy < h - 1))
+    u = (ix.float() + 0.5 + dx) * stride[0]
+    v = (iy.float() + 0.5 + dy) * stride[1]
+    return torch.stack([u, v], dim=-1), val
+
+
+def solve_pnp(points_body: np.ndarray, points_px: np.ndarray, K: np.ndarray, *, ransac_px: float,
+              refine: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pose from 2D-3D correspondences: EPnP in RANSAC, then Levenberg-Marquardt on the inliers.
+
+    Args:
+        points_body: (N, 3) body-frame points, metres (N >= 4).
+        points_px: (N, 2) their pixels (continuous convention, undistorted).
+        K: (3, 3) intrinsics in the same pixels.
+        ransac_px: RANSAC reprojection threshold, pixels.
+        refine: run LM refinement on the inliers.
+
+    Returns:
+        (R (3, 3), t (3,)) body to camera, or None when no solution in front of the camera exists.
+    """
+    obj = np.ascontiguousarray(points_body, dtype=np.float64).reshape(-1, 1, 3)
+    img = np.ascontiguousarray(points_px, dtype=np.float64).reshape(-1, 1, 2)
+    K = np.asarray(K, dtype=np.float64)
+    if len(obj) < 4:
+        return None
+    try:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            obj, img, K, None, flags=cv2.SOLVEPNP_EPNP, reprojectionError=ransac_px, iterationsCount=100,
+            confidence=0.999,
+        )
+    except cv2.error:
+        return None
+    if not ok or inliers is None or len(inliers) < 4:
+        return None
+    if refine:
+        sel = inliers.ravel()
+        rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], K, None, rvec, tvec)
+    R, _ = cv2.Rodrigues(rvec)
+    t = tvec.ravel()
+    if not np.all(np.isfinite(t)) or t[2] <= 0:
+        return None
+    return R, t
+
+
+class HeatmapTask(Task):
+    """Keypoint heatmaps and heatmap-based pose (H).
+
+    Args:
+        stride: heatmap stride in input pixels (4: the neck's P2).
+        sigma: target Gaussian sigma in cells (2).
+        reduction: loss reduction, ``sum`` (SPNv2) or ``mean``.
+        threshold: a keypoint is used if its peak exceeds this (0.5) ...
+        threshold_step: ... which drops by this step (0.1) until ``min_keypoints`` pass ...
+        min_threshold: ... but not below this; fewer points then is a failure.
+        min_keypoints: points needed for PnP (>= 4; 6 gives RANSAC room).
+        ransac_px: RANSAC reprojection threshold in input pixels.
+    """
+
+    code = "H"
+    produces_pose = True
+
+    def __init__(self, *, stride: int, sigma: float, reduction: str, threshold: float, threshold_step: float,
+                 min_threshold: float, min_keypoints: int, ransac_px: float) -> None:
+        super().__init__()
+        if min_keypoints < 4:
+            raise ValueError(f"PnP needs at least 4 keypoints, min_keypoints={min_keypoints}")
+        self.stride, self.sigma, self.reduction = stride, sigma, reduction
+        self.threshold, self.threshold_step, self.min_threshold = threshold, threshold_step, min_threshold
+        self.min_keypoints, self.ransac_px = min_keypoints, ransac_px
+
+    @property
+    def targets(self) -> Mapping[str, Mapping]:
+        return {"heatmap": {"stride": self.stride, "sigma": self.sigma}}
+
+    def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
+        if strides[0] != self.stride:
+            raise ValueError(f"heatmaps at stride {self.stride}, but the finest neck level has stride {strides[0]}")
+        return _P2Head(channels, self.info.num_keypoints)
+
+    def loss(self, pred, batch) -> Tensor:
+        return heatmap_loss(pred, batch["heatmap"], self.reduction)
+
+    def _select(self, conf: np.ndarray) -> np.ndarray | None:
+        thr = self.threshold
+        while True:
+            keep = conf > thr
+            if keep.sum() >= self.min_keypoints:
+                return keep
+            thr = round(thr - self.threshold_step, 6)
+            if thr < self.min_threshold - 1e-9:
+                return None
+
+    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
+        """``keypoints`` (B, K, 2) input px, ``confidence`` (B, K), ``R`` (B, 3, 3), ``t`` (B, 3) m,
+        ``ok`` (B,) False where PnP had too few confident keypoints or no solution."""
+        h, w = pred.shape[-2:]
+        W, H = batch["image"].shape[-1], batch["image"].shape[-2]
+        kps, conf = decode_heatmaps(pred.detach(), (W / w, H / h))
+        kps_np, conf_np = kps.cpu().double().numpy(), conf.cpu().double().numpy()
+        Ks = batch["K"].detach().cpu().double().numpy()
+        B = pred.shape[0]
+        R = np.tile(np.eye(3), (B, 1, 1))
+        t = np.zeros((B, 3))
+        ok = np.zeros(B, dtype=bool)
+        for b in range(B):
+            keep = self._select(conf_np[b])
+            if keep is None:
+                continue
+            sol = solve_pnp(self.info.points_body_m[keep], kps_np[b][keep], Ks[b], ransac_px=self.ransac_px)
+            if sol is not None:
+                R[b], t[b] = sol
+                ok[b] = True
+        return {"keypoints": kps, "confidence": conf, "R": torch.from_numpy(R), "t": torch.from_numpy(t),
+                "ok": torch.from_numpy(ok), "maps": pred.detach()}
+
+    def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
+        out = pose_metrics(decoded["R"], decoded["t"], decoded["ok"], batch)
+        err = (decoded["keypoints"].cpu() - batch["keypoints"].cpu()).norm(dim=-1)
+        vis = batch["visible"].cpu()
+        out["keypoint_px"] = ((err * vis).sum(-1) / vis.sum(-1).clamp(min=1)).double().numpy()
+        return out
+
+    def summarize(self, per_image) -> dict[str, float]:
+        out = summarize_pose(per_image)
+        out["keypoint_px_median"] = float(np.median(per_image["keypoint_px"]))
+        return out
+
+    def panels(self, decoded, batch, i, image):
+        gt = batch["heatmap"][i].max(0).values.cpu().numpy() if "heatmap" in batch else None
+        pr = decoded["maps"][i].float().max(0).values.clamp(0, 1).cpu().numpy()
+        return [(f"{self.code}: heatmaps (max over keypoints)", gt, pr)]

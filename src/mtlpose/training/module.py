@@ -1,0 +1,213 @@
+"""MTLModule: the LightningModule that trains the active tasks through a weighting strategy.
+
+Manual optimisation for every strategy, so loss-level and gradient-level strategies share one step:
+forward -> (T,) losses in task order -> ``strategy.backward`` -> gradient clipping ->
+``optimizer.step`` -> ``strategy.on_after_optimizer_step`` -> logging. The module never asks which
+tasks or which strategy it holds.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+
+import lightning as L
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from torch import Tensor
+
+from mtlpose.model.network import MultiTaskNet
+from mtlpose.tasks.base import Task
+from mtlpose.weighting.base import StepContext, Weighting
+
+__all__ = ["MTLModule", "build_tasks"]
+
+log = logging.getLogger(__name__)
+
+
+def build_tasks(tasks_cfg: Mapping) -> list[Task]:
+    """Instantiate ``cfg.tasks`` (name -> config with ``_target_``) in order; each task keeps its name."""
+    tasks = []
+    for name, cfg in tasks_cfg.items():
+        task = instantiate(cfg)
+        if not isinstance(task, Task):
+            raise TypeError(f"cfg.tasks.{name} built a {type(task).__name__}, not a Task")
+        task.name = name
+        tasks.append(task)
+    codes = [t.code for t in tasks]
+    if len(set(codes)) != len(codes):
+        raise ValueError(f"two tasks share a code: {codes}")
+    return tasks
+
+
+class MTLModule(L.LightningModule):
+    """Multi-task training, validation and test.
+
+    Args:
+        net: the network (heads keyed by task name).
+        tasks: the active tasks, in loss order.
+        weighting: the strategy (an ``nn.Module``, so its state is checkpointed); ``setup`` is
+            called here with the task codes, before the optimiser is built.
+        lr: AdamW learning rate (the paper: 5e-4).
+        weight_decay: AdamW weight decay of the network parameters.
+        milestones: fractions of ``max_epochs`` at which the LR is multiplied by ``gamma``.
+        gamma: LR decay factor (0.1).
+        max_epochs: training epochs (for the milestones).
+        grad_clip: gradient-norm clip (1.0, as SPNv2); 0 or None disables it.
+    """
+
+    def __init__(self, *, net: MultiTaskNet, tasks: Sequence[Task], weighting: Weighting, lr: float,
+                 weight_decay: float, milestones: Sequence[float], gamma: float, max_epochs: int,
+                 grad_clip: float | None) -> None:
+        super().__init__()
+        self.automatic_optimization = False
+        self.net = net
+        self.tasks = list(tasks)
+        self.codes = [t.code for t in self.tasks]
+        self.weighting = weighting
+        self.weighting.setup(self.codes)
+        self.lr, self.weight_decay = lr, weight_decay
+        self.milestones = sorted({max(1, round(f * max_epochs)) for f in milestones})
+        self.gamma, self.max_epochs, self.grad_clip = gamma, max_epochs, grad_clip
+        self._epoch_losses: list[Tensor] = []
+        self._epoch_weights: list[Tensor] = []
+        self._per_image: dict[str, dict[str, list]] = {}
+        self.test_rows: list[dict] = []
+
+    # -- optimisation ------------------------------------------------------------------------------
+
+    def configure_optimizers(self):
+        groups = [{"params": [p for p in self.net.parameters() if p.requires_grad],
+                   "weight_decay": self.weight_decay}]
+        own = [p for p in self.weighting.parameters() if p.requires_grad]
+        if own:
+            groups.append({"params": own, "lr": self.weighting.param_lr or self.lr, "weight_decay": 0.0})
+        opt = torch.optim.AdamW(groups, lr=self.lr)
+        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=self.milestones, gamma=self.gamma)
+        return [opt], [{"scheduler": sched, "interval": "epoch"}]
+
+    def losses(self, outputs: Mapping, batch: Mapping[str, Tensor]) -> Tensor:
+        """(T,) unweighted task losses, in task order."""
+        return torch.stack([t.loss(outputs[t.name], batch) for t in self.tasks])
+
+    def _grad_scale(self) -> float:
+        scaler = getattr(getattr(self.trainer, "precision_plugin", None), "scaler", None)
+        return float(scaler.get_scale()) if scaler is not None else 1.0
+
+    def training_step(self, batch, batch_idx):
+        opt = self.optimizers()
+        losses = self.losses(self.net(batch["image"]), batch)
+
+        def recompute() -> Tensor:
+            # Same batch, after the step, train mode (what FAMO compares); BN running stats see it twice.
+            with torch.no_grad():
+                return self.losses(self.net(batch["image"]), batch)
+
+        ctx = StepContext(
+            backward=self.manual_backward, shared_params=self.net.shared_params(),
+            last_shared_params=self.net.last_shared_params(), recompute_losses=recompute,
+            step=self.global_step, epoch=self.current_epoch, grad_scale=self._grad_scale(),
+        )
+        opt.zero_grad(set_to_none=True)
+        weights = self.weighting.backward(losses, ctx).detach()
+        if self.grad_clip:
+            self.clip_gradients(opt, gradient_clip_val=self.grad_clip, gradient_clip_algorithm="norm")
+        opt.step()
+        self.weighting.on_after_optimizer_step(losses.detach(), ctx)
+        self._epoch_losses.append(losses.detach())
+        self._epoch_weights.append(weights)
+        B = batch["image"].shape[0]
+        logs = {"train/loss": (weights * losses.detach()).sum()}
+        for k, c in enumerate(self.codes):
+            logs[f"train/loss_{c}"] = losses[k].detach()
+            logs[f"weight/{c}"] = weights[k]
+        self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
+
+    def on_train_epoch_end(self) -> None:
+        if self._epoch_losses:
+            mean_losses = torch.stack(self._epoch_losses).mean(0)
+            mean_weights = torch.stack(self._epoch_weights).mean(0)
+            logs = {}
+            for k, c in enumerate(self.codes):
+                logs[f"train/loss_{c}_epoch"] = mean_losses[k]
+                logs[f"weight/{c}_epoch"] = mean_weights[k]
+            self.log_dict(logs)
+            self.weighting.on_train_epoch_end(self.current_epoch, mean_losses)
+        self._epoch_losses.clear()
+        self._epoch_weights.clear()
+        self.lr_schedulers().step()
+
+    # -- evaluation --------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def evaluate_batch(self, batch) -> tuple[Tensor, dict[str, dict[str, np.ndarray]], dict]:
+        """Losses (T,), per-image metrics {code: {metric: (B,)}} and decoded outputs {code: dict}."""
+        outputs = self.net(batch["image"])
+        losses = self.losses(outputs, batch)
+        metrics, decoded = {}, {}
+        for t in self.tasks:
+            decoded[t.code] = t.decode(outputs[t.name], batch, outputs)
+            metrics[t.code] = t.metrics(decoded[t.code], batch)
+        return losses, metrics, decoded
+
+    def summarize(self, per_image: Mapping[str, Mapping[str, Sequence]]) -> dict[str, float]:
+        """{``<code>/<metric>``: value} over a split, from accumulated per-image metrics."""
+        out = {}
+        for t in self.tasks:
+            if t.code in per_image:
+                arrays = {k: np.concatenate(v) for k, v in per_image[t.code].items()}
+                out.update({f"{t.code}/{k}": v for k, v in t.summarize(arrays).items()})
+        return out
+
+    def _eval_step(self, split: str, batch) -> dict:
+        losses, metrics, _ = self.evaluate_batch(batch)
+        acc = self._per_image.setdefault(split, {})
+        for code, m in metrics.items():
+            for k, v in m.items():
+                acc.setdefault(code, defaultdict(list))[k].append(np.asarray(v))
+        B = batch["image"].shape[0]
+        self.log_dict({f"{split}/loss_{c}": losses[k] for k, c in enumerate(self.codes)},
+                      on_step=False, on_epoch=True, batch_size=B)
+        return metrics
+
+    def _eval_epoch_end(self, split: str) -> None:
+        per_image = self._per_image.pop(split, {})
+        if per_image:
+            self.log_dict({f"{split}/{k}": v for k, v in self.summarize(per_image).items()})
+
+    def validation_step(self, batch, batch_idx):
+        self._eval_step("val", batch)
+
+    def on_validation_epoch_end(self) -> None:
+        self._eval_epoch_end("val")
+
+    def on_test_epoch_start(self) -> None:
+        self.test_rows = []
+
+    def test_step(self, batch, batch_idx):
+        metrics = self._eval_step("test", batch)
+        idx = batch["index"].cpu().numpy()
+        for b in range(len(idx)):
+            row = {"index": int(idx[b])}
+            for code, m in metrics.items():
+                row.update({f"{code}/{k}": float(v[b]) for k, v in m.items()})
+            self.test_rows.append(row)
+
+    def on_test_epoch_end(self) -> None:
+        self._eval_epoch_end("test")
+
+    def evaluate(self, loader) -> dict[str, float]:
+        """Summary metrics over a loader without logging (e.g. the untrained network's baseline)."""
+        was_training = self.training
+        self.eval()
+        per_image: dict[str, dict[str, list]] = {}
+        for batch in loader:
+            batch = {k: v.to(self.device) for k, v in batch.items()}
+            _, metrics, _ = self.evaluate_batch(batch)
+            for code, m in metrics.items():
+                for k, v in m.items():
+                    per_image.setdefault(code, defaultdict(list))[k].append(np.asarray(v))
+        self.train(was_training)
+        return self.summarize(per_image)

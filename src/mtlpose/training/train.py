@@ -1,0 +1,182 @@
+"""``mtlpose-train``: one cell of the grid (a task configuration x a weighting strategy).
+
+    mtlpose-train tasks=ph weighting=ew experiment=quick data.root=PATH
+
+Builds data, tasks, network and strategy from the config, fits, validates every epoch, tests, and
+tracks everything in MLflow (``tracking.uri``; default a local sqlite store). A run whose output
+folder holds ``checkpoints/last.ckpt`` resumes from it, into the same MLflow run.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+from pathlib import Path
+
+import hydra
+import lightning as L
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import MLFlowLogger
+from omegaconf import DictConfig, OmegaConf
+
+from mtlpose.model.network import build_network
+from mtlpose.training.callbacks import EpochCurve
+from mtlpose.training.module import MTLModule, build_tasks
+
+__all__ = ["REPO", "TaskSetError", "build_logger", "check_tasks", "main", "run_name", "train"]
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[3]
+os.environ.setdefault("MTLPOSE_ROOT", str(REPO))
+RUN_ID_FILE = "mlflow_run_id.txt"
+
+
+class TaskSetError(ValueError):
+    """The chosen task configuration cannot run (empty, or it needs labels the dataset lacks)."""
+
+
+def task_set_choices(conf_dir: Path = REPO / "conf") -> list[str]:
+    """The task configurations, ``conf/tasks/*.yaml`` stems (e.g. ``p``, ``ph``, ``phbs``)."""
+    return sorted(p.stem for p in (Path(conf_dir) / "tasks").glob("*.yaml"))
+
+
+def check_tasks(tasks, info, conf_dir: Path = REPO / "conf") -> None:
+    """Fail before training if the task set is empty or needs targets the dataset cannot build.
+
+    Raises:
+        TaskSetError: listing the valid configurations (those the dataset supports, if it is the data).
+    """
+    choices = task_set_choices(conf_dir)
+    if not tasks:
+        raise TaskSetError(f"no task selected: choose tasks=<configuration>, one of {' '.join(choices)}")
+    provided = {"heatmap", "bbox"} | ({"mask"} if info.has_masks else set())
+    lacking = {t.code: sorted(set(t.targets) - provided) for t in tasks}
+    lacking = {c: m for c, m in lacking.items() if m}
+    if lacking:
+        ok = [c for c in choices if not set(c.upper()) & set(lacking)]
+        what = "; ".join(f"{c} needs {', '.join(m)}" for c, m in lacking.items())
+        raise TaskSetError(f"the dataset cannot serve these tasks ({what}; it has no masks). "
+                           f"Configurations it supports: {' '.join(ok)} (all: {' '.join(choices)})")
+
+
+def run_name(cfg: DictConfig, tasks) -> str:
+    """``<codes>-<strategy>[-s<seed>]``, e.g. ``ph-ew``: what ran, from the objects themselves."""
+    strategy = str(cfg.weighting._target_).rsplit(".", 1)[-1].lower()
+    name = f"{''.join(t.code for t in tasks).lower()}-{strategy}"
+    return name if cfg.get("seed", 0) in (0, None) else f"{name}-s{cfg.seed}"
+
+
+def build_logger(cfg: DictConfig, *, run_name: str, tags: dict[str, str], run_id: str | None = None) -> MLFlowLogger:
+    """Lightning's MLflow logger on ``cfg.tracking`` (the URI always explicit: MLflow 3 rejects file stores)."""
+    return MLFlowLogger(
+        experiment_name=cfg.tracking.experiment_name, tracking_uri=cfg.tracking.uri, run_name=run_name,
+        tags=tags, run_id=run_id,
+    )
+
+
+def _curated_params(cfg: DictConfig, tasks, strategy: str) -> dict:
+    return {
+        "tasks": "".join(t.code for t in tasks),
+        "weighting": strategy,
+        "seed": cfg.get("seed"),
+        "image_size": cfg.image_size,
+        "backbone": cfg.model.backbone.name,
+        "pretrained": cfg.model.backbone.pretrained,
+        "bifpn_width": cfg.model.neck.width,
+        "bifpn_depth": cfg.model.neck.depth,
+        "epochs": cfg.trainer.max_epochs,
+        "batch_size": cfg.data.batch_size,
+        "lr": cfg.model.optim.lr,
+        "weight_decay": cfg.model.optim.weight_decay,
+        "grad_clip": cfg.model.optim.grad_clip,
+        "data_root": str(cfg.data.root),
+        "precision": cfg.trainer.get("precision"),
+    }
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``)."""
+    L.seed_everything(cfg.get("seed", 0), workers=True)
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    dm = hydra.utils.instantiate(cfg.data)
+    info = dm.info()
+    tasks = build_tasks(cfg.get("tasks") or {})
+    check_tasks(tasks, info)
+    for t in tasks:
+        t.setup(info)
+        dm.request_targets(t.targets)
+    model_cfg = OmegaConf.to_container(cfg.model, resolve=True)
+    optim = model_cfg.pop("optim")
+    net = build_network(tasks, **model_cfg)
+    weighting = hydra.utils.instantiate(cfg.weighting)
+    module = MTLModule(net=net, tasks=tasks, weighting=weighting, max_epochs=cfg.trainer.max_epochs, **optim)
+
+    ckpt_dir = out_dir / "checkpoints"
+    last = ckpt_dir / "last.ckpt"
+    resume = last.is_file()
+    run_id_file = out_dir / RUN_ID_FILE
+    run_id = run_id_file.read_text().strip() if (resume and run_id_file.is_file()) else None
+    strategy = str(cfg.weighting._target_).rsplit(".", 1)[-1].lower()
+    name = run_name(cfg, tasks)
+    tags = {"tasks": "".join(t.code for t in tasks).lower(), "weighting": strategy,
+            "profile": str(cfg.get("profile", "")), "seed": str(cfg.get("seed"))}
+    logger = build_logger(cfg, run_name=name, tags=tags, run_id=run_id)
+    run_id_file.write_text(logger.run_id)
+
+    counts = net.param_counts({t.name: t.code for t in tasks})
+    inference = counts["backbone"] + sum(counts[t.code] for t in tasks if t.produces_pose)
+    if not resume:
+        params = _curated_params(cfg, tasks, strategy)
+        params.update({f"n_params/{k}": v for k, v in counts.items()})
+        params["n_params/inference"] = inference
+        logger.log_hyperparams(params)
+        logger.experiment.log_text(logger.run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
+    log.info("run %s (%s): parameters %s", name, logger.run_id, counts)
+
+    trainer = L.Trainer(
+        **OmegaConf.to_container(cfg.trainer, resolve=True),
+        logger=logger,
+        default_root_dir=str(out_dir),
+        callbacks=[
+            ModelCheckpoint(dirpath=str(ckpt_dir), filename="epoch{epoch:03d}", auto_insert_metric_name=False,
+                            save_last=True, save_top_k=1),
+            EpochCurve(out_dir / "epochs.csv"),
+        ],
+    )
+    if cfg.get("eval_untrained") and not resume:
+        dm.setup("test")
+        base = module.evaluate(dm.test_dataloader())
+        logger.log_metrics({f"untrained/{k}": v for k, v in base.items()}, step=0)
+        (out_dir / "untrained.json").write_text(json.dumps(base, indent=1))
+    trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume else None)
+    trainer.test(module, datamodule=dm, verbose=False)
+
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+    csv_path = out_dir / "test_per_image.csv"
+    records = dm.datasets["test"].records
+    rows = [{"filename": records[r["index"]].filename, **r} for r in module.test_rows]
+    if rows:
+        with csv_path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+    client, rid = logger.experiment, logger.run_id
+    for path, where in ((csv_path, "eval"), (out_dir / "metrics.json", "eval"), (out_dir / "epochs.csv", "eval")):
+        if path.is_file():
+            client.log_artifact(rid, str(path), where)
+    if cfg.tracking.get("log_checkpoint") and last.exists():
+        client.log_artifact(rid, str(last.resolve()), "checkpoints")
+    logger.finalize("success")
+    return metrics
+
+
+@hydra.main(config_path=str(REPO / "conf"), config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float | None:
+    metrics = train(cfg)
+    return metrics.get("test/P/speed_median", metrics.get("test/H/speed_median"))

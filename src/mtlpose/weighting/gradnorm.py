@@ -1,0 +1,115 @@
+"""GradNorm: gradient normalisation (Chen et al., "GradNorm: gradient normalization for adaptive loss
+balancing in deep multitask networks", ICML 2018).
+
+Each step, with ``W`` the last shared layer, ``G_k = ||grad_W (w_k L_k)||``, ``Gbar = mean_k G_k``,
+the inverse training rate ``Ltilde_k = L_k / L_k(0)`` and ``r_k = Ltilde_k / mean Ltilde``, the
+weights descend ``L_grad = sum_k |G_k - const(Gbar r_k^alpha)|`` (the target held constant, as in
+the paper), while the network descends ``sum_k w_k L_k`` with ``w`` held constant.
+
+Choices where implementations differ (see the strategy's docstring):
+* layer: the paper's last shared layer, ``ctx.last_shared_params`` (the module passes the output
+  layer of the neck, the last layer all heads share); all shared parameters when that is empty;
+* weights: ``w = T * softmax(s)`` (positive, sum T by construction, as LibMTL), not raw weights
+  renormalised after each step, which can go negative;
+* optimiser: an internal Adam on ``s`` (own learning rate, no weight decay), stepped every step
+  inside :meth:`GradNorm.backward`, independent of the model's optimiser, scheduler and clipping;
+* ``L(0)``: the first step's losses (the paper's ``L_i(0)``), or optionally the epoch-0 mean
+  (LibMTL, which trains epoch 0 with equal weights).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting
+
+_INITIAL_LOSS = ("first_step", "epoch_mean")
+
+
+class GradNorm(Weighting):
+    """GradNorm on the last shared layer with softmax-parameterised weights.
+
+    Scale: the weights are positive and sum to T (EW's sum convention; weights 1 at the start).
+    The heads and the shared layers all get ``grad sum_k w_k L_k`` (the paper weights the heads
+    too, unlike LibMTL). Norms are computed on unscaled gradients: the per-task losses are scaled by
+    ``ctx.grad_scale`` before differentiation (no fp16 underflow) and the norms divided by it;
+    a step whose norms are not finite (an AMP overflow step) leaves the weights unchanged.
+    Cost: T partial backward passes down to the last shared layer plus the usual full backward.
+    State (checkpointed buffers): the logits and their Adam moments, ``L(0)``. With one task the
+    weight is 1 and no norm is computed.
+
+    ``initial_loss``: ``first_step`` (default) takes ``L(0)`` from the first training step, so the
+    weights adapt from the start, which matters for the short schedules of a sweep; the untrained
+    network's loss scale dominates the first batch, so one batch is representative enough.
+    ``epoch_mean`` uses the mean of epoch 0 (less noisy) and trains epoch 0 with weights 1.
+
+    Args:
+        alpha: restoring-force exponent (1.5 in the paper for NYUv2).
+        lr: Adam learning rate of the logits ``s``.
+        initial_loss: ``first_step`` or ``epoch_mean``.
+    """
+
+    requires_grads = True
+
+    def __init__(self, *, alpha: float, lr: float, initial_loss: str) -> None:
+        super().__init__()
+        if initial_loss not in _INITIAL_LOSS:
+            raise ValueError(f"initial_loss must be one of {_INITIAL_LOSS}, got {initial_loss!r}")
+        self.alpha, self.lr, self.initial_loss = alpha, lr, initial_loss
+
+    def setup(self, task_codes: Sequence[str]) -> None:
+        super().setup(task_codes)
+        self.logits = AdamLogits(self.num_tasks, lr=self.lr)
+        self.register_buffer("initial_losses", torch.zeros(self.num_tasks))
+        self.register_buffer("has_initial", torch.zeros((), dtype=torch.bool))
+
+    def current_weights(self) -> Tensor:
+        """(T,) the weights of the next step: ``T * softmax(s)``."""
+        return self.num_tasks * torch.softmax(self.logits.value, dim=0)
+
+    def backward(self, losses: Tensor, ctx: StepContext) -> Tensor:
+        if losses.shape[0] == 1:
+            return self.sum_backward(losses, ctx)
+        weights = self.current_weights().to(losses)
+        if not self.has_initial:
+            if self.initial_loss == "epoch_mean":
+                ctx.backward((weights * losses).sum())
+                return weights
+            self.initial_losses.copy_(losses.detach())
+            self.has_initial.fill_(True)
+        layer = ctx.last_shared_params or ctx.shared_params
+        norms = self._grad_norms(losses, layer, ctx.grad_scale)
+        ctx.backward((weights * losses).sum())
+        self._update(losses.detach(), norms)
+        return weights
+
+    def on_train_epoch_end(self, epoch: int, mean_losses: Tensor) -> None:
+        if self.initial_loss == "epoch_mean" and not self.has_initial:
+            self.initial_losses.copy_(mean_losses.detach())
+            self.has_initial.fill_(True)
+
+    @staticmethod
+    def _grad_norms(losses: Tensor, params: Sequence[nn.Parameter], grad_scale: float) -> Tensor:
+        """(T,) norms ``||grad_params L_k||`` of the unscaled per-task gradients."""
+        norms = []
+        for k in range(losses.shape[0]):
+            grads = torch.autograd.grad(losses[k] * grad_scale, params, retain_graph=True, allow_unused=True)
+            sq = sum((g.float() ** 2).sum() for g in grads if g is not None)
+            norms.append(torch.as_tensor(sq).sqrt() / grad_scale)
+        return torch.stack(norms).detach()
+
+    def _update(self, losses: Tensor, norms: Tensor) -> None:
+        """One Adam step of the logits on ``L_grad``, given (T,) losses and (T,) gradient norms."""
+        norms = norms.to(self.logits.value)
+        if not (torch.isfinite(norms).all() and (self.initial_losses > 0).all()):
+            return
+        with torch.enable_grad():
+            logits = self.logits.value.detach().requires_grad_()
+            g = self.num_tasks * torch.softmax(logits, dim=0) * norms
+            ratio = losses.to(norms) / self.initial_losses
+            target = (g.mean() * (ratio / ratio.mean()) ** self.alpha).detach()
+            (grad,) = torch.autograd.grad((g - target).abs().sum(), logits)
+        self.logits.step(grad)

@@ -1,0 +1,66 @@
+import torch
+
+from mtlpose.data.dataset import DataInfo
+from mtlpose.data.toy import TOY_KEYPOINTS
+from mtlpose.model.network import build_network
+from mtlpose.tasks.bbox import BBoxTask
+from mtlpose.tasks.heatmap import HeatmapTask
+from mtlpose.tasks.pose import PoseTask
+from mtlpose.tasks.segmentation import SegmentationTask
+
+ANCHORS = dict(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+               anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+
+
+def make_tasks(size=64):
+    info = DataInfo(18, TOY_KEYPOINTS, (size, size), True)
+    tasks = [
+        PoseTask(**ANCHORS, num_iter=1, focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=0.0, depth_scale_m=1.0,
+                 cls_weight=1.0, pose_weight=1.0),
+        HeatmapTask(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1, min_threshold=0.1,
+                    min_keypoints=6, ransac_px=4.0),
+        BBoxTask(**ANCHORS),
+        SegmentationTask(stride=4, loss="mse"),
+    ]
+    for t, name in zip(tasks, ("pose", "heatmap", "bbox", "segmentation")):
+        t.name = name
+        t.setup(info)
+    return tasks
+
+
+def test_value_param_counts_paper_table2():
+    tasks = make_tasks()
+    net = build_network(tasks, backbone={"name": "efficientnet_b0", "pretrained": False},
+                        neck={"width": 64, "depth": 3})
+    counts = net.param_counts({t.name: t.code for t in tasks})
+    assert counts["H"] == 48_082
+    assert counts["S"] == 45_889
+    assert counts["B"] == 18_852
+    assert counts["P"] == 90_116
+    assert counts["encoder"] == 3_595_388  # SPNv2's EfficientNet-B0 features[0:8]
+    assert counts["backbone"] == 3_825_348  # the paper's Table 2 says 3,824,772 (see bifpn.py)
+    assert counts["total"] == counts["backbone"] + 48_082 + 45_889 + 18_852 + 90_116
+
+
+def test_shape_forward_all_heads():
+    tasks = make_tasks(64)
+    net = build_network(tasks, backbone={"name": "test_efficientnet", "pretrained": False},
+                        neck={"width": 16, "depth": 1})
+    out = net(torch.rand(2, 3, 64, 64))
+    n_anchors = 9 * (8 * 8 + 4 * 4 + 2 * 2 + 1 + 1)
+    assert out["pose"]["anchor_logits"].shape == (2, n_anchors)
+    assert out["pose"]["rot6d"].shape == (2, n_anchors, 6)
+    assert out["pose"]["trans"].shape == (2, n_anchors, 3)
+    assert out["heatmap"].shape == (2, 18, 16, 16)
+    assert out["bbox"].shape == (2, n_anchors, 4)
+    assert out["segmentation"].shape == (2, 1, 16, 16)
+
+
+def test_bn_momentum_override():
+    tasks = make_tasks(64)[1:2]
+    net = build_network(tasks, backbone={"name": "test_efficientnet", "pretrained": False},
+                        neck={"width": 16, "depth": 1}, bn_momentum={"neck": 0.2, "heads": None})
+    neck_m = {m.momentum for m in net.neck.modules() if isinstance(m, torch.nn.BatchNorm2d)}
+    head_m = {m.momentum for m in net.heads.modules() if isinstance(m, torch.nn.BatchNorm2d)}
+    assert neck_m == {0.2}
+    assert head_m == {0.003}  # SPNv2 head default kept

@@ -1,0 +1,67 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from mtlpose.render.dataset import RenderConfigError, settings_from_config
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _compose(*overrides):
+    from omegaconf import OmegaConf
+
+    import mtlpose.render.cli  # noqa: F401  (sets MTLPOSE_ROOT when unset)
+
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("render", overrides=list(overrides))
+    return OmegaConf.to_container(cfg, resolve=True)
+
+
+def test_default_is_paper_setup():
+    s = settings_from_config(_compose())
+    assert s.num_images == 40000 and s.render_resolution == (1024, 1024) and s.write_resolution == (512, 512)
+    assert s.splits == {"train": 0.7, "validation": 0.2, "test": 0.1} and s.poses.range_m == (1.0, 25.0)
+    assert s.fov_deg == 35.0 and s.poses.mode == "random" and s.background.black
+
+
+@pytest.mark.parametrize("name, n", [("quick", 480), ("learn", 3000)])
+def test_presets(name, n):
+    s = settings_from_config(_compose(f"preset={name}"))
+    assert s.out_dir == Path(REPO) / "data" / name
+    assert s.num_images == n and s.render_resolution == s.write_resolution == (256, 256)
+
+
+def test_every_preset_composes():
+    for p in sorted((REPO / "conf" / "render" / "preset").glob("*.yaml")):
+        settings_from_config(_compose(f"preset={p.stem}", "out_dir=/tmp/unused"))
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ("poses.range_m=[25,1]", "range_m"),
+        ("spp=0", "spp"),
+        ("mode=spiral", "unknown mode"),
+    ],
+)
+def test_bad_options_from_config(override, match):
+    with pytest.raises(RenderConfigError, match=match):
+        settings_from_config(_compose(override))
+
+
+@pytest.mark.slow
+def test_cli_bad_option_gives_one_clear_error(tmp_path):
+    """(6) through the real entry point: exit code 2, one error line, no traceback."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "mtlpose.render.cli", f"out_dir={tmp_path}", "num_images=2", "spp=0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("mtlpose-render: error:")]
+    assert errors == ["mtlpose-render: error: spp must be a positive integer, got 0"]

@@ -1,0 +1,40 @@
+import torch
+
+from mtlpose.data.dataset import DataInfo
+from mtlpose.data.toy import TOY_KEYPOINTS
+from mtlpose.tasks.bbox import BBoxTask, ciou_loss, decode_boxes
+
+
+def make_task():
+    t = BBoxTask(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+                 anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
+    return t
+
+
+def test_value_ciou_hand_made():
+    a = torch.tensor([[0.0, 0, 10, 10]])
+    assert ciou_loss(a, a).item() < 1e-6
+    # disjoint equal squares side by side: IoU 0, rho^2 = 100, c^2 = 20^2 + 10^2, same aspect
+    b = torch.tensor([[10.0, 0, 20, 10]])
+    assert torch.allclose(ciou_loss(a, b), torch.tensor([1 + 100 / 500]), atol=1e-5)
+
+
+def test_value_decode_zero_is_anchor():
+    anchors = torch.tensor([[0.0, 0, 10, 20]])
+    assert torch.allclose(decode_boxes(torch.zeros(1, 4), anchors), anchors)
+    shifted = decode_boxes(torch.tensor([[0.5, 0.0, 0.0, 0.0]]), anchors)
+    assert torch.allclose(shifted, torch.tensor([[5.0, 0, 15, 20]]))
+
+
+def test_value_decode_uses_anchor_logits_when_present():
+    task = make_task()
+    n = task.grid.boxes.shape[0]
+    pred = torch.zeros(1, n, 4)
+    batch = {"bbox": torch.tensor([[16.0, 16.0, 48.0, 48.0]])}
+    logits = torch.zeros(1, n)
+    logits[0, 40] = 1.0
+    box = task.decode(pred, batch, {"pose": {"anchor_logits": logits}})["box"]
+    assert torch.allclose(box, task.grid.boxes[40:41].clamp(0, 64))
+    oracle = task.decode(pred, batch)["box"]  # no classifier: anchors assigned to the GT box
+    assert task.metrics({"box": oracle}, batch)["iou"][0] > 0.5

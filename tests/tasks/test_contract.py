@@ -1,0 +1,57 @@
+"""Every conf/task/*.yaml: head shapes, finite loss, decode runs, gradients reach the backbone."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.model.network import build_network
+from mtlpose.tasks.base import Task
+
+TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "task"
+TASK_FILES = sorted(TASK_DIR.glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def batch_and_info(toy_root):
+    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None)
+    for f in TASK_FILES:
+        t = instantiate(OmegaConf.load(f))
+        dm.request_targets(t.targets)
+    dm.setup("fit")
+    return next(iter(dm.train_dataloader())), dm.info()
+
+
+@pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: p.stem)
+def test_contract(path, batch_and_info):
+    batch, info = batch_and_info
+    task = instantiate(OmegaConf.load(path))
+    assert isinstance(task, Task) and len(task.code) == 1
+    task.name = path.stem
+    task.setup(info)
+    net = build_network([task], backbone={"name": "test_efficientnet", "pretrained": False},
+                        neck={"width": 16, "depth": 1})
+    out = net(batch["image"])
+    loss = task.loss(out[task.name], batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    grads = [p.grad for p in net.backbone.parameters() if p.grad is not None]
+    assert grads and any(g.abs().sum() > 0 for g in grads)
+    net.eval()
+    with torch.no_grad():
+        out = net(batch["image"])
+    dec = task.decode(out[task.name], batch, out)
+    per_image = task.metrics(dec, batch)
+    assert all(v.shape == (2,) for v in per_image.values())
+    assert all(isinstance(v, float) for v in task.summarize(per_image).values())
+
+
+def test_anchor_settings_shared():
+    """P and B must use the same anchors (their yaml files repeat the settings)."""
+    p, b = OmegaConf.load(TASK_DIR / "pose.yaml"), OmegaConf.load(TASK_DIR / "bbox.yaml")
+    for key in ("num_anchors", "depth", "anchor_scale", "anchor_scales", "anchor_ratios", "pos_iou", "neg_iou",
+                "match_best"):
+        assert p[key] == b[key], key

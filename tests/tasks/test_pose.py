@@ -1,0 +1,93 @@
+import math
+
+import pytest
+import torch
+from kornia.geometry.conversions import axis_angle_to_quaternion
+
+from mtlpose.data.dataset import DataInfo
+from mtlpose.data.toy import TOY_KEYPOINTS
+from mtlpose.geometry import Camera, quaternion_to_rotation_matrix
+from mtlpose.tasks.pose import PoseTask, decode_translation, focal_loss, geodesic_angle, rot6d_to_matrix
+
+
+def make_task(**kw):
+    args = dict(num_anchors=9, depth=3, num_iter=1, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+                anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True,
+                focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=0.0, depth_scale_m=1.0, cls_weight=1.0,
+                pose_weight=1.0)
+    args.update(kw)
+    t = PoseTask(**args)
+    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
+    return t
+
+
+def test_value_rot6d_of_rotation_columns_is_identity_map():
+    R = quaternion_to_rotation_matrix(axis_angle_to_quaternion(torch.randn(8, 3, dtype=torch.float64)))
+    x = torch.cat([R[..., 0], R[..., 1]], -1) * 3.0  # any positive scale
+    assert torch.allclose(rot6d_to_matrix(x), R, atol=1e-10)
+    assert torch.allclose(torch.linalg.det(rot6d_to_matrix(torch.randn(8, 6))), torch.ones(8), atol=1e-5)
+
+
+def test_value_decode_translation_backprojects_centre():
+    K = torch.from_numpy(Camera(64, 64, 35.0).K).float()
+    t = torch.tensor([0.4, -0.3, 7.0])
+    uv = (K @ t)[:2] / t[2]
+    centre = torch.tensor([28.0, 36.0])
+    raw = torch.cat([(uv - centre) / 8.0, t[2:]])
+    assert torch.allclose(decode_translation(raw, centre, torch.tensor(8.0), K, 0.0, 1.0), t, atol=1e-5)
+    raw_off = torch.cat([(uv - centre) / 8.0, (t[2:] - 5.0) / 2.0])
+    assert torch.allclose(decode_translation(raw_off, centre, torch.tensor(8.0), K, 5.0, 2.0), t, atol=1e-5)
+
+
+def test_value_geodesic_angle():
+    R = quaternion_to_rotation_matrix(axis_angle_to_quaternion(torch.tensor([[0.0, 0.0, 0.3]])))
+    assert geodesic_angle(R, torch.eye(3)[None]).item() == pytest.approx(0.3, abs=1e-5)
+
+
+def test_value_focal_hand_made():
+    logits = torch.tensor([[0.0, 0.0, 0.0]])
+    state = torch.tensor([[1, 0, -1]])
+    # p = 0.5: positive 0.25 * 0.25 * ln2, negative 0.75 * 0.25 * ln2, ignored 0; one positive
+    assert focal_loss(logits, state).item() == pytest.approx(0.25 * math.log(2))
+    assert focal_loss(logits, torch.tensor([[0, 0, -1]])).item() == pytest.approx(2 * 0.75 * 0.25 * math.log(2))
+
+
+def test_value_loss_without_positives_is_finite():
+    task = make_task(match_best=False)
+    n = task.grid.boxes.shape[0]
+    pred = {"anchor_logits": torch.zeros(1, n, requires_grad=True), "rot6d": torch.randn(1, n, 6),
+            "trans": torch.randn(1, n, 3)}
+    batch = {"bbox": torch.tensor([[30.0, 30, 31, 31]]), "K": torch.eye(3)[None], "q": torch.tensor([[1.0, 0, 0, 0]]),
+             "t": torch.tensor([[0.0, 0, 5]])}
+    loss = task.loss(pred, batch)
+    assert torch.isfinite(loss)
+    loss.backward()
+
+
+def test_value_decode_picks_best_anchor_and_loss_zero_at_truth():
+    task = make_task(match_best=False, cls_weight=0.0)
+    boxes, strides = task.grid.boxes, task.grid.strides
+    n = boxes.shape[0]
+    K = torch.from_numpy(Camera(64, 64, 35.0).K).float()
+    q = axis_angle_to_quaternion(torch.tensor([[0.2, -0.5, 0.1]]))
+    R = quaternion_to_rotation_matrix(q)[0]
+    t = torch.tensor([0.2, 0.1, 6.0])
+    centres = (boxes[:, :2] + boxes[:, 2:]) / 2
+    uv = (K @ t)[:2] / t[2]
+    rot6d = torch.cat([R[:, 0], R[:, 1]]).expand(1, n, 6).clone()
+    trans = torch.cat([(uv - centres) / strides[:, None], torch.full((n, 1), 6.0)], -1)[None]
+    logits = torch.full((1, n), -5.0)
+    logits[0, 123] = 3.0
+    pred = {"anchor_logits": logits, "rot6d": rot6d, "trans": trans}
+    batch = {"bbox": boxes[123:124].clone(), "K": K[None], "q": q, "t": t[None]}
+    assert task.loss(pred, batch).item() < 2e-3  # arccos(1 - 1e-6) = 1.4e-3: the clamp
+    dec = task.decode(pred, batch)
+    assert dec["anchor"].item() == 123
+    assert torch.allclose(dec["t"][0], t, atol=1e-4) and torch.allclose(dec["R"][0], R, atol=1e-5)
+    pred["rot6d"] = torch.randn(1, n, 6)
+    assert task.loss(pred, batch).item() > 0.1
+
+
+def test_error_anchor_count():
+    with pytest.raises(ValueError, match="num_anchors"):
+        make_task(num_anchors=3)

@@ -1,0 +1,106 @@
+"""Every task configuration of conf/tasks builds and trains one step; the strategy hooks are called."""
+
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.model.network import build_network
+from mtlpose.training.module import MTLModule, build_tasks
+from mtlpose.weighting.base import Weighting
+
+CONF = Path(__file__).resolve().parents[2] / "conf"
+TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
+
+CONFIGS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
+
+
+@pytest.fixture(scope="module")
+def data(toy_root):
+    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False,
+                              augment=None)
+    dm.request_targets({"heatmap": {"stride": 4, "sigma": 2.0}, "bbox": {}, "mask": {"stride": 4}})
+    dm.setup("fit")
+    return next(iter(dm.train_dataloader())), dm.info()
+
+
+def build(cfg, info):
+    tasks = build_tasks(cfg.tasks)
+    for t in tasks:
+        t.setup(info)
+    model = OmegaConf.to_container(cfg.model, resolve=True)
+    model.pop("optim")
+    return tasks, build_network(tasks, **model)
+
+
+@pytest.mark.parametrize("choice", CONFIGS)
+def test_forward_backward_every_configuration(choice, data, make_cfg):
+    batch, info = data
+    cfg = make_cfg([f"tasks={choice}", *TINY])
+    tasks, net = build(cfg, info)
+    assert "".join(t.code for t in tasks).lower() == choice  # the file name spells the heads it builds
+    assert set(net.heads) == set(cfg.tasks)
+    out = net(batch["image"])
+    losses = torch.stack([t.loss(out[t.name], batch) for t in tasks])
+    assert losses.shape == (len(tasks),) and torch.isfinite(losses).all()
+    losses.sum().backward()
+    for name, head in net.heads.items():
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters()), name
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.backbone.parameters())
+
+
+class Recorder(Weighting):
+    """A strategy with a learnable parameter that records every call the module makes."""
+
+    param_lr = 0.123
+
+    def __init__(self):
+        super().__init__()
+        self.calls = []
+
+    def setup(self, task_codes):
+        super().setup(task_codes)
+        self.logit = torch.nn.Parameter(torch.zeros(len(task_codes)))
+
+    def backward(self, losses, ctx):
+        self.calls.append(("backward", ctx.step, len(ctx.shared_params), len(ctx.last_shared_params)))
+        w = torch.softmax(self.logit, 0) * len(losses)
+        ctx.backward((w * losses).sum())
+        return w.detach()
+
+    def on_after_optimizer_step(self, losses, ctx):
+        self.calls.append(("after", ctx.step, tuple(ctx.recompute_losses().shape)))
+
+    def on_train_epoch_end(self, epoch, mean_losses):
+        self.calls.append(("epoch_end", epoch, tuple(mean_losses.shape)))
+
+
+def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
+    cfg = make_cfg(["tasks=ph", *TINY])
+    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=4, num_workers=0, pin_memory=False,
+                              augment=None)
+    info = dm.info()
+    tasks, net = build(cfg, info)
+    for t in tasks:
+        dm.request_targets(t.targets)
+    strategy = Recorder()
+    module = MTLModule(net=net, tasks=tasks, weighting=strategy, lr=1e-3, weight_decay=0.0,
+                       milestones=[0.5], gamma=0.1, max_epochs=2, grad_clip=1.0)
+    trainer = L.Trainer(max_epochs=2, limit_train_batches=2, limit_val_batches=1, logger=False,
+                        enable_checkpointing=False, enable_progress_bar=False, num_sanity_val_steps=0,
+                        default_root_dir=tmp_path)
+    trainer.fit(module, datamodule=dm)
+    kinds = [c[0] for c in strategy.calls]
+    assert kinds == ["backward", "after", "backward", "after", "epoch_end"] * 2
+    assert strategy.calls[4] == ("epoch_end", 0, (2,))
+    assert strategy.calls[1][2] == (2,)
+    assert strategy.calls[0][2] == len(net.shared_params()) and strategy.calls[0][3] > 0
+    opt = trainer.optimizers[0]
+    assert opt.param_groups[1]["lr"] == pytest.approx(0.123 * 0.1)  # own group, decayed at 50 %
+    assert opt.param_groups[1]["params"][0] is strategy.logit
+    assert strategy.logit.grad is not None
+    assert trainer.global_step == 4
+    assert "val/H/speed_median" in trainer.callback_metrics and "val/P/speed_median" in trainer.callback_metrics

@@ -1,0 +1,66 @@
+"""End to end: mtlpose-train's train(cfg) on a generated dataset, tracked in a sqlite MLflow store."""
+
+import csv
+import json
+
+import mlflow
+import pytest
+
+from mtlpose.training.train import TaskSetError, train
+
+TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
+
+
+def overrides(root, out, db, *extra):
+    return [f"data.root={root}", f"paths.output_dir={out}", f"tracking.uri=sqlite:///{db}", "experiment=quick",
+            *TINY, "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "data.batch_size=4",
+            "trainer.log_every_n_steps=1", *extra]
+
+
+@pytest.mark.slow
+def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
+    out, db = tmp_path / "run", tmp_path / "mlflow.db"
+    metrics = train(make_cfg(overrides(toy_root, out, db, "tasks=phbs", "eval_untrained=true")))
+    for code in ("P", "H"):
+        for key in ("speed_median", "speed_iqr", "speed_mean", "rot_deg_median", "trans_m_median", "failures"):
+            assert f"test/{code}/{key}" in metrics
+    assert "test/B/iou_median" in metrics and "test/S/iou_median" in metrics
+    run_id = (out / "mlflow_run_id.txt").read_text()
+    client = mlflow.MlflowClient(f"sqlite:///{db}")
+    run = client.get_run(run_id)
+    assert run.info.run_name == "phbs-ew"
+    assert run.data.params["n_params/P"] == "90116" and run.data.params["n_params/H"] == "48082"
+    assert run.data.tags["tasks"] == "phbs" and run.data.tags["weighting"] == "ew"
+    for key in ("val/P/speed_median", "val/H/speed_median", "train/loss_P", "weight/H", "untrained/H/speed_median"):
+        assert key in run.data.metrics, key
+    arts = {a.path for a in client.list_artifacts(run_id, "eval")}
+    assert {"eval/test_per_image.csv", "eval/metrics.json"} <= arts
+    assert client.list_artifacts(run_id, "config")[0].path == "config/config.yaml"
+    rows = list(csv.DictReader((out / "test_per_image.csv").open()))
+    assert len(rows) == 8 and rows[0]["filename"].endswith(".png") and "H/speed" in rows[0]
+    assert json.loads((out / "metrics.json").read_text()) == pytest.approx(metrics)
+
+    # a killed run restarted in the same folder resumes from last.ckpt, into the same MLflow run
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    train(make_cfg(overrides(toy_root, out, db, "tasks=phbs", "trainer.max_epochs=2")))
+    assert (out / "mlflow_run_id.txt").read_text() == run_id
+    epochs = [r["epoch"] for r in csv.DictReader((out / "epochs.csv").open())]
+    assert epochs == ["0", "1"]
+    steps = [m.step for m in client.get_metric_history(run_id, "train/loss_P")]
+    assert steps == sorted(steps) and len(steps) == 4
+
+
+def test_error_empty_task_set(toy_root, tmp_path, make_cfg):
+    cfg = make_cfg(overrides(toy_root, tmp_path / "o", tmp_path / "m.db", "~tasks"))
+    with pytest.raises(TaskSetError, match="no task selected.*phbs"):
+        train(cfg)
+    assert not (tmp_path / "m.db").exists()  # failed before any tracking
+
+
+def test_error_segmentation_without_masks(tmp_path, make_cfg):
+    from mtlpose.data.toy import write_toy_dataset
+
+    root = write_toy_dataset(tmp_path / "nomask", {"train": 2, "validation": 2, "test": 2}, masks=False)
+    cfg = make_cfg(overrides(root, tmp_path / "o", tmp_path / "m.db", "tasks=phs"))
+    with pytest.raises(TaskSetError, match=r"S needs mask.*supports: h hb p pb ph phb \(all"):
+        train(cfg)
