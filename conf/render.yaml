@@ -29,7 +29,7 @@ background:
   altitude_km: 500
   stars: false
   star_count: 3000
-  star_brightness: 1.0
+  star_brightness: 1.0        # radiance of the brightest stars
 poses:
   range_m: [1.0, 25.0]       # random mode: distance to the target centre, uniform
   center_margin: 0.1         # the target centre projects inside [m, 1 - m] of the frame

@@ -22,17 +22,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from mtlpose.data.format import (
-    SPLITS,
-    CameraInfo,
-    Record,
-    atomic_write_text,
-    write_camera,
-    write_keypoints,
-    write_split,
-)
-from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
 from mtlpose.render.scene import Background, Scene
 from mtlpose.render.tango import Model, cad_model, tango_model
@@ -46,6 +35,17 @@ from mtlpose.render.writer import (
     write_label,
     write_png,
 )
+
+from mtlpose.data.format import (
+    SPLITS,
+    CameraInfo,
+    Record,
+    atomic_write_text,
+    write_camera,
+    write_keypoints,
+    write_split,
+)
+from mtlpose.geometry import Camera, project_body_points
 
 log = logging.getLogger(__name__)
 
@@ -125,18 +125,23 @@ class RenderSettings:
             raise RenderConfigError(f"resolutions must be positive, got render {rw}x{rh}, write {ww}x{wh}")
         if ww > rw or wh > rh or ww * rh != wh * rw:
             raise RenderConfigError(
-                f"write resolution {ww}x{wh} must not exceed render resolution {rw}x{rh} and must keep its aspect"
+                f"write resolution {ww}x{wh} must not exceed render resolution {rw}x{rh} "
+                "and must keep its aspect ratio"
             )
         if self.method not in METHODS:
             raise RenderConfigError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
         if self.method == "window" and not self.background.black:
             raise RenderConfigError("method=window needs a black background (earth and stars off)")
         if set(self.splits) != set(SPLITS) or any(v < 0 for v in self.splits.values()):
-            raise RenderConfigError(f"splits must give non-negative fractions for {', '.join(SPLITS)}, got {self.splits}")
+            raise RenderConfigError(
+                f"splits must give non-negative fractions for {', '.join(SPLITS)}, got {self.splits}"
+            )
         if abs(sum(self.splits.values()) - 1.0) > 1e-6:
             raise RenderConfigError(f"split fractions must sum to 1, got {sum(self.splits.values())}")
         if not 0 <= self.shard < self.num_shards:
-            raise RenderConfigError(f"need 0 <= shard < num_shards, got shard={self.shard} num_shards={self.num_shards}")
+            raise RenderConfigError(
+                f"need 0 <= shard < num_shards, got shard={self.shard} num_shards={self.num_shards}"
+            )
         if not 0 <= self.png_compression <= 9:
             raise RenderConfigError(f"png_compression must lie in 0..9, got {self.png_compression}")
         if self.model.get("kind") not in ("tango", "cad"):
@@ -154,7 +159,9 @@ def build_model(spec: dict) -> Model:
     if spec.get("kind", "tango") == "tango":
         return tango_model()
     try:
-        return cad_model(list(spec.get("parts") or []), spec.get("keypoints") or "", float(spec.get("scale", 1.0)))
+        return cad_model(
+            list(spec.get("parts") or []), spec.get("keypoints") or "", float(spec.get("scale", 1.0))
+        )
     except ValueError as e:
         raise RenderConfigError(str(e)) from e
 
@@ -285,7 +292,9 @@ class DatasetRenderer:
         window = scene.window(shot.R, shot.t) if self.use_window else None
         linear = scene.render(shot.seed, window)
         linear = downsample_area(linear, self.camera.width, self.camera.height) * shot.exposure
-        image = add_noise(linear_to_srgb8(linear), shot.noise_std, np.random.default_rng([self.s.seed, index, 2]))
+        image = add_noise(
+            linear_to_srgb8(linear), shot.noise_std, np.random.default_rng([self.s.seed, index, 2])
+        )
         kp, vis = self.labels_of(shot)
         name = image_name(index)
         bbox = mask_bbox(mask)
@@ -315,7 +324,11 @@ class DatasetRenderer:
     def run(self, limit: int | None = None) -> int:
         """Render this shard's missing images (at most ``limit``). Returns the number rendered."""
         self.prepare()
-        todo = [i for i in shard_indices(self.s.num_images, self.s.shard, self.s.num_shards) if not self.is_done(i)]
+        todo = [
+            i
+            for i in shard_indices(self.s.num_images, self.s.shard, self.s.num_shards)
+            if not self.is_done(i)
+        ]
         if limit is not None:
             todo = todo[:limit]
         if not todo:
@@ -345,7 +358,9 @@ class DatasetRenderer:
         """Write the split files and the contact sheet from the per-image labels."""
         missing = [i for i in range(self.s.num_images) if not self.label_path(i).is_file()]
         if missing:
-            raise RuntimeError(f"cannot merge {self.root}: {len(missing)} images missing (first: {missing[0]})")
+            raise RuntimeError(
+                f"cannot merge {self.root}: {len(missing)} images missing (first: {missing[0]})"
+            )
         counts = {}
         every: list[Record] = []
         for split, idx in assign_splits(self.s).items():
@@ -362,7 +377,15 @@ class DatasetRenderer:
 
 
 def _record(d: dict) -> Record:
-    known = {"filename", "q_vbs2tango_true", "r_Vo2To_vbs_true", "keypoints_px", "keypoints_visible", "bbox_xyxy", "mask"}
+    known = {
+        "filename",
+        "q_vbs2tango_true",
+        "r_Vo2To_vbs_true",
+        "keypoints_px",
+        "keypoints_visible",
+        "bbox_xyxy",
+        "mask",
+    }
     return Record(**{k: d.get(k) for k in known}, extra={k: v for k, v in d.items() if k not in known})
 
 
@@ -387,7 +410,13 @@ def render_dataset(settings: RenderSettings, merge_only: bool = False) -> Datase
 def settings_from_config(cfg: dict) -> RenderSettings:
     """Build :class:`RenderSettings` from the ``mtlpose-render`` config (a plain dict)."""
     try:
-        p, sun, sensor, traj, bg = cfg["poses"], cfg["sun"], cfg["sensor"], cfg["poses"]["trajectory"], cfg["background"]
+        p, sun, sensor, traj, bg = (
+            cfg["poses"],
+            cfg["sun"],
+            cfg["sensor"],
+            cfg["poses"]["trajectory"],
+            cfg["background"],
+        )
         poses = PoseConfig(
             mode=cfg["mode"],
             range_m=tuple(p["range_m"]),

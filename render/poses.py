@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
 from mtlpose.geometry import Camera, quaternion_to_rotation_matrix
-from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
 MODES = ("random", "trajectory")
 
@@ -188,7 +188,9 @@ class PoseSampler:
             # the limb just crossing the frame.
             theta = rng.uniform(max(0.0, rho - half), rho + 0.9 * half)
             phi = rng.uniform(0, 2 * math.pi)
-            earth_dir = np.array([math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)])
+            earth_dir = np.array(
+                [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
+            )
             spin = quaternion_to_rotation_matrix(torch.as_tensor(random_quaternion(rng))).numpy()
         return Lighting(-to_sun, irr, earth_dir, spin)
 
@@ -239,7 +241,9 @@ class PoseSampler:
         range_m = cfg.start_range_m * (cfg.end_range_m / cfg.start_range_m) ** tau
         uv = np.array([W, H]) / 2 + amp * np.sin(2 * math.pi * tau + ph)
         # Flying around the target by phi looks, from the chaser, like the target turning by -phi.
-        q = quat_mul(axis_angle_quat(orbit_axis, -orbit * tau), quat_mul(q0, axis_angle_quat(spin_axis, rate * k)))
+        q = quat_mul(
+            axis_angle_quat(orbit_axis, -orbit * tau), quat_mul(q0, axis_angle_quat(spin_axis, rate * k))
+        )
         q = q / np.linalg.norm(q)
         q = q if q[0] >= 0 else -q
         R, t = self._place(q, self._ray(*uv), range_m)

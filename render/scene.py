@@ -15,10 +15,10 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-
-from mtlpose.geometry import Camera
 from mtlpose.render.tango import MATERIALS, Model
 from mtlpose.render.variant import select_variant
+
+from mtlpose.geometry import Camera
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,9 @@ def _mesh(mi, part, scale: float):
     mesh = mi.Mesh(part.name, len(part.vertices), len(part.faces), props=props)
     p = mi.traverse(mesh)
     # The buffer types differ per variant (JIT Float vs scalar ArrayXf): reuse the mesh's own.
-    p["vertex_positions"] = type(p["vertex_positions"])(np.ascontiguousarray(part.vertices * scale, np.float32).ravel())
+    p["vertex_positions"] = type(p["vertex_positions"])(
+        np.ascontiguousarray(part.vertices * scale, np.float32).ravel()
+    )
     p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
     p.update()
     return mesh
@@ -120,7 +122,11 @@ def earth_texture(height: int = 256, seed: int = 7) -> np.ndarray:
     p = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
     land = _noise_field(p, rng, 4, 1.5) > 0.15
     cloud = np.clip((_noise_field(p, rng, 4, 2.5) - 0.1) * 2.5, 0, 1)[..., None]
-    ocean, green, desert = np.array([0.02, 0.05, 0.14]), np.array([0.08, 0.12, 0.05]), np.array([0.3, 0.24, 0.15])
+    ocean, green, desert = (
+        np.array([0.02, 0.05, 0.14]),
+        np.array([0.08, 0.12, 0.05]),
+        np.array([0.3, 0.24, 0.15]),
+    )
     dry = (_noise_field(p, rng, 2, 1.0) > 0.2)[..., None]
     albedo = np.where(land[..., None], np.where(dry, desert, green), ocean)
     albedo = np.where((np.abs(np.cos(th)) > 0.93)[..., None], 0.8, albedo)
@@ -137,7 +143,8 @@ def star_map(count: int, height: int = 1024, seed: int = 11) -> np.ndarray:
     j = np.minimum((phi / (2 * np.pi) * 2 * height).astype(int), 2 * height - 1)
     # Equal-area texels would need a sin(theta) correction: a texel's solid angle shrinks at the poles.
     weight = 1.0 / np.maximum(np.sin((i + 0.5) / height * np.pi), 0.05)
-    flux = 10 ** rng.uniform(0, 2, count) * weight
+    # Magnitudes spread over 7.5 (3 decades): most stars faint, a few bright.
+    flux = 10 ** rng.uniform(-3, 0, count) * weight
     tint = rng.uniform(0.8, 1.0, (count, 3))
     img[i, j] = flux[:, None] * tint
     return img
@@ -212,13 +219,18 @@ class Scene:
         if background.earth:
             d["earth"] = {
                 "type": "sphere",
-                "bsdf": {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(earth_texture())}},
+                "bsdf": {
+                    "type": "diffuse",
+                    "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(earth_texture())},
+                },
             }
         if background.stars:
             d["stars"] = {
                 "type": "envmap",
                 "bitmap": mi.Bitmap(star_map(background.star_count)),
                 "scale": background.star_brightness,
+                # Starlight is negligible on the target: keep light sampling on the sun.
+                "sampling_weight": 0.01,
             }
         self.scene = mi.load_dict(d)
         self.sensor = self.scene.sensors()[0]
@@ -227,7 +239,9 @@ class Scene:
         self._earth_id = None
         if background.earth:
             earth = next(s for s in self.scene.shapes() if s.id() == "earth")
-            self._earth_id = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(earth))[0]) if self.jit else earth
+            self._earth_id = (
+                int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(earth))[0]) if self.jit else earth
+            )
         self.vertices_m = self._vertices()
         self._mask_rays: dict[tuple[int, int], object] = {}
         self._scalar_mask = None
@@ -250,9 +264,18 @@ class Scene:
         sun = look_at_matrix(R.T @ np.asarray(light.direction_cam, float))
         self.params["sun.to_world"] = mi.ScalarTransform4f(sun.tolist())
         self.params["sun.irradiance.value"] = float(light.irradiance)
-        if self.background.earth:
-            self.params["earth.to_world"] = mi.ScalarTransform4f(self._earth_matrix(R, t, light).tolist())
-        self.params.update()
+        if not self.background.earth:
+            self.params.update()
+            return
+        self.params["earth.to_world"] = mi.ScalarTransform4f(self._earth_matrix(R, t, light).tolist())
+        # The sphere checks its scale for uniformity to 1e-6 absolute, which a ~2 km radius in float32
+        # cannot meet; the scale is uniform by construction, so that warning is silenced here only.
+        level = mi.log_level()
+        mi.set_log_level(mi.LogLevel.Error)
+        try:
+            self.params.update()
+        finally:
+            mi.set_log_level(level)
 
     def _earth_matrix(self, R, t, light: Lighting) -> np.ndarray:
         ang = np.arcsin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + self.background.altitude_km))
@@ -340,9 +363,7 @@ class Scene:
         key = (width, height)
         if key not in self._mask_rays:
             j = dr.arange(mi.UInt32, width * height)
-            pos = mi.Point2f(
-                (mi.Float(j % width) + 0.5) / width, (mi.Float(j // width) + 0.5) / height
-            )
+            pos = mi.Point2f((mi.Float(j % width) + 0.5) / width, (mi.Float(j // width) + 0.5) / height)
             self._mask_rays[key] = pos
         ray, _ = self.sensor.sample_ray(0.0, 0.5, self._mask_rays[key], mi.Point2f(0.5, 0.5))
         if self._earth_id is None:

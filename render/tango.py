@@ -215,7 +215,9 @@ def tango_model() -> Model:
     for tip, base in ANTENNAS:
         wall_y = BUS_HI[1] if base[1] > 0 else BUS_LO[1]
         y0, y1 = sorted((wall_y, base[1]))
-        mounts.append(box_mesh([base[0] - 0.015, y0, base[2] - 0.015], [base[0] + 0.015, y1, base[2] + 0.015]))
+        mounts.append(
+            box_mesh([base[0] - 0.015, y0, base[2] - 0.015], [base[0] + 0.015, y1, base[2] + 0.015])
+        )
         rods.append(tube_mesh(base, tip, ANTENNA_RADIUS_M))
     parts.append(Part("antenna_mounts", "aluminium", *_merge(mounts)))
     parts.append(Part("antennas", "aluminium", *_merge(rods)))
@@ -243,7 +245,9 @@ def cad_model(parts: list[dict], keypoints: str | Path, scale: float = 1.0) -> M
     for i, p in enumerate(parts):
         path, material = Path(str(p.get("file", ""))), p.get("material", "")
         if material not in MATERIALS:
-            raise ValueError(f"model part {i} ({path}): unknown material {material!r}; use one of {sorted(MATERIALS)}")
+            raise ValueError(
+                f"model part {i} ({path}): unknown material {material!r}; use one of {sorted(MATERIALS)}"
+            )
         if path.suffix.lower() not in (".obj", ".ply"):
             raise ValueError(f"model part {i}: {path} is not an .obj or .ply file")
         try:

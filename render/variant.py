@@ -76,7 +76,9 @@ def select_variant(requested: str = "auto") -> str:
         else:
             reason = f"no libLLVM >= {_MIN_LLVM} found (run render/install_llvm.sh)"
         if not _warned:
-            log.warning("Mitsuba llvm_ad_rgb unavailable (%s): rendering with scalar_rgb, about 3x slower", reason)
+            log.warning(
+                "Mitsuba llvm_ad_rgb unavailable (%s): rendering with scalar_rgb, about 3x slower", reason
+            )
             _warned = True
         mi.set_variant("scalar_rgb")
         return "scalar_rgb"

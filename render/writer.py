@@ -113,7 +113,9 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
         if rec.mask:
             m = read_png(Path(root) / rec.mask)
             m = cv2.resize(m, (out.shape[1], out.shape[0]), interpolation=cv2.INTER_NEAREST)
-            contours, _ = cv2.findContours((m > 127).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+            contours, _ = cv2.findContours(
+                (m > 127).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE
+            )
             cv2.drawContours(out, contours, -1, (0, 200, 0), 1)
         if rec.bbox_xyxy:
             x0, y0, x1, y1 = (round(c * s) for c in rec.bbox_xyxy)
@@ -122,8 +124,16 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
             if vis:
                 cv2.circle(out, (int(u * s), int(v * s)), 2, (255, 230, 0), -1)
         rng_m = float(np.linalg.norm(rec.r_Vo2To_vbs_true))
-        cv2.putText(out, f"{Path(rec.filename).stem} {rng_m:.1f}m", (3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
-                    (200, 200, 200), 1, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            f"{Path(rec.filename).stem} {rng_m:.1f}m",
+            (3, 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35,
+            (200, 200, 200),
+            1,
+            cv2.LINE_AA,
+        )
         r, c = divmod(n, columns)
         sheet[r * tile : r * tile + out.shape[0], c * tile : c * tile + out.shape[1]] = out
     return sheet

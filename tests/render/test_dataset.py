@@ -4,9 +4,6 @@ import os
 import numpy as np
 import pytest
 from conftest import small_settings
-
-from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
-from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.dataset import (
     DatasetRenderer,
     RenderConfigError,
@@ -16,6 +13,9 @@ from mtlpose.render.dataset import (
     shard_indices,
 )
 from mtlpose.render.writer import read_png
+
+from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
+from mtlpose.geometry import Camera, project_body_points
 
 pytestmark = pytest.mark.render
 
@@ -71,7 +71,9 @@ def test_bbox_is_mask_extent(small_dataset):
 
 
 def test_close_range_flags_keypoints_outside(tmp_path):
-    s = small_settings(tmp_path, num_images=1, poses=small_settings(tmp_path).poses.__class__(range_m=(1.0, 1.0)))
+    s = small_settings(
+        tmp_path, num_images=1, poses=small_settings(tmp_path).poses.__class__(range_m=(1.0, 1.0))
+    )
     r = DatasetRenderer(s)
     _, _, rec = r.render_image(0)
     assert not all(rec.keypoints_visible) and len(rec.keypoints_px) == 18
@@ -149,7 +151,9 @@ def test_splits_fractions_and_disjoint():
 def test_trajectory_splits_keep_sequences_whole():
     from mtlpose.render.poses import PoseConfig
 
-    s = RenderSettings(out_dir="unused", num_images=1000, poses=PoseConfig(mode="trajectory", sequence_length=50))
+    s = RenderSettings(
+        out_dir="unused", num_images=1000, poses=PoseConfig(mode="trajectory", sequence_length=50)
+    )
     for idx in assign_splits(s).values():
         seqs = {i // 50 for i in idx}
         assert len(idx) == 50 * len(seqs)
@@ -175,7 +179,11 @@ def test_bad_settings_raise_one_clear_error(tmp_path, kw, match):
 def test_unreadable_cad_file_is_a_config_error(tmp_path):
     kp = tmp_path / "kp.json"
     kp.write_text(json.dumps({"names": ["a"], "points_body_m": [[0, 0, 0]]}))
-    model = {"kind": "cad", "parts": [{"file": str(tmp_path / "nope.obj"), "material": "gold_mli"}], "keypoints": str(kp)}
+    model = {
+        "kind": "cad",
+        "parts": [{"file": str(tmp_path / "nope.obj"), "material": "gold_mli"}],
+        "keypoints": str(kp),
+    }
     with pytest.raises(RenderConfigError, match="cannot read CAD file .*nope.obj"):
         render_dataset(small_settings(tmp_path / "cad", model=model))
     bad = tmp_path / "bad.obj"
@@ -191,10 +199,18 @@ def test_cad_model_renders(tmp_path):
 
     v, f = box_mesh([-0.2, -0.2, -0.2], [0.2, 0.2, 0.2])
     obj = tmp_path / "cube.obj"
-    obj.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in v * 1000) + "".join(f"f {a+1} {b+1} {c+1}\n" for a, b, c in f))
+    obj.write_text(
+        "".join(f"v {a} {b} {c}\n" for a, b, c in v * 1000)
+        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)
+    )
     kp = tmp_path / "kp.json"
     kp.write_text(json.dumps({"names": [f"c{i}" for i in range(8)], "points_body_m": v.tolist()}))
-    model = {"kind": "cad", "parts": [{"file": str(obj), "material": "gold_mli"}], "keypoints": str(kp), "scale": 0.001}
+    model = {
+        "kind": "cad",
+        "parts": [{"file": str(obj), "material": "gold_mli"}],
+        "keypoints": str(kp),
+        "scale": 0.001,
+    }
     root = tmp_path / "cad"
     render_dataset(small_settings(root, num_images=2, model=model))
     for rec in _all_records(root).values():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
+from mtlpose.render.poses import PoseConfig, PoseSampler, axis_angle_quat, quat_mul, random_quaternion
 
 from mtlpose.geometry import Camera, project_body_points
-from mtlpose.render.poses import PoseConfig, PoseSampler, axis_angle_quat, quat_mul, random_quaternion
 
 CAM = Camera(512, 512, 35.0)
 CENTRE = np.array([0.0, -0.04, 0.16])
@@ -53,7 +53,8 @@ def test_trajectory_is_smooth_and_approaches():
     np.testing.assert_allclose([rng[0], rng[-1]], [25.0, 2.0], rtol=1e-6)
     assert np.all(np.diff(rng) < 0)
     # Consecutive frames differ by small rotations (tumble <= 2 deg + orbit <= 90/49 deg per frame).
-    step = [2 * np.degrees(np.arccos(min(1.0, abs(np.dot(a.q, b.q))))) for a, b in zip(shots, shots[1:])]
+    dots = [abs(np.dot(a.q, b.q)) for a, b in zip(shots, shots[1:], strict=False)]
+    step = 2 * np.degrees(np.arccos(np.minimum(1.0, dots)))
     assert max(step) < 4.0
     assert [x.frame for x in shots] == list(range(50)) and {x.sequence for x in shots} == {0}
     assert s.shot(0, 50).sequence == 1 and s.shot(0, 50).frame == 0
@@ -62,8 +63,9 @@ def test_trajectory_is_smooth_and_approaches():
 def test_quat_mul_composes_rotations():
     qa = axis_angle_quat([0, 0, 1], np.pi / 2)
     qb = axis_angle_quat([1, 0, 0], np.pi / 2)
-    from mtlpose.geometry import quaternion_to_rotation_matrix as q2r
     import torch
+
+    from mtlpose.geometry import quaternion_to_rotation_matrix as q2r
 
     Ra, Rb = (q2r(torch.as_tensor(q)).numpy() for q in (qa, qb))
     np.testing.assert_allclose(q2r(torch.as_tensor(quat_mul(qa, qb))).numpy(), Ra @ Rb, atol=1e-12)

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 import torch
-
-from mtlpose.geometry import Camera, project_body_points, quaternion_to_rotation_matrix
 from mtlpose.render.scene import Lighting, Scene, look_at_matrix
 from mtlpose.render.tango import Model, Part, box_mesh, tango_model
+
+from mtlpose.geometry import Camera, project_body_points, quaternion_to_rotation_matrix
 
 pytestmark = pytest.mark.render
 
@@ -116,3 +116,19 @@ def test_scalar_variant_mask_and_image_agree_with_llvm():
     # Thin rods may split a pixel centre differently in the two ray tracers; the body must not.
     assert (ms != ml).sum() <= 2
     assert abs(imgs.mean() - imgl.mean()) < 0.1 * imgl.mean()
+
+
+def test_earth_is_drawn_but_not_in_mask():
+    from mtlpose.render.scene import Background
+
+    cam = Camera(64, 64, 35.0)
+    R, t = _R(POSE_Q), np.array([0.0, 0.0, 4.0])
+    light = Lighting(np.array([0.0, 0.0, 1.0]), 8.0, np.array([0.0, 0.0, 1.0]), np.eye(3))
+    plain = Scene(tango_model(), cam, spp=4)
+    earth = Scene(tango_model(), cam, spp=4, background=Background(earth=True))
+    for s in (plain, earth):
+        s.set_pose(R, t, light)
+    m0, m1 = plain.mask(64, 64), earth.mask(64, 64)
+    assert m0.sum() > 10 and np.array_equal(m0, m1)
+    # The Earth fills the background behind the target: every pixel gets light.
+    assert (earth.render(seed=0).sum(-1) > 0).all() and (plain.render(seed=0).sum(-1) == 0).any()

@@ -1,5 +1,4 @@
 import pytest
-
 from mtlpose.render import variant
 
 

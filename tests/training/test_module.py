@@ -101,6 +101,6 @@ def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     opt = trainer.optimizers[0]
     assert opt.param_groups[1]["lr"] == pytest.approx(0.123 * 0.1)  # own group, decayed at 50 %
     assert opt.param_groups[1]["params"][0] is strategy.logit
-    assert strategy.logit.grad is not None
+    assert strategy.logit.abs().sum() > 0  # trained by the optimiser
     assert trainer.global_step == 4
     assert "val/H/speed_median" in trainer.callback_metrics and "val/P/speed_median" in trainer.callback_metrics

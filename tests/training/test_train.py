@@ -6,6 +6,9 @@ import json
 import mlflow
 import pytest
 
+from mtlpose.model.layers import MapHead
+from mtlpose.model.network import count_params as n_params
+from mtlpose.tasks.pose import PoseHead
 from mtlpose.training.train import TaskSetError, train
 
 TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
@@ -29,7 +32,9 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     client = mlflow.MlflowClient(f"sqlite:///{db}")
     run = client.get_run(run_id)
     assert run.info.run_name == "phbs-ew"
-    assert run.data.params["n_params/P"] == "90116" and run.data.params["n_params/H"] == "48082"
+    width = 16  # TINY's neck: the counts are those of heads built independently at that width
+    assert run.data.params["n_params/P"] == str(n_params(PoseHead(width, 9, 3, 1)))
+    assert run.data.params["n_params/H"] == str(n_params(MapHead(width, 18)))
     assert run.data.tags["tasks"] == "phbs" and run.data.tags["weighting"] == "ew"
     for key in ("val/P/speed_median", "val/H/speed_median", "train/loss_P", "weight/H", "untrained/H/speed_median"):
         assert key in run.data.metrics, key

@@ -1,0 +1,124 @@
+"""Training-step benchmark: the real data loader against the same step on in-memory tensors.
+
+    python bench/train_step.py                       # CPU, 512 px, batch 4, PHBS (a couple of minutes)
+    python bench/train_step.py --device cuda --batch 16 --amp --steps 30     # GPU, bf16
+
+Reports step times (median of ``--steps`` after warm-up), their ratio (goal <= 1.05: the loader keeps
+up) and images/s. Data: ``--root`` if given, else a generated dataset at the input size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.data.toy import write_toy_dataset
+from mtlpose.model.network import build_network
+from mtlpose.tasks.bbox import BBoxTask
+from mtlpose.tasks.heatmap import HeatmapTask
+from mtlpose.tasks.pose import PoseTask
+from mtlpose.tasks.segmentation import SegmentationTask
+
+ANCHORS = dict(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+               anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+
+
+def make_tasks():
+    return {
+        "pose": PoseTask(**ANCHORS, num_iter=1, focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=10.0,
+                         depth_scale_m=1.0, cls_weight=1.0, pose_weight=1.0),
+        "heatmap": HeatmapTask(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1,
+                               min_threshold=0.1, min_keypoints=6, ransac_px=4.0),
+        "bbox": BBoxTask(**ANCHORS),
+        "segmentation": SegmentationTask(stride=4, loss="mse"),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", default=None)
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--backbone", default="efficientnet_b0")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--amp", action="store_true", help="bf16 autocast (GPU)")
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+    device = torch.device(args.device)
+    if device.type == "cuda":
+        torch.backends.cudnn.benchmark = True
+
+    tmp = None
+    root = args.root
+    if root is None:
+        tmp = tempfile.TemporaryDirectory()
+        n = args.batch * (args.steps + args.warmup) + args.batch
+        root = write_toy_dataset(Path(tmp.name) / "ds", {"train": n, "validation": 1, "test": 1},
+                                 resolution=args.size)
+    dm = SpacecraftDataModule(root=root, image_size=args.size, batch_size=args.batch, num_workers=args.workers,
+                              pin_memory=device.type == "cuda", cache_images=False,
+                              augment={"p": 0.5, "brightness": 0.2, "contrast": 0.2, "blur_sigma": [0.5, 1.5],
+                                       "noise_std": [0.01, 0.05]})
+    info = dm.info()
+    tasks = make_tasks()
+    for name, t in tasks.items():
+        t.name = name
+        t.setup(info)
+        dm.request_targets(t.targets)
+    dm.setup("fit")
+    net = build_network(list(tasks.values()), backbone={"name": args.backbone, "pretrained": False},
+                        neck={"width": 64, "depth": 3}).to(device)
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
+
+    def step(batch):
+        batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.amp):
+            out = net(batch["image"])
+            loss = sum(t.loss(out[t.name], batch) for t in tasks.values())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    def timed(batches):
+        times = []
+        it = iter(batches)
+        for i in range(args.warmup + args.steps):
+            t0 = time.perf_counter()
+            step(next(it))
+            if i >= args.warmup:
+                times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    loader = dm.train_dataloader()
+    t_loader = timed(loader)
+    fixed = next(iter(loader))
+    t_mem = timed([fixed] * (args.warmup + args.steps))
+    res = {
+        "device": torch.cuda.get_device_name() if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)",
+        "size": args.size, "batch": args.batch, "amp": args.amp, "backbone": args.backbone, "tasks": "PHBS",
+        "workers": args.workers, "step_s_loader": round(t_loader, 4), "step_s_memory": round(t_mem, 4),
+        "ratio_loader_over_memory": round(t_loader / t_mem, 3),
+        "images_per_s_memory": round(args.batch / t_mem, 2), "images_per_s_loader": round(args.batch / t_loader, 2),
+    }
+    print(json.dumps(res, indent=1))
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
