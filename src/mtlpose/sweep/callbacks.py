@@ -25,6 +25,21 @@ def sweep_id_of(sweep_dir: str) -> str:
     return Path(sweep_dir).name
 
 
+SUBPROCESS_DDP = ("ddp", "ddp_find_unused_parameters_true", "ddp_find_unused_parameters_false")
+
+
+def refuse_subprocess_ddp(trainer_cfg, launcher_target: str) -> None:
+    """Plain ``ddp`` re-executes ``sys.argv`` for each extra device, which inside a multirun relaunches
+    the whole sweep. SLURM tasks (one process per GPU, started by srun) and ``ddp_spawn`` are safe."""
+    strategy = str(trainer_cfg.get("strategy", "auto"))
+    if strategy in SUBPROCESS_DDP and "slurm" not in launcher_target.lower():
+        raise ValueError(
+            f"trainer.strategy={strategy} inside a multirun would re-execute the whole sweep for every "
+            "extra device (Lightning re-runs sys.argv). Use trainer.strategy=ddp_spawn, or "
+            "hydra/launcher=slurm with tasks_per_node = gpus_per_node = trainer.devices."
+        )
+
+
 class SweepCallback(Callback):
     """``on_multirun_start``: parent run (fails fast if the tracking store is unreachable);
     ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table."""
@@ -34,6 +49,7 @@ class SweepCallback(Callback):
         self.t0 = 0.0
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
         uri = config.tracking.uri
         tracking.check_reachable(uri)
         client = tracking.client_for(uri)

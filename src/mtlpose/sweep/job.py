@@ -12,7 +12,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mtlpose.sweep import tracking
-from mtlpose.sweep.callbacks import SWEEP_ENV, sweep_id_of
+from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +32,7 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     multirun = hc.mode == RunMode.MULTIRUN
     sweep_id = None
     if multirun:
+        refuse_subprocess_ddp(cfg.trainer, str(hc.launcher.get("_target_", "")))
         sweep_id = sweep_id_of(hc.sweep.dir)
         # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
         sweep_id = os.environ.get(SWEEP_ENV, sweep_id)

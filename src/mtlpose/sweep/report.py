@@ -34,6 +34,8 @@ HEADS = ("P", "H")
 QUALITATIVE_CELL = ("phbs", "ew")
 QUALITATIVE_DIR = "figures"
 PAPER_ORDER = ("ew", "rlw", "dwa", "gradnorm")
+SUMMARY_METRICS = [f"test/{h}/{m}" for h in HEADS for m in ("speed_median", "speed_iqr", "rot_deg_median",
+                                                          "trans_m_median", "failures")]
 
 
 @dataclass
@@ -223,6 +225,9 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
             _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png")
             files.append(out / f"fig{fig_no}_{head}_change.png")
             parts.append(f"\n![Fig. {fig_no}](fig{fig_no}_{head}_change.png)\n")
+    if not cells.empty:
+        cols = ["tasks", "weighting", "seed", "status"] + [c for c in SUMMARY_METRICS if c in cells]
+        parts += ["\n## All cells (test set)\n", _md(cells[cols])]
     q = _fetch_qualitative(client, cells, out)
     if q:
         files.append(q)

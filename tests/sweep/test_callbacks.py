@@ -1,0 +1,44 @@
+"""Launcher configs compose; subprocess DDP is refused inside a multirun."""
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from mtlpose.sweep.callbacks import refuse_subprocess_ddp
+
+CONF = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def _compose(*overrides):
+    with initialize_config_dir(CONF, version_base="1.3"):
+        return compose("train", overrides=list(overrides), return_hydra_config=True)
+
+
+def test_slurm_launcher_composes_with_gpu_settings():
+    cfg = _compose("sweep=paper", "hydra/launcher=slurm", "hydra.launcher.gpus_per_node=4",
+                   "hydra.launcher.tasks_per_node=4")
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher")
+    assert (launcher.partition, launcher.gpus_per_node, launcher.tasks_per_node) == ("gpu", 4, 4)
+    assert launcher.timeout_min > 0 and launcher.array_parallelism > 0
+    assert cfg.hydra.sweeper.params.tasks.split(",") == "p,h,phbs,pbs,phs,phb,ph,pb,ps,hb,hs,hsb".split(",")
+    assert cfg.hydra.callbacks.sweep._target_ == "mtlpose.sweep.callbacks.SweepCallback"
+
+
+def test_grids_name_the_paper_configurations_and_seeds():
+    quick = _compose("sweep=quick")
+    seeds = _compose("sweep=seeds")
+    params = OmegaConf.to_container(quick.hydra.sweeper.params)
+    assert OmegaConf.to_container(seeds.hydra.sweeper.params) == {**params, "seed": "0,1,2"}
+    assert seeds.tracking.experiment_name == "seeds"
+    assert quick.hydra.runtime.choices["experiment"] == "quick" and quick.tracking.experiment_name == "quick"
+    assert _compose("sweep=paper").hydra.runtime.choices["experiment"] == "paper"
+
+
+def test_plain_ddp_is_refused_but_spawn_and_slurm_are_fine():
+    with pytest.raises(ValueError, match="re-execute the whole sweep.*ddp_spawn"):
+        refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_joblib_launcher.JoblibLauncher")
+    refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp_spawn"}), "hydra._internal.core_plugins.BasicLauncher")
+    refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_submitit_launcher.SlurmLauncher")

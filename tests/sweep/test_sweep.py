@@ -1,0 +1,98 @@
+"""The sweep end to end: Hydra multirun -> MLflow parent + children -> report; relaunch; failures."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from mtlpose.data.toy import write_toy_dataset
+from mtlpose.sweep import tracking
+
+REPO = Path(__file__).resolve().parents[2]
+TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
+TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64",
+        "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "data.batch_size=4", "tracking.log_checkpoint=false"]
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    base = tmp_path_factory.mktemp("sweepdata")
+    return {"masks": write_toy_dataset(base / "masks"), "nomasks": write_toy_dataset(base / "nomasks", masks=False)}
+
+
+def launch(sweep_dir, uri, *overrides, grid="quick"):
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
+    env.pop("MTLPOSE_SWEEP_ID", None)
+    cmd = [TRAIN, f"sweep={grid}", f"hydra.sweep.dir={sweep_dir}", "tracking.experiment_name=it", *TINY, *overrides]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
+    return out.stdout + out.stderr
+
+
+def sweep_runs(client, sweep_id):
+    exp_id = tracking.experiment_id(client, "it")
+    parent = tracking.find_parent(client, exp_id, sweep_id)
+    assert parent, f"no parent run for {sweep_id}"
+    return client.get_run(parent), {f"{r.data.tags['tasks']}-{r.data.tags['weighting']}": r
+                                    for r in tracking.children(client, exp_id, parent)}
+
+
+def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
+    client = tracking.client_for(mlflow_server)
+    launch(tmp_path / "s1", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}")
+    parent, kids = sweep_runs(client, "s1")
+    assert parent.info.status == "FINISHED" and parent.data.tags["grid"] == "quick"
+    assert sorted(kids) == ["hb-dwa", "hb-ew", "ph-dwa", "ph-ew"]
+    for name, r in kids.items():
+        assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
+        assert {"tasks", "weighting", "seed", "profile", "git_sha", "config_hash"} <= set(r.data.tags)
+        assert r.data.tags["profile"] == "quick" and r.data.tags["seed"] == "0"
+        assert "test/H/speed_median" in r.data.metrics and "test/H/speed_iqr" in r.data.metrics
+        assert ("test/P/speed_median" in r.data.metrics) == name.startswith("ph")
+    cells = pd.read_csv(tmp_path / "s1" / "report" / "cells.csv")
+    md = (tmp_path / "s1" / "report" / "report.md").read_text()
+    for name, r in kids.items():
+        row = cells[(cells.tasks + "-" + cells.weighting) == name].iloc[0]
+        assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
+        assert f"{r.data.metrics['test/H/speed_median']:.4f}" in md
+    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {"report/report.md",
+                                                                                       "report/cells.csv"}
+
+    # relaunching the same grid trains nothing: every cell is recorded as reused
+    log = launch(tmp_path / "s2", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}")
+    _, again = sweep_runs(client, "s2")
+    assert sorted(again) == sorted(kids)
+    for name, r in again.items():
+        assert r.info.status == "FINISHED" and r.data.tags["reused_from"] == kids[name].info.run_id
+        assert r.data.metrics["test/H/speed_median"] == kids[name].data.metrics["test/H/speed_median"]
+    assert "Epoch 0" not in log and "reused" in log
+
+    # a cell that fails (S on a dataset without masks) is recorded FAILED; the others finish
+    launch(tmp_path / "s3", mlflow_server, "tasks=h,ph,hb,hs", "weighting=ew", f"data.root={toy['nomasks']}")
+    _, mixed = sweep_runs(client, "s3")
+    assert {n: r.info.status for n, r in mixed.items()} == {
+        "h-ew": "FINISHED", "ph-ew": "FINISHED", "hb-ew": "FINISHED", "hs-ew": "FAILED"}
+    assert "mask" in mixed["hs-ew"].data.tags["error"]
+    report_dir = tmp_path / "s3" / "report"
+    md = (report_dir / "report.md").read_text()
+    assert "hs" in md.split("## Failed or unfinished cells")[1].split("##")[0]
+    base = mixed["h-ew"].data.metrics["test/H/speed_median"]
+    fig4 = pd.read_csv(report_dir / "fig4_H_change.csv").set_index("tasks")
+    for name in ("ph", "hb"):
+        expect = 100 * (base - mixed[f"{name}-ew"].data.metrics["test/H/speed_median"]) / base
+        assert fig4.loc[name, "change_pct"] == pytest.approx(expect)
+    assert (report_dir / "fig4_H_change.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])
+def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    launch(tmp_path / "s", uri, "tasks=ph,hb", "weighting=ew", f"data.root={toy['masks']}",
+           f"hydra/launcher={launcher}")
+    _, kids = sweep_runs(tracking.client_for(uri), "s")
+    assert {n: r.info.status for n, r in kids.items()} == {"ph-ew": "FINISHED", "hb-ew": "FINISHED"}
