@@ -29,8 +29,7 @@ def _settings(out: Path, render: int, write: int, method: str = "auto", **kw) ->
 def _pipeline(r: DatasetRenderer, indices) -> float:
     """Seconds for mask + render + labels + writes of ``indices``."""
     t0 = time.perf_counter()
-    for i in indices:
-        r.write(i, *r.render_image(i))
+    r.render_indices(indices)
     return time.perf_counter() - t0
 
 
@@ -41,7 +40,10 @@ def _bare(r: DatasetRenderer, indices, window: bool) -> float:
     t0 = time.perf_counter()
     for s in shots:
         scene.set_pose(s.R, s.t, s.light)
-        scene.render(s.seed, scene.window(s.R, s.t) if window else None)
+        if window:
+            scene.render_window(s.seed, scene.window(s.R, s.t))
+        else:
+            scene.render(s.seed)
     return time.perf_counter() - t0
 
 
@@ -95,7 +97,7 @@ def main() -> None:
         rows.append(("1024 -> 512, window: pipeline", pipe_1k, n_big))
         rows.append(("1024 -> 512, window: bare render", bare_1k, n_big))
 
-        start_at = time.time() + 25.0
+        start_at = time.time() + 20.0
         procs = [
             subprocess.Popen(
                 [sys.executable, __file__, "--worker", str(tmp / "shards"), str(k), str(n), str(start_at)],

@@ -6,10 +6,11 @@ trained on a squared error to fixed random targets of its output's shape, so the
 forward/backward graph without a dataset. One step is what the training module does: zero grads,
 forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``.
 Strategies are timed in interleaved rounds (each round runs every strategy for ``--steps`` steps)
-so that drifting machine load hits them alike; the table gives the median step time and its
-ratio to EW's. Prints a markdown table.
+so that drifting machine load hits them alike; the table gives the median wall time of a step,
+its ratio to EW's, and the ratio of the median process CPU time (less sensitive to other processes
+on a shared machine). Prints a markdown table.
 
-    python bench/weighting.py [--size 256] [--batch 4] [--steps 3] [--rounds 5] [--device cpu]
+    python bench/weighting.py [--size 256] [--batch 4] [--steps 1] [--rounds 10] [--device cpu]
 """
 
 from __future__ import annotations
@@ -118,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=256, help="square input size in pixels")
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--steps", type=int, default=3, help="timed steps per strategy per round")
-    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=1, help="timed steps per strategy per round")
+    ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--only", nargs="*", help="strategy names (default: every conf/weighting yaml)")
     args = ap.parse_args(argv)
@@ -137,17 +138,20 @@ def main(argv: list[str] | None = None) -> int:
     for b in benches.values():  # warm-up (allocator, cudnn autotune, first-step state)
         b.step()
         b.step()
-    times: dict[str, list[float]] = {n: [] for n in names}
+    wall: dict[str, list[float]] = {n: [] for n in names}
+    cpu: dict[str, list[float]] = {n: [] for n in names}
     for _ in range(args.rounds):
         for n, b in benches.items():
             for _ in range(args.steps):
                 _sync(device)
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 b.step()
                 _sync(device)
-                times[n].append(time.perf_counter() - t0)
+                wall[n].append(time.perf_counter() - t0)
+                cpu[n].append(time.process_time() - c0)
 
-    med = {n: statistics.median(v) for n, v in times.items()}
+    med = {n: statistics.median(v) for n, v in wall.items()}
+    med_cpu = {n: statistics.median(v) for n, v in cpu.items()}
     dev = (
         torch.cuda.get_device_name(device)
         if device.type == "cuda"
@@ -157,15 +161,16 @@ def main(argv: list[str] | None = None) -> int:
         f"Step time per strategy, 4 tasks (P, H, B, S), batch {args.batch} x {args.size}^2, {dev}; "
         f"median of {args.rounds * args.steps} steps.\n"
     )
-    print("| strategy | family | step (ms) | x EW | goal |")
-    print("|---|---|---:|---:|---|")
+    print("| strategy | family | step (ms) | x EW | x EW (CPU time) | goal |")
+    print("|---|---|---:|---:|---:|---|")
     for n in names:
         s = benches[n].strategy
         family = "gradient" if s.requires_grads else "loss"
         ratio = med[n] / med["ew"]
+        ratio_cpu = med_cpu[n] / med_cpu["ew"]
         goal = GOALS.get(n)
         mark = "" if goal is None else (f"<= {goal} ok" if ratio <= goal else f"<= {goal} MISSED")
-        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio:.2f} | {mark} |")
+        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio:.2f} | {ratio_cpu:.2f} | {mark} |")
     return 0
 
 

@@ -279,22 +279,35 @@ class DatasetRenderer:
         vis = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
         return uv.tolist(), vis.tolist()
 
-    def render_image(self, index: int) -> tuple[np.ndarray, np.ndarray, Record]:
-        """Render image ``index``.
+    def _written_window(self, window: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+        """A render-resolution window widened to whole pixels of the written resolution."""
+        (rw, rh), (ww, wh) = self.s.render_resolution, self.s.write_resolution
+        x0, y0, x1, y1 = window
+        return (x0 * ww // rw, y0 * wh // rh, -(-x1 * ww // rw), -(-y1 * wh // rh))
 
-        Returns:
-            (H, W, 3) uint8 RGB and (H, W) bool mask at the written resolution, and its record.
-        """
+    def _render(self, index: int) -> tuple[np.ndarray, np.ndarray, Shot]:
         shot = self.sampler.shot(self.s.seed, index)
         scene = self.scene
         scene.set_pose(shot.R, shot.t, shot.light)
-        mask = scene.mask(self.camera.width, self.camera.height)
-        window = scene.window(shot.R, shot.t) if self.use_window else None
-        linear = scene.render(shot.seed, window)
-        linear = downsample_area(linear, self.camera.width, self.camera.height) * shot.exposure
-        image = add_noise(
-            linear_to_srgb8(linear), shot.noise_std, np.random.default_rng([self.s.seed, index, 2])
-        )
+        (rw, rh), (ww, wh) = self.s.render_resolution, self.s.write_resolution
+        window = scene.window(shot.R, shot.t)
+        wwin = None if window is None else self._written_window(window)
+        mask = scene.mask(ww, wh, wwin)
+        f = rw // ww
+        if self.use_window and wwin is not None and rw == f * ww and rh == f * wh:
+            # Only the window is rendered, filtered and tone-mapped; the rest of the frame is black.
+            x0, y0, x1, y1 = wwin
+            crop = scene.render_window(shot.seed, (x0 * f, y0 * f, x1 * f, y1 * f))
+            crop = downsample_area(crop, x1 - x0, y1 - y0) * shot.exposure
+            image = np.zeros((wh, ww, 3), np.uint8)
+            image[y0:y1, x0:x1] = linear_to_srgb8(crop)
+        else:
+            linear = scene.render(shot.seed, window if self.use_window else None)
+            image = linear_to_srgb8(downsample_area(linear, ww, wh) * shot.exposure)
+        image = add_noise(image, shot.noise_std, np.random.default_rng([self.s.seed, index, 2]))
+        return image, mask, shot
+
+    def _record(self, index: int, mask: np.ndarray, shot: Shot) -> Record:
         kp, vis = self.labels_of(shot)
         name = image_name(index)
         bbox = mask_bbox(mask)
@@ -303,7 +316,7 @@ class DatasetRenderer:
         extra = {"index": index}
         if self.s.poses.mode == "trajectory":
             extra.update(sequence=shot.sequence, frame=shot.frame)
-        rec = Record(
+        return Record(
             filename=name,
             q_vbs2tango_true=shot.q.tolist(),
             r_Vo2To_vbs_true=shot.t.tolist(),
@@ -313,13 +326,25 @@ class DatasetRenderer:
             mask=f"masks/{name}",
             extra=extra,
         )
-        return image, mask, rec
+
+    def render_image(self, index: int) -> tuple[np.ndarray, np.ndarray, Record]:
+        """Render image ``index``.
+
+        Returns:
+            (H, W, 3) uint8 RGB and (H, W) bool mask at the written resolution, and its record.
+        """
+        image, mask, shot = self._render(index)
+        return image, mask, self._record(index, mask, shot)
 
     def write(self, index: int, image: np.ndarray, mask: np.ndarray, rec: Record) -> None:
+        """Write image, mask, then the label (its presence marks the image done)."""
         name = image_name(index)
         write_png(self.root / "images" / name, image, self.s.png_compression)
         write_png(self.root / "masks" / name, mask.astype(np.uint8) * 255, self.s.png_compression)
         write_label(self.label_path(index), rec)
+
+    def _finish(self, index: int, image: np.ndarray, mask: np.ndarray, shot: Shot) -> None:
+        self.write(index, image, mask, self._record(index, mask, shot))
 
     def run(self, limit: int | None = None) -> int:
         """Render this shard's missing images (at most ``limit``). Returns the number rendered."""
@@ -333,8 +358,6 @@ class DatasetRenderer:
             todo = todo[:limit]
         if not todo:
             return 0
-        from tqdm import tqdm
-
         log.info(
             "rendering %d images (shard %d/%d) with %s, %s, %d spp, %dx%d -> %dx%d",
             len(todo), self.s.shard, self.s.num_shards, self.scene.variant,
@@ -342,11 +365,28 @@ class DatasetRenderer:
             *self.s.render_resolution, *self.s.write_resolution,
         )  # fmt: skip
         t0 = time.perf_counter()
-        for i in tqdm(todo, unit="img", disable=not self.s.progress, smoothing=0.1):
-            self.write(i, *self.render_image(i))
+        self.render_indices(todo, progress=self.s.progress)
         dt = time.perf_counter() - t0
         log.info("rendered %d images in %.1f s (%.1f images/min)", len(todo), dt, 60 * len(todo) / dt)
         return len(todo)
+
+    def render_indices(self, indices, progress: bool = False) -> None:
+        """Render and write ``indices`` (no resume check). Labels and files of image i are written
+        by a second thread while image i + 1 renders (PNG encoding releases the GIL); at most one
+        image is in flight."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        from tqdm import tqdm
+
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            pending = None
+            for i in tqdm(indices, unit="img", disable=not progress, smoothing=0.1):
+                out = self._render(i)
+                if pending is not None:
+                    pending.result()
+                pending = pool.submit(self._finish, i, *out)
+            if pending is not None:
+                pending.result()
 
     def complete(self) -> bool:
         return all(self.label_path(i).is_file() for i in range(self.s.num_images))

@@ -17,10 +17,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
-from mtlpose.geometry import Camera, quaternion_to_rotation_matrix
+from mtlpose.geometry import Camera
 
 MODES = ("random", "trajectory")
 
@@ -114,6 +113,22 @@ def random_quaternion(rng: np.random.Generator) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(3, 3) Hamilton rotation matrix of a unit (w, x, y, z) quaternion.
+
+    The same matrix as ``mtlpose.geometry.quaternion_to_rotation_matrix`` (tested), in numpy: it runs
+    once or twice per image, where a torch call would cost more than the rest of the pose sampling.
+    """
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` of (w, x, y, z) quaternions (rotation b first, then a)."""
     w1, x1, y1, z1 = a
@@ -173,7 +188,7 @@ class PoseSampler:
         return d / np.linalg.norm(d)
 
     def _place(self, q: np.ndarray, centre_dir: np.ndarray, range_m: float) -> tuple[np.ndarray, np.ndarray]:
-        R = quaternion_to_rotation_matrix(torch.as_tensor(q)).numpy()
+        R = quat_to_matrix(q)
         return R, range_m * centre_dir - R @ self.centre
 
     def _light(self, rng: np.random.Generator) -> Lighting:
@@ -191,7 +206,7 @@ class PoseSampler:
             earth_dir = np.array(
                 [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
             )
-            spin = quaternion_to_rotation_matrix(torch.as_tensor(random_quaternion(rng))).numpy()
+            spin = quat_to_matrix(random_quaternion(rng))
         return Lighting(-to_sun, irr, earth_dir, spin)
 
     def _finish(self, rng, q, R, t, light, sequence, frame) -> Shot:

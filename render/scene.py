@@ -243,7 +243,6 @@ class Scene:
                 int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(earth))[0]) if self.jit else earth
             )
         self.vertices_m = self._vertices()
-        self._mask_rays: dict[tuple[int, int], object] = {}
         self._scalar_mask = None
 
     def _vertices(self) -> np.ndarray:
@@ -322,11 +321,20 @@ class Scene:
         if window is None or not self.jit:
             return np.array(self.mi.render(self.scene, spp=self.spp, seed=seed), dtype=np.float32)
         x0, y0, x1, y1 = window
-        W, H = self.camera.width, self.camera.height
-        img = np.zeros((H, W, 3), np.float32)
-        if x1 > x0 and y1 > y0:
-            img[y0:y1, x0:x1] = self._render_window(seed, x0, y0, x1 - x0, y1 - y0)
+        img = np.zeros((self.camera.height, self.camera.width, 3), np.float32)
+        img[y0:y1, x0:x1] = self.render_window(seed, window)
         return img
+
+    def render_window(self, seed: int, window: tuple[int, int, int, int]) -> np.ndarray:
+        """Render only ``window`` ``(x0, y0, x1, y1)`` (JIT variants, black background).
+
+        Returns:
+            (y1 - y0, x1 - x0, 3) float32 linear RGB, the same estimator as a full render's pixels.
+        """
+        x0, y0, x1, y1 = window
+        if x1 <= x0 or y1 <= y0:
+            return np.zeros((max(0, y1 - y0), max(0, x1 - x0), 3), np.float32)
+        return self._render_window(seed, x0, y0, x1 - x0, y1 - y0)
 
     def _render_window(self, seed: int, x0: int, y0: int, w: int, h: int) -> np.ndarray:
         # mi.render with a film crop recompiles for every new crop size; calling the integrator on
@@ -347,12 +355,20 @@ class Scene:
         L, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
         L = mi.Color3f(L) * weight
         dr.eval(L)
-        out = np.stack([np.array(dr.block_sum(L[c], spp)) for c in range(3)], -1) / spp
+        # One evaluation for the three channel sums (np.array per channel would launch three).
+        sums = [dr.block_sum(L[c], spp) for c in range(3)]
+        dr.eval(*sums)
+        out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
         return out.reshape(h, w, 3).astype(np.float32)
 
-    def mask(self, width: int, height: int) -> np.ndarray:
+    def mask(self, width: int, height: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
         """Exact binary mask of the target at ``width`` x ``height`` (same FOV), one ray per pixel
         centre. The Earth is not part of it.
+
+        Args:
+            width, height: mask resolution.
+            window: ``(x0, y0, x1, y1)`` in mask pixels outside which the target cannot be (see
+                :meth:`window`); only its rays are cast.
 
         Returns:
             (height, width) bool.
@@ -360,18 +376,25 @@ class Scene:
         if not self.jit:
             return self._mask_scalar(width, height)
         mi, dr = self.mi, self.dr
-        key = (width, height)
-        if key not in self._mask_rays:
-            j = dr.arange(mi.UInt32, width * height)
-            pos = mi.Point2f((mi.Float(j % width) + 0.5) / width, (mi.Float(j // width) + 0.5) / height)
-            self._mask_rays[key] = pos
-        ray, _ = self.sensor.sample_ray(0.0, 0.5, self._mask_rays[key], mi.Point2f(0.5, 0.5))
+        x0, y0, x1, y1 = window if window is not None else (0, 0, width, height)
+        out = np.zeros((height, width), bool)
+        w, h = x1 - x0, y1 - y0
+        if w <= 0 or h <= 0:
+            return out
+        # Opaque scalars: one kernel for every window size and offset.
+        j = dr.arange(mi.UInt32, w * h)
+        wo = dr.opaque(mi.UInt32, w)
+        px = mi.Float(j % wo + dr.opaque(mi.UInt32, x0)) + 0.5
+        py = mi.Float(j // wo + dr.opaque(mi.UInt32, y0)) + 0.5
+        pos = mi.Point2f(px * dr.opaque(mi.Float, 1.0 / width), py * dr.opaque(mi.Float, 1.0 / height))
+        ray, _ = self.sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
         if self._earth_id is None:
             hit = self.scene.ray_test(ray)
         else:
             si = self.scene.ray_intersect(ray)
             hit = si.is_valid() & (dr.reinterpret_array(mi.UInt32, si.shape) != self._earth_id)
-        return np.array(hit, dtype=bool).reshape(height, width)
+        out[y0:y1, x0:x1] = np.array(hit, dtype=bool).reshape(h, w)
+        return out
 
     def _mask_scalar(self, width: int, height: int) -> np.ndarray:
         # Scalar variants cannot cast rays in bulk from Python: render a shape-index AOV through a

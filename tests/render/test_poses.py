@@ -1,6 +1,13 @@
 import numpy as np
 import pytest
-from mtlpose.render.poses import PoseConfig, PoseSampler, axis_angle_quat, quat_mul, random_quaternion
+from mtlpose.render.poses import (
+    PoseConfig,
+    PoseSampler,
+    axis_angle_quat,
+    quat_mul,
+    quat_to_matrix,
+    random_quaternion,
+)
 
 from mtlpose.geometry import Camera, project_body_points
 
@@ -58,6 +65,18 @@ def test_trajectory_is_smooth_and_approaches():
     assert max(step) < 4.0
     assert [x.frame for x in shots] == list(range(50)) and {x.sequence for x in shots} == {0}
     assert s.shot(0, 50).sequence == 1 and s.shot(0, 50).frame == 0
+
+
+def test_quat_to_matrix_matches_geometry():
+    import torch
+
+    from mtlpose.geometry import quaternion_to_rotation_matrix
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = random_quaternion(rng)
+        R = quaternion_to_rotation_matrix(torch.as_tensor(q)).numpy()
+        np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-12)
 
 
 def test_quat_mul_composes_rotations():

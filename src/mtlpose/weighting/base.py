@@ -8,12 +8,24 @@ Both families fit the same call:
 
 * loss-level (EW, RLW, DWA, UW, FAMO, ...): ``backward`` forms ``sum_k w_k L_k`` and calls
   ``ctx.backward`` once;
-* gradient-level (GradNorm, PCGrad, CAGrad, ...): ``backward`` takes per-task gradients of
-  ``ctx.shared_params`` (helpers below), combines them and writes the shared ``.grad``.
+* gradient-level (PCGrad, CAGrad, IMTL-G, Aligned-MTL, ...): subclasses of
+  :class:`GradientWeighting` only map the (T, P) per-task gradients of ``ctx.shared_params`` to
+  weights; the base runs the T backward passes and writes the shared ``.grad``. GradNorm, which
+  needs only gradient norms of the last shared layer, does its own cheaper backward.
+
+Conventions every strategy keeps:
+
+* the scale (weights summing to T, EW's sum, or to 1) is stated in the strategy's docstring;
+* a single task gives weight 1 and the plain loss gradient (:meth:`Weighting.sum_backward`);
+* gradients a strategy computes itself are unscaled (divided by ``ctx.grad_scale``) before any norm
+  or solver, and gradients it writes are scaled back;
+* all state (loss history, logits, their Adam moments, generator states) is in the strategy's
+  ``state_dict`` (buffers, parameters, ``get_extra_state``) and so in every checkpoint; learnable
+  ``nn.Parameter`` s are stepped by the model's optimiser in their own group, while logits that a
+  strategy steps itself (FAMO, GradNorm) use :class:`AdamLogits` buffers.
 
 The module runs Lightning's manual optimisation for every strategy, so both families share one
-training step. State (loss history, learnable logits, their optimiser) lives in the module's
-``state_dict`` (buffers, parameters, ``get_extra_state``) and so in every checkpoint.
+training step.
 """
 
 from __future__ import annotations
@@ -44,7 +56,7 @@ class StepContext:
             multiplied by it, because the optimiser step divides by it.
     """
 
-    backward: Callable[[Tensor], None]
+    backward: Callable[..., None]
     shared_params: list[nn.Parameter]
     last_shared_params: list[nn.Parameter] = field(default_factory=list)
     recompute_losses: Callable[[], Tensor] | None = None
@@ -133,13 +145,20 @@ class Weighting(nn.Module, abc.ABC):
 
     @staticmethod
     def per_task_backward(losses: Tensor, ctx: StepContext) -> Tensor:
-        """One backward pass per task; returns the (T, P) unscaled gradients of ``ctx.shared_params``.
+        """One backward pass per task, collecting the shared parameters' gradients.
 
         Each pass goes through ``ctx.backward`` (so AMP scaling applies and activations do not
         underflow); the shared ``.grad`` is read and cleared after each pass, so on return the shared
         parameters hold no gradient and every other parameter (the heads, disjoint per task) holds
         its own task's unweighted gradient. Costs T backward passes, the graph freed by the last.
         Expects the gradients to have been zeroed before the step.
+
+        Args:
+            losses: (T,) unweighted task losses attached to the graph.
+            ctx: the step context (``backward``, ``shared_params``, ``grad_scale``).
+
+        Returns:
+            (T, P) float32 per-task gradients of ``ctx.shared_params``, flattened, unscaled.
         """
         params = ctx.shared_params
         rows = []
