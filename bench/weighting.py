@@ -6,9 +6,10 @@ trained on a squared error to fixed random targets of its output's shape, so the
 forward/backward graph without a dataset. One step is what the training module does: zero grads,
 forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``.
 Strategies are timed in interleaved rounds (each round runs every strategy for ``--steps`` steps)
-so that drifting machine load hits them alike; the table gives the median wall time of a step,
-its ratio to EW's, and the ratio of the median process CPU time (less sensitive to other processes
-on a shared machine). Prints a markdown table.
+so that drifting machine load hits them alike, and every timed step is paired with an EW step
+just before it; the table gives the median wall time of a step and the median ratio to its paired
+EW step, in wall time and in process CPU time (less sensitive to other processes on a shared
+machine). Prints a markdown table.
 
     python bench/weighting.py [--size 256] [--batch 4] [--steps 1] [--rounds 10] [--device cpu]
 """
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=int, default=256, help="square input size in pixels")
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=1, help="timed steps per strategy per round")
-    ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--only", nargs="*", help="strategy names (default: every conf/weighting yaml)")
     args = ap.parse_args(argv)
@@ -140,18 +141,32 @@ def main(argv: list[str] | None = None) -> int:
         b.step()
     wall: dict[str, list[float]] = {n: [] for n in names}
     cpu: dict[str, list[float]] = {n: [] for n in names}
+    ref_wall: dict[str, list[float]] = {n: [] for n in names}
+    ref_cpu: dict[str, list[float]] = {n: [] for n in names}
+
+    def timed(b: Bench) -> tuple[float, float]:
+        _sync(device)
+        t0, c0 = time.perf_counter(), time.process_time()
+        b.step()
+        _sync(device)
+        return time.perf_counter() - t0, time.process_time() - c0
+
     for _ in range(args.rounds):
         for n, b in benches.items():
             for _ in range(args.steps):
-                _sync(device)
-                t0, c0 = time.perf_counter(), time.process_time()
-                b.step()
-                _sync(device)
-                wall[n].append(time.perf_counter() - t0)
-                cpu[n].append(time.process_time() - c0)
+                # Paired with an EW step just before (after an untimed one, which absorbs what the
+                # previous strategy left in the allocator), so both see the same machine state.
+                benches["ew"].step()
+                w, c = timed(benches["ew"])
+                ref_wall[n].append(w)
+                ref_cpu[n].append(c)
+                w, c = timed(b)
+                wall[n].append(w)
+                cpu[n].append(c)
 
     med = {n: statistics.median(v) for n, v in wall.items()}
-    med_cpu = {n: statistics.median(v) for n, v in cpu.items()}
+    ratio = {n: statistics.median(a / r for a, r in zip(wall[n], ref_wall[n], strict=True)) for n in names}
+    ratio_cpu = {n: statistics.median(a / r for a, r in zip(cpu[n], ref_cpu[n], strict=True)) for n in names}
     dev = (
         torch.cuda.get_device_name(device)
         if device.type == "cuda"
@@ -159,18 +174,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"Step time per strategy, 4 tasks (P, H, B, S), batch {args.batch} x {args.size}^2, {dev}; "
-        f"median of {args.rounds * args.steps} steps.\n"
+        f"medians over {args.rounds * args.steps} paired steps.\n"
     )
     print("| strategy | family | step (ms) | x EW | x EW (CPU time) | goal |")
     print("|---|---|---:|---:|---:|---|")
     for n in names:
         s = benches[n].strategy
         family = "gradient" if s.requires_grads else "loss"
-        ratio = med[n] / med["ew"]
-        ratio_cpu = med_cpu[n] / med_cpu["ew"]
         goal = GOALS.get(n)
-        mark = "" if goal is None else (f"<= {goal} ok" if ratio <= goal else f"<= {goal} MISSED")
-        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio:.2f} | {ratio_cpu:.2f} | {mark} |")
+        mark = "" if goal is None else (f"<= {goal} ok" if ratio[n] <= goal else f"<= {goal} MISSED")
+        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio[n]:.2f} | {ratio_cpu[n]:.2f} | {mark} |")
     return 0
 
 

@@ -13,6 +13,7 @@ import csv
 import json
 import logging
 import os
+import time
 from pathlib import Path
 
 import hydra
@@ -99,6 +100,7 @@ def _curated_params(cfg: DictConfig, tasks, strategy: str) -> dict:
 
 def train(cfg: DictConfig) -> dict[str, float]:
     """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``)."""
+    clock = time.perf_counter()
     L.seed_everything(cfg.get("seed", 0), workers=True)
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -153,8 +155,11 @@ def train(cfg: DictConfig) -> dict[str, float]:
         base = module.evaluate(dm.test_dataloader())
         logger.log_metrics({f"untrained/{k}": v for k, v in base.items()}, step=0)
         (out_dir / "untrained.json").write_text(json.dumps(base, indent=1))
+    t_setup = time.perf_counter() - clock
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume else None)
+    t_fit = time.perf_counter() - clock - t_setup
     trainer.test(module, datamodule=dm, verbose=False)
+    t_test = time.perf_counter() - clock - t_setup - t_fit
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
@@ -173,6 +178,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     if cfg.tracking.get("log_checkpoint") and last.exists():
         client.log_artifact(rid, str(last.resolve()), "checkpoints")
     logger.finalize("success")
+    log.info("timings: setup %.1f s, fit %.1f s, test %.1f s, tracking %.1f s", t_setup, t_fit, t_test,
+             time.perf_counter() - clock - t_setup - t_fit - t_test)
     return metrics
 
 
