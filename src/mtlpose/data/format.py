@@ -1,0 +1,240 @@
+"""The on-disk dataset format, read and written here only (renderer and trainer agree by construction).
+
+Layout (SPEED+-compatible; the same reader loads the public SPEED+ ``synthetic/`` folder)::
+
+    root/
+      camera.json       cameraMatrix, distCoeffs, Nu, Nv (SPEED+ keys) + fov_deg, render_resolution
+      keypoints.json    {"names": [...], "points_body_m": [[x, y, z], ...]}
+      train.json  validation.json  test.json      lists of records
+      images/<filename>
+      masks/<stem>.png  (optional; our renders always have them)
+
+A record has the SPEED+ keys ``filename``, ``q_vbs2tango_true`` (w, x, y, z) and
+``r_Vo2To_vbs_true`` (m), meaning ``p_cam = R(q) p_body + r`` (see ``mtlpose.geometry``), plus our
+extras ``keypoints_px`` (K x 2, continuous pixels at the written resolution), ``keypoints_visible``
+(K booleans: inside the frame), ``bbox_xyxy`` (tight box of the mask, pixels) and ``mask`` (path
+relative to root). SPEED+ records lack the extras; the dataset then derives what a task needs.
+
+SPEED+ keeps ``camera.json`` one level above ``synthetic/``; the reader looks there too. SPEED+ ships
+no keypoints file: pass ``keypoints_path`` to :func:`read_keypoints`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mtlpose.geometry import Camera
+
+SPLITS = ("train", "validation", "test")
+
+
+class DatasetError(ValueError):
+    """A dataset file is missing or malformed; the message names the file and the record."""
+
+
+@dataclass
+class Record:
+    """One labelled image. Units: metres, continuous pixels at the written resolution."""
+
+    filename: str
+    q_vbs2tango_true: list[float]
+    r_Vo2To_vbs_true: list[float]
+    keypoints_px: list[list[float]] | None = None
+    keypoints_visible: list[bool] | None = None
+    bbox_xyxy: list[float] | None = None
+    mask: str | None = None
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if v is not None and k != "extra"}
+        d.update(self.extra)
+        return d
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """Contents of ``camera.json``: the intrinsics at the written resolution plus provenance."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    width: int
+    height: int
+    fov_deg: float | None = None
+    render_resolution: tuple[int, int] | None = None
+
+    @classmethod
+    def from_camera(cls, camera: Camera, render_resolution: tuple[int, int] | None = None) -> CameraInfo:
+        return cls(camera.K, np.zeros(5), camera.width, camera.height, camera.fov_deg, render_resolution)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write via a temp file + rename, so a reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _read_json(path: Path):
+    if not path.is_file():
+        raise DatasetError(f"{path}: file not found")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(f"{path}: not valid JSON ({e})") from e
+
+
+def write_camera(root: Path, info: CameraInfo) -> None:
+    K = np.asarray(info.K, dtype=float)
+    d = {
+        "Nu": info.width,
+        "Nv": info.height,
+        "fx": K[0, 0],
+        "fy": K[1, 1],
+        "ccx": K[0, 2],
+        "ccy": K[1, 2],
+        "cameraMatrix": K.tolist(),
+        "distCoeffs": np.asarray(info.dist, dtype=float).tolist(),
+        "pixel_convention": "continuous: pixel (j, i) covers [j, j+1) x [i, i+1)",
+    }
+    if info.fov_deg is not None:
+        d["fov_deg"] = info.fov_deg
+    if info.render_resolution is not None:
+        d["render_resolution"] = list(info.render_resolution)
+    atomic_write_text(Path(root) / "camera.json", json.dumps(d, indent=2))
+
+
+def find_camera_file(root: Path) -> Path:
+    root = Path(root)
+    for p in (root / "camera.json", root.parent / "camera.json"):
+        if p.is_file():
+            return p
+    raise DatasetError(f"{root / 'camera.json'}: file not found (also looked in {root.parent})")
+
+
+def read_camera(root: Path) -> CameraInfo:
+    path = find_camera_file(root)
+    d = _read_json(path)
+    try:
+        K = np.asarray(d["cameraMatrix"], dtype=float)
+        dist = np.asarray(d.get("distCoeffs", [0.0] * 5), dtype=float).ravel()
+        width, height = int(d["Nu"]), int(d["Nv"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: needs cameraMatrix (3x3), Nu and Nv ({e!r})") from e
+    if K.shape != (3, 3):
+        raise DatasetError(f"{path}: cameraMatrix has shape {K.shape}, expected (3, 3)")
+    rr = d.get("render_resolution")
+    return CameraInfo(K, dist, width, height, d.get("fov_deg"), tuple(rr) if rr else None)
+
+
+def write_keypoints(root: Path, names: list[str], points_body_m: np.ndarray) -> None:
+    pts = np.asarray(points_body_m, dtype=float)
+    if pts.shape != (len(names), 3):
+        raise ValueError(f"keypoints: {len(names)} names but points of shape {pts.shape}")
+    d = {"names": list(names), "points_body_m": pts.tolist(), "frame": "Tango body frame (SPEED)"}
+    atomic_write_text(Path(root) / "keypoints.json", json.dumps(d, indent=2))
+
+
+def read_keypoints(root: Path, keypoints_path: Path | None = None) -> tuple[list[str], np.ndarray]:
+    """Returns (names, (K, 3) body-frame points in metres)."""
+    path = Path(keypoints_path) if keypoints_path else Path(root) / "keypoints.json"
+    d = _read_json(path)
+    try:
+        names = list(d["names"])
+        pts = np.asarray(d["points_body_m"], dtype=float)
+    except (KeyError, TypeError, ValueError) as e:
+        raise DatasetError(f"{path}: needs 'names' and 'points_body_m' ({e!r})") from e
+    if pts.ndim != 2 or pts.shape != (len(names), 3):
+        raise DatasetError(f"{path}: points_body_m has shape {pts.shape}, expected ({len(names)}, 3)")
+    return names, pts
+
+
+def write_split(root: Path, split: str, records: list[Record]) -> None:
+    atomic_write_text(Path(root) / f"{split}.json", json.dumps([r.to_json() for r in records], indent=1))
+
+
+def _check_vec(path: Path, i: int, name: str, value, n: int) -> list[float]:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise DatasetError(f"{path}: record {i}: {name} must be {n} finite numbers, got {value!r}")
+    return arr.tolist()
+
+
+def _parse_record(path: Path, i: int, d: dict, num_keypoints: int | None) -> Record:
+    if not isinstance(d, dict):
+        raise DatasetError(f"{path}: record {i} is not an object")
+    fname = d.get("filename")
+    q_key = "q_vbs2tango_true" if "q_vbs2tango_true" in d else "q_vbs2tango"  # SPEED (2019) name
+    r_key = "r_Vo2To_vbs_true" if "r_Vo2To_vbs_true" in d else "r_Vo2To_vbs"
+    present = {"filename": bool(fname), "q_vbs2tango_true": q_key in d, "r_Vo2To_vbs_true": r_key in d}
+    missing = [k for k, ok in present.items() if not ok]
+    if missing:
+        raise DatasetError(f"{path}: record {i} ({fname or 'no filename'}): missing {', '.join(missing)}")
+    where = f"record {i} ({fname})"
+    q = _check_vec(path, i, q_key, d[q_key], 4)
+    if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > 1e-3:
+        raise DatasetError(f"{path}: {where}: {q_key} is not a unit quaternion: {q}")
+    r = _check_vec(path, i, r_key, d[r_key], 3)
+    rec = Record(filename=fname, q_vbs2tango_true=q, r_Vo2To_vbs_true=r)
+    if "keypoints_px" in d:
+        kp = np.asarray(d["keypoints_px"], dtype=float)
+        k = num_keypoints if num_keypoints is not None else len(kp)
+        if kp.shape != (k, 2):
+            raise DatasetError(f"{path}: {where}: keypoints_px has shape {kp.shape}, expected ({k}, 2)")
+        vis = d.get("keypoints_visible", [True] * k)
+        if len(vis) != k:
+            raise DatasetError(f"{path}: {where}: keypoints_visible has {len(vis)} entries, expected {k}")
+        rec.keypoints_px, rec.keypoints_visible = kp.tolist(), [bool(v) for v in vis]
+    if "bbox_xyxy" in d:
+        rec.bbox_xyxy = _check_vec(path, i, "bbox_xyxy", d["bbox_xyxy"], 4)
+    rec.mask = d.get("mask")
+    known = {"filename", q_key, r_key, "keypoints_px", "keypoints_visible", "bbox_xyxy", "mask"}
+    rec.extra = {k: v for k, v in d.items() if k not in known}
+    return rec
+
+
+def image_dir(root: Path) -> Path:
+    return Path(root) / "images"
+
+
+def mask_path(root: Path, rec: Record) -> Path | None:
+    """The record's mask file: its ``mask`` key, else ``masks/<stem>.png`` if present (SPEED+)."""
+    if rec.mask:
+        return Path(root) / rec.mask
+    p = Path(root) / "masks" / (Path(rec.filename).stem + ".png")
+    return p if p.is_file() else None
+
+
+def read_split(root: Path, split: str, num_keypoints: int | None = None, check_files: bool = True) -> list[Record]:
+    """Read and validate ``<root>/<split>.json``.
+
+    Raises:
+        DatasetError: naming the file and the record when a file is missing, a record lacks a key or
+            has a wrong shape, or (with ``check_files``) an image or mask file does not exist.
+    """
+    path = Path(root) / f"{split}.json"
+    data = _read_json(path)
+    if not isinstance(data, list):
+        raise DatasetError(f"{path}: expected a list of records, got {type(data).__name__}")
+    records = [_parse_record(path, i, d, num_keypoints) for i, d in enumerate(data)]
+    if check_files:
+        for i, rec in enumerate(records):
+            img = image_dir(root) / rec.filename
+            if not img.is_file():
+                raise DatasetError(f"{path}: record {i}: image {img} not found")
+            if rec.mask and not (Path(root) / rec.mask).is_file():
+                raise DatasetError(f"{path}: record {i}: mask {Path(root) / rec.mask} not found")
+    return records
