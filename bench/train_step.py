@@ -26,16 +26,40 @@ from mtlpose.tasks.heatmap import HeatmapTask
 from mtlpose.tasks.pose import PoseTask
 from mtlpose.tasks.segmentation import SegmentationTask
 
-ANCHORS = dict(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-               anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+ANCHORS = dict(
+    num_anchors=9,
+    depth=3,
+    anchor_scale=4.0,
+    anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+    anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
+    pos_iou=0.5,
+    neg_iou=0.4,
+    match_best=True,
+)
 
 
 def make_tasks():
     return {
-        "pose": PoseTask(**ANCHORS, num_iter=1, focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=10.0,
-                         depth_scale_m=1.0, cls_weight=1.0, pose_weight=1.0),
-        "heatmap": HeatmapTask(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1,
-                               min_threshold=0.1, min_keypoints=6, ransac_px=4.0),
+        "pose": PoseTask(
+            **ANCHORS,
+            num_iter=1,
+            focal_alpha=0.25,
+            focal_gamma=2.0,
+            depth_offset_m=10.0,
+            depth_scale_m=1.0,
+            cls_weight=1.0,
+            pose_weight=1.0,
+        ),
+        "heatmap": HeatmapTask(
+            stride=4,
+            sigma=2.0,
+            reduction="sum",
+            threshold=0.5,
+            threshold_step=0.1,
+            min_threshold=0.1,
+            min_keypoints=6,
+            ransac_px=4.0,
+        ),
         "bbox": BBoxTask(**ANCHORS),
         "segmentation": SegmentationTask(stride=4, loss="mse"),
     }
@@ -63,12 +87,24 @@ def main() -> None:
     if root is None:
         tmp = tempfile.TemporaryDirectory()
         n = args.batch * (args.steps + args.warmup) + args.batch
-        root = write_toy_dataset(Path(tmp.name) / "ds", {"train": n, "validation": 1, "test": 1},
-                                 resolution=args.size)
-    dm = SpacecraftDataModule(root=root, image_size=args.size, batch_size=args.batch, num_workers=args.workers,
-                              pin_memory=device.type == "cuda", cache_images=False,
-                              augment={"p": 0.5, "brightness": 0.2, "contrast": 0.2, "blur_sigma": [0.5, 1.5],
-                                       "noise_std": [0.01, 0.05]})
+        root = write_toy_dataset(
+            Path(tmp.name) / "ds", {"train": n, "validation": 1, "test": 1}, resolution=args.size
+        )
+    dm = SpacecraftDataModule(
+        root=root,
+        image_size=args.size,
+        batch_size=args.batch,
+        num_workers=args.workers,
+        pin_memory=device.type == "cuda",
+        cache_images=False,
+        augment={
+            "p": 0.5,
+            "brightness": 0.2,
+            "contrast": 0.2,
+            "blur_sigma": [0.5, 1.5],
+            "noise_std": [0.01, 0.05],
+        },
+    )
     info = dm.info()
     tasks = make_tasks()
     for name, t in tasks.items():
@@ -76,8 +112,11 @@ def main() -> None:
         t.setup(info)
         dm.request_targets(t.targets)
     dm.setup("fit")
-    net = build_network(list(tasks.values()), backbone={"name": args.backbone, "pretrained": False},
-                        neck={"width": 64, "depth": 3}).to(device)
+    net = build_network(
+        list(tasks.values()),
+        backbone={"name": args.backbone, "pretrained": False},
+        neck={"width": 64, "depth": 3},
+    ).to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=1e-4)
 
     def step(batch):
@@ -107,11 +146,20 @@ def main() -> None:
     fixed = next(iter(loader))
     t_mem = timed([fixed] * (args.warmup + args.steps))
     res = {
-        "device": torch.cuda.get_device_name() if device.type == "cuda" else f"cpu ({torch.get_num_threads()} threads)",
-        "size": args.size, "batch": args.batch, "amp": args.amp, "backbone": args.backbone, "tasks": "PHBS",
-        "workers": args.workers, "step_s_loader": round(t_loader, 4), "step_s_memory": round(t_mem, 4),
+        "device": torch.cuda.get_device_name()
+        if device.type == "cuda"
+        else f"cpu ({torch.get_num_threads()} threads)",
+        "size": args.size,
+        "batch": args.batch,
+        "amp": args.amp,
+        "backbone": args.backbone,
+        "tasks": "PHBS",
+        "workers": args.workers,
+        "step_s_loader": round(t_loader, 4),
+        "step_s_memory": round(t_mem, 4),
         "ratio_loader_over_memory": round(t_loader / t_mem, 3),
-        "images_per_s_memory": round(args.batch / t_mem, 2), "images_per_s_loader": round(args.batch / t_loader, 2),
+        "images_per_s_memory": round(args.batch / t_mem, 2),
+        "images_per_s_loader": round(args.batch / t_loader, 2),
     }
     print(json.dumps(res, indent=1))
     if args.json:

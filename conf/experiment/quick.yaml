@@ -5,6 +5,7 @@
 image_size: 96
 trainer:
   max_epochs: 2
+  limit_train_batches: 10   # 160 images per epoch (reshuffled each epoch)
   log_every_n_steps: 5
 data:
   root: ${paths.root}/data/quick

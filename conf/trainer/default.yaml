@@ -8,3 +8,5 @@ num_sanity_val_steps: 0
 check_val_every_n_epoch: 1
 enable_progress_bar: false
 enable_model_summary: false
+limit_train_batches: 1.0    # a fraction or a batch count per epoch
+limit_val_batches: 1.0

@@ -16,7 +16,7 @@ TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.n
 
 def overrides(root, out, db, *extra):
     return [f"data.root={root}", f"paths.output_dir={out}", f"tracking.uri=sqlite:///{db}", "experiment=quick",
-            *TINY, "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "data.batch_size=4",
+            *TINY, "trainer.max_epochs=1", "trainer.limit_train_batches=2", "data.batch_size=4",
             "trainer.log_every_n_steps=1", *extra]
 
 

@@ -62,8 +62,12 @@ def new_strategy(tmp_path, monkeypatch):
 def test_value_new_strategy_is_a_sweep_option(new_strategy):
     """``weighting=glob(*)`` expands over the group's options, which now include the new one."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        options = GlobalHydra.instance().config_loader().get_group_options(
-            "weighting", config_name="train", overrides=[f"hydra.searchpath=[file://{new_strategy}]"]
+        options = (
+            GlobalHydra.instance()
+            .config_loader()
+            .get_group_options(
+                "weighting", config_name="train", overrides=[f"hydra.searchpath=[file://{new_strategy}]"]
+            )
         )
     assert "gls" in options and "ew" in options
 
@@ -78,7 +82,10 @@ def test_value_new_strategy_trains(new_strategy, train_config):
     client = mlflow.MlflowClient(cfg.tracking.uri)
     (run,) = client.search_runs([client.get_experiment_by_name(cfg.tracking.experiment_name).experiment_id])
     assert run.info.run_name == "ph-gls"
-    hist = {k: client.get_metric_history(run.info.run_id, k) for k in ("weight/P", "weight/H", "train/loss_P", "train/loss_H")}
+    hist = {
+        k: client.get_metric_history(run.info.run_id, k)
+        for k in ("weight/P", "weight/H", "train/loss_P", "train/loss_H")
+    }
     assert len(hist["weight/P"]) >= 1
     for wp, wh, lp, lh in zip(*hist.values(), strict=True):
         # The logged weights are GLS's: sqrt(L_P L_H) / (2 L_k).

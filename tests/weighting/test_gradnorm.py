@@ -16,19 +16,20 @@ class _Linear:
         self.x = torch.diag(torch.tensor(norms))
         self.decoy = nn.Parameter(torch.zeros(len(norms)))
 
-    def step(self, strategy, values, scale=1.0, initial=None):
+    def step(self, strategy, values, scale=1.0, step=0):
         losses = self.x @ self.w + 100.0 * (self.x @ self.decoy) + torch.tensor(values)
         ctx = StepContext(
             backward=lambda loss, **kw: (loss * scale).backward(**kw),
             shared_params=[self.decoy, self.w],
             last_shared_params=[self.w],
             grad_scale=scale,
+            step=step,
         )
         return strategy.backward(losses, ctx)
 
 
-def _strategy(num_tasks, alpha=1.5, initial_loss="first_step"):
-    s = GradNorm(alpha=alpha, lr=0.025, initial_loss=initial_loss)
+def _strategy(num_tasks, alpha=1.5, initial_loss="first_step", update_every=1):
+    s = GradNorm(alpha=alpha, lr=0.025, initial_loss=initial_loss, update_every=update_every)
     s.setup("PHBS"[:num_tasks])
     return s
 
@@ -91,6 +92,17 @@ def test_convention_epoch_mean_initial_loss():
     assert w[1] > w[0]  # H at 1/1 of its L(0) is slower than P at 1/2
 
 
-def test_wart_invalid_initial_loss_mode():
+def test_value_update_every():
+    net, strategy = _Linear([1.0, 1.0]), _strategy(2, update_every=3)
+    ws = torch.stack([net.step(strategy, [1.0, 1.0] if i == 0 else [0.9, 0.3], step=i) for i in range(10)])
+    changed = [i for i in range(1, 10) if not torch.equal(ws[i], ws[i - 1])]
+    # Updates on steps 0, 3, 6, 9; step 0 (at L(0), balanced) leaves them at 1.
+    assert changed == [4, 7]
+    assert strategy.logits.steps.item() == 4  # steps 0, 3, 6, 9
+
+
+def test_wart_invalid_arguments():
     with pytest.raises(ValueError):
-        GradNorm(alpha=1.5, lr=0.025, initial_loss="first_batch")
+        GradNorm(alpha=1.5, lr=0.025, initial_loss="first_batch", update_every=1)
+    with pytest.raises(ValueError):
+        GradNorm(alpha=1.5, lr=0.025, initial_loss="first_step", update_every=0)

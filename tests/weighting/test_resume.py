@@ -10,7 +10,7 @@ from mtlpose.training.train import train
 def _state(out):
     ckpt = torch.load(out / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     prefix = "weighting."
-    return ckpt["epoch"], {k[len(prefix):]: v for k, v in ckpt["state_dict"].items() if k.startswith(prefix)}
+    return ckpt["epoch"], {k[len(prefix) :]: v for k, v in ckpt["state_dict"].items() if k.startswith(prefix)}
 
 
 def _run(train_config, out, name, epochs):

@@ -46,19 +46,26 @@ class GradNorm(Weighting):
     network's loss scale dominates the first batch, so one batch is representative enough.
     ``epoch_mean`` uses the mean of epoch 0 (less noisy) and trains epoch 0 with weights 1.
 
+    ``update_every``: the paper updates the weights every step (1). The T partial backward passes
+    cost one extra backward through all heads, which is large when the heads are (SPNv2's map heads
+    at stride 4); updating every N steps divides that cost by N, the weights held in between.
+
     Args:
         alpha: restoring-force exponent (1.5 in the paper for NYUv2).
         lr: Adam learning rate of the logits ``s``.
         initial_loss: ``first_step`` or ``epoch_mean``.
+        update_every: update the weights on steps where ``ctx.step % update_every == 0``.
     """
 
     requires_grads = True
 
-    def __init__(self, *, alpha: float, lr: float, initial_loss: str) -> None:
+    def __init__(self, *, alpha: float, lr: float, initial_loss: str, update_every: int) -> None:
         super().__init__()
         if initial_loss not in _INITIAL_LOSS:
             raise ValueError(f"initial_loss must be one of {_INITIAL_LOSS}, got {initial_loss!r}")
-        self.alpha, self.lr, self.initial_loss = alpha, lr, initial_loss
+        if update_every < 1:
+            raise ValueError(f"update_every must be >= 1, got {update_every}")
+        self.alpha, self.lr, self.initial_loss, self.update_every = alpha, lr, initial_loss, update_every
 
     def setup(self, task_codes: Sequence[str]) -> None:
         super().setup(task_codes)
@@ -80,6 +87,9 @@ class GradNorm(Weighting):
                 return weights
             self.initial_losses.copy_(losses.detach())
             self.has_initial.fill_(True)
+        if ctx.step % self.update_every:
+            ctx.backward((weights * losses).sum())
+            return weights
         layer = ctx.last_shared_params or ctx.shared_params
         norms = self._grad_norms(losses, layer, ctx.grad_scale)
         ctx.backward((weights * losses).sum())
