@@ -3,6 +3,7 @@
 # Groups: tasks/ (the paper's 11 configurations + h), weighting/, experiment/ (quick|paper|learn),
 # data/, model/, trainer/, tracking/, sweep/ (named grids, see sweeps/), hydra/launcher/.
 defaults:
+  - _self_               # first, so experiment profiles and sweeps override the values below
   - data: default
   - model: default
   - tasks: ph
@@ -13,7 +14,6 @@ defaults:
   - sweep: null
   - optional local: default
   - override hydra/launcher: local
-  - _self_
 
 seed: 0
 profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)

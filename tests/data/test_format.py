@@ -57,12 +57,24 @@ def test_reads_speedplus_layout(tmp_path):
     syn = tmp_path / "speedplusv2" / "synthetic"
     (syn / "images").mkdir(parents=True)
     (syn / "images" / "img000001.jpg").write_bytes(b"")
-    cam = {"Nu": 1920, "Nv": 1200, "ppx": 5.86e-6, "ppy": 5.86e-6, "fx": 0.0176, "fy": 0.0176,
-           "ccx": 960, "ccy": 600, "cameraMatrix": [[2988.58, 0, 960], [0, 2988.34, 600], [0, 0, 1]],
-           "distCoeffs": [-0.2238, 0.5141, -0.00066, -0.00021, -0.1312]}
+    cam = {
+        "Nu": 1920,
+        "Nv": 1200,
+        "ppx": 5.86e-6,
+        "ppy": 5.86e-6,
+        "fx": 0.0176,
+        "fy": 0.0176,
+        "ccx": 960,
+        "ccy": 600,
+        "cameraMatrix": [[2988.58, 0, 960], [0, 2988.34, 600], [0, 0, 1]],
+        "distCoeffs": [-0.2238, 0.5141, -0.00066, -0.00021, -0.1312],
+    }
     (tmp_path / "speedplusv2" / "camera.json").write_text(json.dumps(cam))
-    rec = {"filename": "img000001.jpg", "q_vbs2tango_true": [0.5, 0.5, 0.5, 0.5],
-           "r_Vo2To_vbs_true": [0.1, -0.2, 6.0]}
+    rec = {
+        "filename": "img000001.jpg",
+        "q_vbs2tango_true": [0.5, 0.5, 0.5, 0.5],
+        "r_Vo2To_vbs_true": [0.1, -0.2, 6.0],
+    }
     (syn / "train.json").write_text(json.dumps([rec]))
     info = fmt.read_camera(syn)
     assert (info.width, info.height) == (1920, 1200) and info.dist[0] == pytest.approx(-0.2238)
@@ -79,7 +91,9 @@ def test_errors_name_the_file_and_record(tmp_path):
         fmt.read_split(tmp_path, "train")
     data[2]["keypoints_px"] = [[1, 2]]
     path.write_text(json.dumps(data))
-    with pytest.raises(fmt.DatasetError, match=r"record 2 \(img000002\.png\): keypoints_px has shape \(1, 2\)"):
+    with pytest.raises(
+        fmt.DatasetError, match=r"record 2 \(img000002\.png\): keypoints_px has shape \(1, 2\)"
+    ):
         fmt.read_split(tmp_path, "train", num_keypoints=3, check_files=False)
     del data[0]["q_vbs2tango_true"]
     path.write_text(json.dumps(data))

@@ -8,7 +8,7 @@ def test_value_heatmap_hand_made():
     maps = build_heatmaps(np.array([[10.0, 6.0]]), np.array([True]), (5, 4), stride=4, sigma=2.0)
     assert maps.shape == (1, 4, 5)
     assert maps[0, 1, 2] == 1.0
-    assert np.isclose(maps[0, 1, 3], np.exp(-1 / 8))       # one cell right: d^2 = 1, 2 sigma^2 = 8
+    assert np.isclose(maps[0, 1, 3], np.exp(-1 / 8))  # one cell right: d^2 = 1, 2 sigma^2 = 8
     assert np.isclose(maps[0, 3, 0], np.exp(-(4 + 4) / 8))  # two cells down, two left
     assert maps[0].argmax() == 1 * 5 + 2
 

@@ -18,5 +18,5 @@ def test_pretrained_from_local_checkpoint(tmp_path):
     path = tmp_path / "w.pt"
     torch.save(src.body.state_dict(), path)
     dst = Backbone("test_efficientnet", pretrained=str(path))
-    for a, b in zip(src.parameters(), dst.parameters()):
+    for a, b in zip(src.parameters(), dst.parameters(), strict=True):
         assert torch.equal(a, b)

@@ -11,10 +11,12 @@ def test_value_param_count_spnv2_phi0():
 @pytest.mark.parametrize("hw", [(64, 64), (48, 80)])
 def test_shape_levels(hw):
     h, w = hw
-    feats = [torch.rand(2, c, -(-h // s), -(-w // s)) for c, s in zip((8, 16, 24, 32), (4, 8, 16, 32))]
+    feats = [
+        torch.rand(2, c, -(-h // s), -(-w // s)) for c, s in zip((8, 16, 24, 32), (4, 8, 16, 32), strict=True)
+    ]
     out = BiFPN([8, 16, 24, 32], 16, 2)(feats)
     assert len(out) == 6
-    for o, s in zip(out, (4, 8, 16, 32, 64, 128)):
+    for o, s in zip(out, (4, 8, 16, 32, 64, 128), strict=True):
         assert o.shape[:2] == (2, 16)
         assert o.shape[-2:] == (max(1, -(-h // s)), max(1, -(-w // s)))
 

@@ -8,21 +8,45 @@ from mtlpose.tasks.heatmap import HeatmapTask
 from mtlpose.tasks.pose import PoseTask
 from mtlpose.tasks.segmentation import SegmentationTask
 
-ANCHORS = dict(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-               anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+ANCHORS = dict(
+    num_anchors=9,
+    depth=3,
+    anchor_scale=4.0,
+    anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+    anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
+    pos_iou=0.5,
+    neg_iou=0.4,
+    match_best=True,
+)
 
 
 def make_tasks(size=64):
     info = DataInfo(18, TOY_KEYPOINTS, (size, size), True)
     tasks = [
-        PoseTask(**ANCHORS, num_iter=1, focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=0.0, depth_scale_m=1.0,
-                 cls_weight=1.0, pose_weight=1.0),
-        HeatmapTask(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1, min_threshold=0.1,
-                    min_keypoints=6, ransac_px=4.0),
+        PoseTask(
+            **ANCHORS,
+            num_iter=1,
+            focal_alpha=0.25,
+            focal_gamma=2.0,
+            depth_offset_m=0.0,
+            depth_scale_m=1.0,
+            cls_weight=1.0,
+            pose_weight=1.0,
+        ),
+        HeatmapTask(
+            stride=4,
+            sigma=2.0,
+            reduction="sum",
+            threshold=0.5,
+            threshold_step=0.1,
+            min_threshold=0.1,
+            min_keypoints=6,
+            ransac_px=4.0,
+        ),
         BBoxTask(**ANCHORS),
         SegmentationTask(stride=4, loss="mse"),
     ]
-    for t, name in zip(tasks, ("pose", "heatmap", "bbox", "segmentation")):
+    for t, name in zip(tasks, ("pose", "heatmap", "bbox", "segmentation"), strict=True):
         t.name = name
         t.setup(info)
     return tasks
@@ -30,8 +54,9 @@ def make_tasks(size=64):
 
 def test_value_param_counts_paper_table2():
     tasks = make_tasks()
-    net = build_network(tasks, backbone={"name": "efficientnet_b0", "pretrained": False},
-                        neck={"width": 64, "depth": 3})
+    net = build_network(
+        tasks, backbone={"name": "efficientnet_b0", "pretrained": False}, neck={"width": 64, "depth": 3}
+    )
     counts = net.param_counts({t.name: t.code for t in tasks})
     assert counts["H"] == 48_082
     assert counts["S"] == 45_889
@@ -44,8 +69,9 @@ def test_value_param_counts_paper_table2():
 
 def test_shape_forward_all_heads():
     tasks = make_tasks(64)
-    net = build_network(tasks, backbone={"name": "test_efficientnet", "pretrained": False},
-                        neck={"width": 16, "depth": 1})
+    net = build_network(
+        tasks, backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
+    )
     out = net(torch.rand(2, 3, 64, 64))
     n_anchors = 9 * (8 * 8 + 4 * 4 + 2 * 2 + 1 + 1)
     assert out["pose"]["anchor_logits"].shape == (2, n_anchors)
@@ -58,8 +84,12 @@ def test_shape_forward_all_heads():
 
 def test_bn_momentum_override():
     tasks = make_tasks(64)[1:2]
-    net = build_network(tasks, backbone={"name": "test_efficientnet", "pretrained": False},
-                        neck={"width": 16, "depth": 1}, bn_momentum={"neck": 0.2, "heads": None})
+    net = build_network(
+        tasks,
+        backbone={"name": "test_efficientnet", "pretrained": False},
+        neck={"width": 16, "depth": 1},
+        bn_momentum={"neck": 0.2, "heads": None},
+    )
     neck_m = {m.momentum for m in net.neck.modules() if isinstance(m, torch.nn.BatchNorm2d)}
     head_m = {m.momentum for m in net.heads.modules() if isinstance(m, torch.nn.BatchNorm2d)}
     assert neck_m == {0.2}

@@ -17,8 +17,8 @@ def test_convention_order_width_height():
     assert boxes.shape[0] == 8 * 4
     centres = (boxes[:, :2] + boxes[:, 2:]) / 2
     assert centres[0].tolist() == [4.0, 4.0]
-    assert centres[1].tolist() == [12.0, 4.0]   # next column
-    assert centres[8].tolist() == [4.0, 12.0]   # next row
+    assert centres[1].tolist() == [12.0, 4.0]  # next column
+    assert centres[8].tolist() == [4.0, 12.0]  # next row
     assert (boxes[0, 2] - boxes[0, 0]).item() == 32.0
 
 

@@ -13,7 +13,9 @@ def test_value_arccos_form_equals_kelvins_quaternion_form():
     q2 = axis_angle_to_quaternion(torch.randn(64, 3, generator=g, dtype=torch.float64))
     q2[::2] = -q2[::2]  # sign ambiguity: q and -q are the same rotation
     t = torch.tensor([[0.0, 0.0, 5.0]], dtype=torch.float64).expand(64, 3)
-    m = pose_metrics(quaternion_to_rotation_matrix(q1), t, torch.ones(64, dtype=torch.bool), {"q": q2, "t": t})
+    m = pose_metrics(
+        quaternion_to_rotation_matrix(q1), t, torch.ones(64, dtype=torch.bool), {"q": q2, "t": t}
+    )
     kelvins = 2 * torch.arccos((q1 * q2).sum(-1).abs().clamp(max=1.0))
     assert np.allclose(m["rot_rad"], kelvins.numpy(), atol=1e-6)
     assert np.allclose(m["speed"], m["rot_rad"])

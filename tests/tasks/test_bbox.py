@@ -6,8 +6,16 @@ from mtlpose.tasks.bbox import BBoxTask, ciou_loss, decode_boxes
 
 
 def make_task():
-    t = BBoxTask(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-                 anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True)
+    t = BBoxTask(
+        num_anchors=9,
+        depth=3,
+        anchor_scale=4.0,
+        anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+        anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
+        pos_iou=0.5,
+        neg_iou=0.4,
+        match_best=True,
+    )
     t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
     return t
 
@@ -31,7 +39,7 @@ def test_value_decode_uses_anchor_logits_when_present():
     task = make_task()
     n = task.grid.boxes.shape[0]
     pred = torch.zeros(1, n, 4)
-    batch = {"bbox": torch.tensor([[16.0, 16.0, 48.0, 48.0]])}
+    batch = {"box": torch.tensor([[16.0, 16.0, 48.0, 48.0]])}
     logits = torch.zeros(1, n)
     logits[0, 40] = 1.0
     box = task.decode(pred, batch, {"pose": {"anchor_logits": logits}})["box"]

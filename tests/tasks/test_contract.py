@@ -17,7 +17,9 @@ TASK_FILES = sorted(TASK_DIR.glob("*.yaml"))
 
 @pytest.fixture(scope="module")
 def batch_and_info(toy_root):
-    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None)
+    dm = SpacecraftDataModule(
+        root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
+    )
     for f in TASK_FILES:
         t = instantiate(OmegaConf.load(f))
         dm.request_targets(t.targets)
@@ -32,8 +34,9 @@ def test_contract(path, batch_and_info):
     assert isinstance(task, Task) and len(task.code) == 1
     task.name = path.stem
     task.setup(info)
-    net = build_network([task], backbone={"name": "test_efficientnet", "pretrained": False},
-                        neck={"width": 16, "depth": 1})
+    net = build_network(
+        [task], backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
+    )
     out = net(batch["image"])
     loss = task.loss(out[task.name], batch)
     assert loss.ndim == 0 and torch.isfinite(loss)
@@ -52,6 +55,14 @@ def test_contract(path, batch_and_info):
 def test_anchor_settings_shared():
     """P and B must use the same anchors (their yaml files repeat the settings)."""
     p, b = OmegaConf.load(TASK_DIR / "pose.yaml"), OmegaConf.load(TASK_DIR / "bbox.yaml")
-    for key in ("num_anchors", "depth", "anchor_scale", "anchor_scales", "anchor_ratios", "pos_iou", "neg_iou",
-                "match_best"):
+    for key in (
+        "num_anchors",
+        "depth",
+        "anchor_scale",
+        "anchor_scales",
+        "anchor_ratios",
+        "pos_iou",
+        "neg_iou",
+        "match_best",
+    ):
         assert p[key] == b[key], key

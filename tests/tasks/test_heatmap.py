@@ -11,8 +11,16 @@ from mtlpose.tasks.heatmap import HeatmapTask, decode_heatmaps, heatmap_loss, so
 
 
 def make_task(**kw):
-    args = dict(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1, min_threshold=0.1,
-                min_keypoints=6, ransac_px=4.0)
+    args = dict(
+        stride=4,
+        sigma=2.0,
+        reduction="sum",
+        threshold=0.5,
+        threshold_step=0.1,
+        min_threshold=0.1,
+        min_keypoints=6,
+        ransac_px=4.0,
+    )
     args.update(kw)
     t = HeatmapTask(**args)
     t.setup(DataInfo(18, TOY_KEYPOINTS, (128, 128), True))
@@ -23,7 +31,9 @@ def random_pose(seed):
     g = torch.Generator().manual_seed(seed)
     aa = torch.randn(1, 3, generator=g, dtype=torch.float64)
     q = axis_angle_to_quaternion(aa)[0]
-    t = torch.tensor([0.3, -0.2, 6.0], dtype=torch.float64) + 0.2 * torch.randn(3, generator=g, dtype=torch.float64)
+    t = torch.tensor([0.3, -0.2, 6.0], dtype=torch.float64) + 0.2 * torch.randn(
+        3, generator=g, dtype=torch.float64
+    )
     return q, t
 
 
@@ -67,9 +77,14 @@ def test_value_decode_pose_and_failure():
     kp = project_body_points(TOY_KEYPOINTS, q, t, K.double()).numpy()
     good = torch.from_numpy(build_heatmaps(kp, np.ones(18, bool), (32, 32), 4, 2.0))
     flat = torch.full_like(good, 0.05)  # no peak above the lowest threshold: a failure
-    batch = {"image": torch.zeros(2, 3, 128, 128), "K": K.expand(2, 3, 3), "q": q.float().expand(2, 4),
-             "t": t.float().expand(2, 3), "keypoints": torch.from_numpy(kp).float().expand(2, 18, 2),
-             "visible": torch.ones(2, 18, dtype=torch.bool)}
+    batch = {
+        "image": torch.zeros(2, 3, 128, 128),
+        "K": K.expand(2, 3, 3),
+        "q": q.float().expand(2, 4),
+        "t": t.float().expand(2, 3),
+        "keypoints": torch.from_numpy(kp).float().expand(2, 18, 2),
+        "visible": torch.ones(2, 18, dtype=torch.bool),
+    }
     dec = task.decode(torch.stack([good, flat]), batch)
     assert dec["ok"].tolist() == [True, False]
     m = task.metrics(dec, batch)

@@ -11,10 +11,23 @@ from mtlpose.tasks.pose import PoseTask, decode_translation, focal_loss, geodesi
 
 
 def make_task(**kw):
-    args = dict(num_anchors=9, depth=3, num_iter=1, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-                anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True,
-                focal_alpha=0.25, focal_gamma=2.0, depth_offset_m=0.0, depth_scale_m=1.0, cls_weight=1.0,
-                pose_weight=1.0)
+    args = dict(
+        num_anchors=9,
+        depth=3,
+        num_iter=1,
+        anchor_scale=4.0,
+        anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+        anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
+        pos_iou=0.5,
+        neg_iou=0.4,
+        match_best=True,
+        focal_alpha=0.25,
+        focal_gamma=2.0,
+        depth_offset_m=0.0,
+        depth_scale_m=1.0,
+        cls_weight=1.0,
+        pose_weight=1.0,
+    )
     args.update(kw)
     t = PoseTask(**args)
     t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
@@ -49,16 +62,25 @@ def test_value_focal_hand_made():
     state = torch.tensor([[1, 0, -1]])
     # p = 0.5: positive 0.25 * 0.25 * ln2, negative 0.75 * 0.25 * ln2, ignored 0; one positive
     assert focal_loss(logits, state).item() == pytest.approx(0.25 * math.log(2))
-    assert focal_loss(logits, torch.tensor([[0, 0, -1]])).item() == pytest.approx(2 * 0.75 * 0.25 * math.log(2))
+    assert focal_loss(logits, torch.tensor([[0, 0, -1]])).item() == pytest.approx(
+        2 * 0.75 * 0.25 * math.log(2)
+    )
 
 
 def test_value_loss_without_positives_is_finite():
     task = make_task(match_best=False)
     n = task.grid.boxes.shape[0]
-    pred = {"anchor_logits": torch.zeros(1, n, requires_grad=True), "rot6d": torch.randn(1, n, 6),
-            "trans": torch.randn(1, n, 3)}
-    batch = {"bbox": torch.tensor([[30.0, 30, 31, 31]]), "K": torch.eye(3)[None], "q": torch.tensor([[1.0, 0, 0, 0]]),
-             "t": torch.tensor([[0.0, 0, 5]])}
+    pred = {
+        "anchor_logits": torch.zeros(1, n, requires_grad=True),
+        "rot6d": torch.randn(1, n, 6),
+        "trans": torch.randn(1, n, 3),
+    }
+    batch = {
+        "box": torch.tensor([[30.0, 30, 31, 31]]),
+        "K": torch.eye(3)[None],
+        "q": torch.tensor([[1.0, 0, 0, 0]]),
+        "t": torch.tensor([[0.0, 0, 5]]),
+    }
     loss = task.loss(pred, batch)
     assert torch.isfinite(loss)
     loss.backward()
@@ -79,7 +101,7 @@ def test_value_decode_picks_best_anchor_and_loss_zero_at_truth():
     logits = torch.full((1, n), -5.0)
     logits[0, 123] = 3.0
     pred = {"anchor_logits": logits, "rot6d": rot6d, "trans": trans}
-    batch = {"bbox": boxes[123:124].clone(), "K": K[None], "q": q, "t": t[None]}
+    batch = {"box": boxes[123:124].clone(), "K": K[None], "q": q, "t": t[None]}
     assert task.loss(pred, batch).item() < 2e-3  # arccos(1 - 1e-6) = 1.4e-3: the clamp
     dec = task.decode(pred, batch)
     assert dec["anchor"].item() == 123

@@ -12,17 +12,34 @@ from mtlpose.training.export import export_onnx, inference_net
 
 def test_export_drops_auxiliary_heads(tmp_path):
     tasks = [
-        HeatmapTask(stride=4, sigma=2.0, reduction="sum", threshold=0.5, threshold_step=0.1, min_threshold=0.1,
-                    min_keypoints=6, ransac_px=4.0),
-        BBoxTask(num_anchors=9, depth=3, anchor_scale=4.0, anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-                 anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]], pos_iou=0.5, neg_iou=0.4, match_best=True),
+        HeatmapTask(
+            stride=4,
+            sigma=2.0,
+            reduction="sum",
+            threshold=0.5,
+            threshold_step=0.1,
+            min_threshold=0.1,
+            min_keypoints=6,
+            ransac_px=4.0,
+        ),
+        BBoxTask(
+            num_anchors=9,
+            depth=3,
+            anchor_scale=4.0,
+            anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
+            anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
+            pos_iou=0.5,
+            neg_iou=0.4,
+            match_best=True,
+        ),
         SegmentationTask(stride=4, loss="mse"),
     ]
-    for t, name in zip(tasks, ("heatmap", "bbox", "segmentation")):
+    for t, name in zip(tasks, ("heatmap", "bbox", "segmentation"), strict=True):
         t.name = name
         t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
-    net = build_network(tasks, backbone={"name": "test_efficientnet", "pretrained": False},
-                        neck={"width": 16, "depth": 1}).eval()
+    net = build_network(
+        tasks, backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
+    ).eval()
     n = export_onnx(net, tasks, tmp_path / "m.onnx", (64, 64))
     expected = count_params(net.backbone) + count_params(net.neck) + count_params(net.heads["heatmap"])
     assert n == expected < count_params(net)

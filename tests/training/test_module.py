@@ -20,9 +20,10 @@ CONFIGS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
 
 @pytest.fixture(scope="module")
 def data(toy_root):
-    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False,
-                              augment=None)
-    dm.request_targets({"heatmap": {"stride": 4, "sigma": 2.0}, "bbox": {}, "mask": {"stride": 4}})
+    dm = SpacecraftDataModule(
+        root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
+    )
+    dm.request_targets({"heatmaps": {"stride": 4, "sigma": 2.0}, "box": {}, "mask": {"stride": 4}})
     dm.setup("fit")
     return next(iter(dm.train_dataloader())), dm.info()
 
@@ -80,18 +81,35 @@ class Recorder(Weighting):
 
 def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     cfg = make_cfg(["tasks=ph", *TINY])
-    dm = SpacecraftDataModule(root=toy_root, image_size=64, batch_size=4, num_workers=0, pin_memory=False,
-                              augment=None)
+    dm = SpacecraftDataModule(
+        root=toy_root, image_size=64, batch_size=4, num_workers=0, pin_memory=False, augment=None
+    )
     info = dm.info()
     tasks, net = build(cfg, info)
     for t in tasks:
         dm.request_targets(t.targets)
     strategy = Recorder()
-    module = MTLModule(net=net, tasks=tasks, weighting=strategy, lr=1e-3, weight_decay=0.0,
-                       milestones=[0.5], gamma=0.1, max_epochs=2, grad_clip=1.0)
-    trainer = L.Trainer(max_epochs=2, limit_train_batches=2, limit_val_batches=1, logger=False,
-                        enable_checkpointing=False, enable_progress_bar=False, num_sanity_val_steps=0,
-                        default_root_dir=tmp_path)
+    module = MTLModule(
+        net=net,
+        tasks=tasks,
+        weighting=strategy,
+        lr=1e-3,
+        weight_decay=0.0,
+        milestones=[0.5],
+        gamma=0.1,
+        max_epochs=2,
+        grad_clip=1.0,
+    )
+    trainer = L.Trainer(
+        max_epochs=2,
+        limit_train_batches=2,
+        limit_val_batches=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        num_sanity_val_steps=0,
+        default_root_dir=tmp_path,
+    )
     trainer.fit(module, datamodule=dm)
     kinds = [c[0] for c in strategy.calls]
     assert kinds == ["backward", "after", "backward", "after", "epoch_end"] * 2
@@ -103,4 +121,6 @@ def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     assert opt.param_groups[1]["params"][0] is strategy.logit
     assert strategy.logit.abs().sum() > 0  # trained by the optimiser
     assert trainer.global_step == 4
-    assert "val/H/speed_median" in trainer.callback_metrics and "val/P/speed_median" in trainer.callback_metrics
+    assert (
+        "val/H/speed_median" in trainer.callback_metrics and "val/P/speed_median" in trainer.callback_metrics
+    )

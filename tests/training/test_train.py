@@ -5,19 +5,30 @@ import json
 
 import mlflow
 import pytest
+import torch
+from omegaconf import OmegaConf
 
 from mtlpose.model.layers import MapHead
 from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
-from mtlpose.training.train import TaskSetError, train
+from mtlpose.training.train import TaskSetError, load_run, train
 
 TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
 
 
 def overrides(root, out, db, *extra):
-    return [f"data.root={root}", f"paths.output_dir={out}", f"tracking.uri=sqlite:///{db}", "experiment=quick",
-            *TINY, "trainer.max_epochs=1", "trainer.limit_train_batches=2", "data.batch_size=4",
-            "trainer.log_every_n_steps=1", *extra]
+    return [
+        f"data.root={root}",
+        f"paths.output_dir={out}",
+        f"tracking.uri=sqlite:///{db}",
+        "experiment=quick",
+        *TINY,
+        "trainer.max_epochs=1",
+        "trainer.limit_train_batches=2",
+        "data.batch_size=4",
+        "trainer.log_every_n_steps=1",
+        *extra,
+    ]
 
 
 @pytest.mark.slow
@@ -25,7 +36,14 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     out, db = tmp_path / "run", tmp_path / "mlflow.db"
     metrics = train(make_cfg(overrides(toy_root, out, db, "tasks=phbs", "eval_untrained=true")))
     for code in ("P", "H"):
-        for key in ("speed_median", "speed_iqr", "speed_mean", "rot_deg_median", "trans_m_median", "failures"):
+        for key in (
+            "speed_median",
+            "speed_iqr",
+            "speed_mean",
+            "rot_deg_median",
+            "trans_m_median",
+            "failures",
+        ):
             assert f"test/{code}/{key}" in metrics
     assert "test/B/iou_median" in metrics and "test/S/iou_median" in metrics
     run_id = (out / "mlflow_run_id.txt").read_text()
@@ -36,7 +54,13 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     assert run.data.params["n_params/P"] == str(n_params(PoseHead(width, 9, 3, 1)))
     assert run.data.params["n_params/H"] == str(n_params(MapHead(width, 18)))
     assert run.data.tags["tasks"] == "phbs" and run.data.tags["weighting"] == "ew"
-    for key in ("val/P/speed_median", "val/H/speed_median", "train/loss_P", "weight/H", "untrained/H/speed_median"):
+    for key in (
+        "val/P/speed_median",
+        "val/H/speed_median",
+        "train/loss_P",
+        "weight/H",
+        "untrained/H/speed_median",
+    ):
         assert key in run.data.metrics, key
     arts = {a.path for a in client.list_artifacts(run_id, "eval")}
     assert {"eval/test_per_image.csv", "eval/metrics.json"} <= arts
@@ -44,6 +68,17 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     rows = list(csv.DictReader((out / "test_per_image.csv").open()))
     assert len(rows) == 8 and rows[0]["filename"].endswith(".png") and "H/speed" in rows[0]
     assert json.loads((out / "metrics.json").read_text()) == pytest.approx(metrics)
+
+    # a finished run rebuilds from its saved config with the trained weights
+    cfg = make_cfg(overrides(toy_root, out, db, "tasks=phbs"))
+    (out / ".hydra").mkdir()
+    OmegaConf.save(cfg, out / ".hydra" / "config.yaml")
+    module, _ = load_run(out)
+    saved = torch.load(out / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    assert torch.equal(
+        module.state_dict()["net.heads.heatmap.head.out.conv_pw.weight"],
+        saved["net.heads.heatmap.head.out.conv_pw.weight"],
+    )
 
     # a killed run restarted in the same folder resumes from last.ckpt, into the same MLflow run
     assert (out / "checkpoints" / "last.ckpt").is_file()

@@ -10,7 +10,7 @@ import textwrap
 
 import mlflow
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from mtlpose.training.train import REPO, train

@@ -60,8 +60,10 @@ class SpacecraftDataModule(L.LightningDataModule):
         for key, params in targets.items():
             params = dict(params)
             if key in self.targets and params != self.targets[key]:
-                raise ValueError(f"tasks ask for target {key!r} with conflicting parameters: "
-                                 f"{self.targets[key]} vs {params}")
+                raise ValueError(
+                    f"tasks ask for target {key!r} with conflicting parameters: "
+                    f"{self.targets[key]} vs {params}"
+                )
             self.targets[key] = params
         self.datasets.clear()
 
@@ -69,16 +71,26 @@ class SpacecraftDataModule(L.LightningDataModule):
         if split not in self.datasets:
             transform = PhotometricAugment(**self.augment) if (split == "train" and self.augment) else None
             self.datasets[split] = SpacecraftDataset(
-                self.root, split, image_size=self.image_size, targets=self.targets,
-                keypoints_path=self.keypoints_path, transform=transform, cache=self.cache_images,
+                self.root,
+                split,
+                image_size=self.image_size,
+                targets=self.targets,
+                keypoints_path=self.keypoints_path,
+                transform=transform,
+                cache=self.cache_images,
                 limit=self.limit.get(split),
             )
         return self.datasets[split]
 
     def info(self) -> DataInfo:
         """Keypoints, input size and mask availability, read from the training split (no targets built)."""
-        ds = SpacecraftDataset(self.root, "train", image_size=self.image_size, keypoints_path=self.keypoints_path,
-                               limit=self.limit.get("train"))
+        ds = SpacecraftDataset(
+            self.root,
+            "train",
+            image_size=self.image_size,
+            keypoints_path=self.keypoints_path,
+            limit=self.limit.get("train"),
+        )
         return ds.info
 
     def setup(self, stage: str | None = None) -> None:
@@ -88,8 +100,12 @@ class SpacecraftDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         return DataLoader(
-            self._dataset(split), batch_size=self.batch_size, shuffle=shuffle, drop_last=shuffle,
-            num_workers=self.num_workers, pin_memory=self.pin_memory,
+            self._dataset(split),
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            drop_last=shuffle,
+            num_workers=self.num_workers,
+            pin_memory=self.pin_memory,
             persistent_workers=self.num_workers > 0,
         )
 

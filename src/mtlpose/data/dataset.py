@@ -5,7 +5,7 @@ A sample is a dict of tensors, labels at the network input resolution:
 * always: ``image`` (3, H, W) float in [0, 1]; ``q`` (4,) (w, x, y, z) body to camera; ``t`` (3,)
   metres; ``K`` (3, 3) intrinsics at the input resolution; ``keypoints`` (K, 2) input pixels;
   ``visible`` (K,) bool; ``index`` () position in the split;
-* on request (the active tasks' ``targets``): ``heatmap`` (K, H/s, W/s); ``bbox`` (4,) xyxy input
+* on request (the active tasks' ``targets``): ``heatmaps`` (K, H/s, W/s); ``box`` (4,) xyxy input
   pixels; ``mask`` (1, H/s, W/s) binary.
 
 A record without the extras (SPEED+) gets keypoints projected from its pose and a box from those
@@ -29,7 +29,7 @@ from mtlpose.geometry import project_body_points
 
 __all__ = ["DataInfo", "SpacecraftDataset", "TARGET_KEYS"]
 
-TARGET_KEYS = ("heatmap", "bbox", "mask")
+TARGET_KEYS = ("heatmaps", "box", "mask")
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,11 @@ class DataInfo:
     image_size: tuple[int, int]
     has_masks: bool
 
+    @property
+    def available_targets(self) -> tuple[str, ...]:
+        """The targets this dataset can build (a mask only where every record has one)."""
+        return tuple(k for k in TARGET_KEYS if k != "mask" or self.has_masks)
+
 
 def _size(image_size) -> tuple[int, int]:
     if isinstance(image_size, int):
@@ -64,7 +69,7 @@ class SpacecraftDataset(Dataset):
         split: ``train``, ``validation`` or ``test``.
         image_size: input size, an int (square) or (W, H). Labels are rescaled per axis with it.
         targets: requested targets and their builder parameters, e.g.
-            ``{"heatmap": {"stride": 4, "sigma": 2.0}, "bbox": {}, "mask": {"stride": 4}}``.
+            ``{"heatmaps": {"stride": 4, "sigma": 2.0}, "box": {}, "mask": {"stride": 4}}``.
         keypoints_path: keypoints file when ``root`` has no ``keypoints.json`` (SPEED+).
         transform: callable on the (3, H, W) image (augmentation); labels are not touched.
         cache: keep decoded, resized images (uint8) in memory after first use.
@@ -100,8 +105,9 @@ class SpacecraftDataset(Dataset):
             raise fmt.DatasetError(f"{self.root / (split + '.json')}: no records")
         self.has_masks = all(fmt.mask_path(self.root, r) is not None for r in self.records)
         if "mask" in self.targets and not self.has_masks:
-            raise fmt.DatasetError(f"{self.root}: split {split} has records without a mask, but a mask target "
-                                   "was requested")
+            raise fmt.DatasetError(
+                f"{self.root}: split {split} has records without a mask, but a mask target was requested"
+            )
         self.transform = transform
         self.cache = cache
         self._images: dict[int, np.ndarray] = {}
@@ -128,8 +134,10 @@ class SpacecraftDataset(Dataset):
         if img is None:
             raise fmt.DatasetError(f"{path}: cannot decode image")
         if (img.shape[1], img.shape[0]) != (self.camera.width, self.camera.height):
-            raise fmt.DatasetError(f"{path}: size {img.shape[1]}x{img.shape[0]} differs from camera.json "
-                                   f"{self.camera.width}x{self.camera.height}")
+            raise fmt.DatasetError(
+                f"{path}: size {img.shape[1]}x{img.shape[0]} differs from camera.json "
+                f"{self.camera.width}x{self.camera.height}"
+            )
         img = cv2.cvtColor(cv2.resize(img, self.size, interpolation=cv2.INTER_AREA), cv2.COLOR_BGR2RGB)
         if self.cache:
             self._images[i] = img
@@ -178,18 +186,18 @@ class SpacecraftDataset(Dataset):
             "visible": torch.from_numpy(vis),
             "index": torch.tensor(i),
         }
-        if "heatmap" in self.targets:
-            p = self.targets["heatmap"]
+        if "heatmaps" in self.targets:
+            p = self.targets["heatmaps"]
             stride = p.get("stride", 4)
-            sample["heatmap"] = torch.from_numpy(
+            sample["heatmaps"] = torch.from_numpy(
                 tg.build_heatmaps(kp, vis, tg.map_size(w, h, stride), stride, p.get("sigma", 2.0))
             )
-        if "bbox" in self.targets:
+        if "box" in self.targets:
             if rec.bbox_xyxy is not None:
                 box = np.asarray(rec.bbox_xyxy) * np.tile(self.scale, 2)
             else:
                 box = tg.bbox_from_keypoints(kp, w, h)
-            sample["bbox"] = torch.tensor(box, dtype=torch.float32)
+            sample["box"] = torch.tensor(box, dtype=torch.float32)
         if "mask" in self.targets:
             stride = self.targets["mask"].get("stride", 4)
             sample["mask"] = torch.from_numpy(self._mask(i, tg.map_size(w, h, stride)))

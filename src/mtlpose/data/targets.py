@@ -36,7 +36,9 @@ def build_heatmaps(
     """
     w, h = size
     kp = np.asarray(keypoints_px, dtype=np.float64) / stride
-    vis = np.asarray(visible, dtype=bool) & (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
+    vis = (
+        np.asarray(visible, dtype=bool) & (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
+    )
     xs = np.arange(w) + 0.5
     ys = np.arange(h) + 0.5
     gx = np.exp(-((xs[None, :] - kp[:, :1]) ** 2) / (2 * sigma**2))  # (K, w)

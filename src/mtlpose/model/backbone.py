@@ -32,11 +32,16 @@ class Backbone(nn.Module):
         (B, 3, H, W) -> list of 4 tensors (B, C_i, H / s_i, W / s_i), s = (4, 8, 16, 32).
     """
 
-    def __init__(self, name: str, pretrained: bool | str = False, out_indices: tuple[int, ...] = (1, 2, 3, 4)):
+    def __init__(
+        self, name: str, pretrained: bool | str = False, out_indices: tuple[int, ...] = (1, 2, 3, 4)
+    ):
         super().__init__()
         from_file = isinstance(pretrained, str | Path) and not isinstance(pretrained, bool)
         self.body = timm.create_model(
-            name, features_only=True, out_indices=tuple(out_indices), pretrained=bool(pretrained) and not from_file
+            name,
+            features_only=True,
+            out_indices=tuple(out_indices),
+            pretrained=bool(pretrained) and not from_file,
         )
         if from_file:
             state = torch.load(pretrained, map_location="cpu", weights_only=True)
@@ -51,8 +56,10 @@ class Backbone(nn.Module):
         self.channels = [f.shape[1] for f in feats]
         self.strides = [64 // f.shape[-1] for f in feats]
         if self.strides != [4, 8, 16, 32]:
-            raise ValueError(f"backbone {name} with out_indices {out_indices} gives strides {self.strides}, "
-                             "expected [4, 8, 16, 32]")
+            raise ValueError(
+                f"backbone {name} with out_indices {out_indices} gives strides {self.strides}, "
+                "expected [4, 8, 16, 32]"
+            )
 
     def forward(self, x: Tensor) -> list[Tensor]:
         return self.body(x)

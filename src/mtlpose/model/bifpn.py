@@ -41,7 +41,7 @@ class _Fusion(nn.Module):
     def forward(self, xs: list[Tensor]) -> Tensor:
         w = F.relu(self.w)
         w = w / (w.sum() + self.eps)
-        return self.conv(F.silu(sum(wi * xi for wi, xi in zip(w, xs))))
+        return self.conv(F.silu(sum(wi * xi for wi, xi in zip(w, xs, strict=True))))
 
 
 class BiFPNLayer(nn.Module):
@@ -79,8 +79,8 @@ class BiFPNLayer(nn.Module):
             c2, c3, c4, c5 = feats
             p6 = F.max_pool2d(self.p6(c5), 3, 2, 1)
             p7 = F.max_pool2d(p6, 3, 2, 1)
-            inputs = [m(c) for m, c in zip(self.lateral, (c2, c3, c4, c5))] + [p6, p7]
-            bu_inputs = [None, *(m(c) for m, c in zip(self.lateral_bu, (c3, c4, c5))), p6, p7]
+            inputs = [m(c) for m, c in zip(self.lateral, (c2, c3, c4, c5), strict=True)] + [p6, p7]
+            bu_inputs = [None, *(m(c) for m, c in zip(self.lateral_bu, (c3, c4, c5), strict=True)), p6, p7]
         else:
             inputs = list(feats)
             bu_inputs = inputs

@@ -68,7 +68,9 @@ class ConvNorm(nn.Module):
         (B, C_in, H, W) -> (B, C_out, H, W)
     """
 
-    def __init__(self, in_channels: int, out_channels: int, *, bn_momentum: float = 0.01, bn_eps: float = 1e-4):
+    def __init__(
+        self, in_channels: int, out_channels: int, *, bn_momentum: float = 0.01, bn_eps: float = 1e-4
+    ):
         super().__init__()
         self.conv = nn.Conv2d(in_channels, out_channels, 1)
         self.bn = nn.BatchNorm2d(out_channels, momentum=bn_momentum, eps=bn_eps)
@@ -95,23 +97,38 @@ class LevelConvs(nn.Module):
         (B, in_channels, h, w) -> (B, width, h, w)
     """
 
-    def __init__(self, in_channels: int, width: int, depth: int, num_levels: int, *, num_sets: int = 1,
-                 bn_momentum: float = 0.003, bn_eps: float = 1e-5) -> None:
+    def __init__(
+        self,
+        in_channels: int,
+        width: int,
+        depth: int,
+        num_levels: int,
+        *,
+        num_sets: int = 1,
+        bn_momentum: float = 0.003,
+        bn_eps: float = 1e-5,
+    ) -> None:
         super().__init__()
         self.convs = nn.ModuleList(
             [SeparableConv(in_channels if i == 0 else width, width, bias=False) for i in range(depth)]
         )
-        self.bns = nn.ModuleList([
-            nn.ModuleList([
-                nn.ModuleList([nn.BatchNorm2d(width, momentum=bn_momentum, eps=bn_eps) for _ in range(depth)])
-                for _ in range(num_levels)
-            ])
-            for _ in range(num_sets)
-        ])
+        self.bns = nn.ModuleList(
+            [
+                nn.ModuleList(
+                    [
+                        nn.ModuleList(
+                            [nn.BatchNorm2d(width, momentum=bn_momentum, eps=bn_eps) for _ in range(depth)]
+                        )
+                        for _ in range(num_levels)
+                    ]
+                )
+                for _ in range(num_sets)
+            ]
+        )
         self.act = nn.SiLU()
 
     def forward(self, x: Tensor, level: int, set_index: int = 0) -> Tensor:
-        for conv, bn in zip(self.convs, self.bns[set_index][level]):
+        for conv, bn in zip(self.convs, self.bns[set_index][level], strict=True):
             x = self.act(bn(conv(x)))
         return x
 
@@ -127,15 +144,31 @@ class MapHead(nn.Module):
         (B, C, H/4, W/4) -> (B, out_channels, H/4, W/4)
     """
 
-    def __init__(self, in_channels: int, out_channels: int, *, depth: int = 3, bn_momentum: float = 0.003,
-                 bn_eps: float = 1e-4) -> None:
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        *,
+        depth: int = 3,
+        bn_momentum: float = 0.003,
+        bn_eps: float = 1e-4,
+    ) -> None:
         super().__init__()
         mid = min(2 * in_channels, 256)
-        self.body = nn.Sequential(*[
-            SeparableConv(in_channels if i == 0 else mid, mid, bias=False, norm=True, act="silu",
-                          bn_momentum=bn_momentum, bn_eps=bn_eps)
-            for i in range(depth)
-        ])
+        self.body = nn.Sequential(
+            *[
+                SeparableConv(
+                    in_channels if i == 0 else mid,
+                    mid,
+                    bias=False,
+                    norm=True,
+                    act="silu",
+                    bn_momentum=bn_momentum,
+                    bn_eps=bn_eps,
+                )
+                for i in range(depth)
+            ]
+        )
         self.out = SeparableConv(mid, out_channels, bias=True)
 
     def forward(self, x: Tensor) -> Tensor:

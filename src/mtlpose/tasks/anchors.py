@@ -46,7 +46,11 @@ def make_anchors(
             indexing="ij",
         )
         half = torch.tensor(
-            [[anchor_scale * s * sc * rx / 2, anchor_scale * s * sc * ry / 2] for sc in scales for rx, ry in ratios],
+            [
+                [anchor_scale * s * sc * rx / 2, anchor_scale * s * sc * ry / 2]
+                for sc in scales
+                for rx, ry in ratios
+            ],
             dtype=torch.float64,
         )  # (A, 2)
         c = torch.stack([xs, ys], dim=-1).reshape(-1, 1, 2)  # (cells, 1, 2)
@@ -113,5 +117,7 @@ class AnchorGrid:
 
     def check(self, n: int) -> None:
         if n != self.boxes.shape[0]:
-            raise ValueError(f"head output has {n} anchors, the grid {self.boxes.shape[0]}: the network input "
-                             "size differs from the size the task was set up with")
+            raise ValueError(
+                f"head output has {n} anchors, the grid {self.boxes.shape[0]}: the network input "
+                "size differs from the size the task was set up with"
+            )

@@ -70,8 +70,15 @@ def decode_boxes(raw: Tensor, anchors: Tensor, image_size: tuple[int, int] | Non
     box = torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], dim=-1)
     if image_size is not None:
         W, H = image_size
-        box = torch.stack([box[..., 0].clamp(0, W), box[..., 1].clamp(0, H), box[..., 2].clamp(0, W),
-                           box[..., 3].clamp(0, H)], dim=-1)
+        box = torch.stack(
+            [
+                box[..., 0].clamp(0, W),
+                box[..., 1].clamp(0, H),
+                box[..., 2].clamp(0, W),
+                box[..., 3].clamp(0, H),
+            ],
+            dim=-1,
+        )
     return box
 
 
@@ -117,12 +124,23 @@ class BBoxTask(Task):
     code = "B"
     anchor_strides = (8, 16, 32, 64, 128)
 
-    def __init__(self, *, num_anchors: int, depth: int, anchor_scale: float, anchor_scales: Sequence[float],
-                 anchor_ratios: Sequence[Sequence[float]], pos_iou: float, neg_iou: float,
-                 match_best: bool) -> None:
+    def __init__(
+        self,
+        *,
+        num_anchors: int,
+        depth: int,
+        anchor_scale: float,
+        anchor_scales: Sequence[float],
+        anchor_ratios: Sequence[Sequence[float]],
+        pos_iou: float,
+        neg_iou: float,
+        match_best: bool,
+    ) -> None:
         super().__init__()
         if num_anchors != len(anchor_scales) * len(anchor_ratios):
-            raise ValueError(f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios")
+            raise ValueError(
+                f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios"
+            )
         self.num_anchors, self.depth = num_anchors, depth
         self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
         self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
@@ -135,7 +153,7 @@ class BBoxTask(Task):
 
     @property
     def targets(self) -> Mapping[str, Mapping]:
-        return {"bbox": {}}
+        return {"box": {}}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         return BoxHead(channels, self.num_anchors, self.depth)
@@ -143,20 +161,28 @@ class BBoxTask(Task):
     def _state(self, pred, batch):
         self.grid.check(pred.shape[1])
         anchors, _ = self.grid.on(pred.device)
-        return anchors, assign_anchors(anchors, batch["bbox"].float(), self.pos_iou, self.neg_iou, self.match_best)
+        return anchors, assign_anchors(
+            anchors, batch["box"].float(), self.pos_iou, self.neg_iou, self.match_best
+        )
 
     def loss(self, pred, batch) -> Tensor:
         anchors, state = self._state(pred, batch)
         idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
         boxes = decode_boxes(pred[idx_b, idx_n].float(), anchors[idx_n])
-        return ciou_loss(boxes, batch["bbox"].float()[idx_b]).sum() / max(idx_b.numel(), 1)
+        return ciou_loss(boxes, batch["box"].float()[idx_b]).sum() / max(idx_b.numel(), 1)
 
     def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
         """``box`` (B, 4) xyxy input pixels (see the module docstring for the anchor choice)."""
         anchors, state = self._state(pred, batch)
         boxes = decode_boxes(pred.detach().float(), anchors, self.info.image_size)  # (B, N, 4)
-        logits = next((o["anchor_logits"] for o in (outputs or {}).values()
-                       if isinstance(o, Mapping) and "anchor_logits" in o), None)
+        logits = next(
+            (
+                o["anchor_logits"]
+                for o in (outputs or {}).values()
+                if isinstance(o, Mapping) and "anchor_logits" in o
+            ),
+            None,
+        )
         if logits is not None:
             best = logits.argmax(dim=1)
             box = boxes[torch.arange(boxes.shape[0], device=boxes.device), best]
@@ -166,12 +192,12 @@ class BBoxTask(Task):
         return {"box": box}
 
     def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
-        iou = box_iou(decoded["box"].float(), batch["bbox"].float().to(decoded["box"].device)).diagonal()
+        iou = box_iou(decoded["box"].float(), batch["box"].float().to(decoded["box"].device)).diagonal()
         return {"iou": iou.cpu().double().numpy()}
 
     def panels(self, decoded, batch, i, image):
         out = []
-        for box, colour in ((batch["bbox"][i], (0, 255, 0)), (decoded["box"][i], (255, 64, 64))):
+        for box, colour in ((batch["box"][i], (0, 255, 0)), (decoded["box"][i], (255, 64, 64))):
             img = image.copy()
             x1, y1, x2, y2 = (int(round(float(v))) for v in box)
             cv2.rectangle(img, (x1, y1), (x2, y2), colour, 1)

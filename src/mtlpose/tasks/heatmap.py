@@ -96,8 +96,9 @@ def decode_heatmaps(maps: Tensor, stride: tuple[float, float]) -> tuple[Tensor, 
     return torch.stack([u, v], dim=-1), val
 
 
-def solve_pnp(points_body: np.ndarray, points_px: np.ndarray, K: np.ndarray, *, ransac_px: float,
-              refine: bool = True) -> tuple[np.ndarray, np.ndarray] | None:
+def solve_pnp(
+    points_body: np.ndarray, points_px: np.ndarray, K: np.ndarray, *, ransac_px: float, refine: bool = True
+) -> tuple[np.ndarray, np.ndarray] | None:
     """Pose from 2D-3D correspondences: EPnP in RANSAC, then Levenberg-Marquardt on the inliers.
 
     Args:
@@ -117,7 +118,13 @@ def solve_pnp(points_body: np.ndarray, points_px: np.ndarray, K: np.ndarray, *, 
         return None
     try:
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            obj, img, K, None, flags=cv2.SOLVEPNP_EPNP, reprojectionError=ransac_px, iterationsCount=100,
+            obj,
+            img,
+            K,
+            None,
+            flags=cv2.SOLVEPNP_EPNP,
+            reprojectionError=ransac_px,
+            iterationsCount=100,
             confidence=0.999,
         )
     except cv2.error:
@@ -151,8 +158,18 @@ class HeatmapTask(Task):
     code = "H"
     produces_pose = True
 
-    def __init__(self, *, stride: int, sigma: float, reduction: str, threshold: float, threshold_step: float,
-                 min_threshold: float, min_keypoints: int, ransac_px: float) -> None:
+    def __init__(
+        self,
+        *,
+        stride: int,
+        sigma: float,
+        reduction: str,
+        threshold: float,
+        threshold_step: float,
+        min_threshold: float,
+        min_keypoints: int,
+        ransac_px: float,
+    ) -> None:
         super().__init__()
         if min_keypoints < 4:
             raise ValueError(f"PnP needs at least 4 keypoints, min_keypoints={min_keypoints}")
@@ -162,15 +179,17 @@ class HeatmapTask(Task):
 
     @property
     def targets(self) -> Mapping[str, Mapping]:
-        return {"heatmap": {"stride": self.stride, "sigma": self.sigma}}
+        return {"heatmaps": {"stride": self.stride, "sigma": self.sigma}}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         if strides[0] != self.stride:
-            raise ValueError(f"heatmaps at stride {self.stride}, but the finest neck level has stride {strides[0]}")
+            raise ValueError(
+                f"heatmaps at stride {self.stride}, but the finest neck level has stride {strides[0]}"
+            )
         return _P2Head(channels, self.info.num_keypoints)
 
     def loss(self, pred, batch) -> Tensor:
-        return heatmap_loss(pred, batch["heatmap"], self.reduction)
+        return heatmap_loss(pred, batch["heatmaps"], self.reduction)
 
     def _select(self, conf: np.ndarray) -> np.ndarray | None:
         thr = self.threshold
@@ -202,8 +221,14 @@ class HeatmapTask(Task):
             if sol is not None:
                 R[b], t[b] = sol
                 ok[b] = True
-        return {"keypoints": kps, "confidence": conf, "R": torch.from_numpy(R), "t": torch.from_numpy(t),
-                "ok": torch.from_numpy(ok), "maps": pred.detach()}
+        return {
+            "keypoints": kps,
+            "confidence": conf,
+            "R": torch.from_numpy(R),
+            "t": torch.from_numpy(t),
+            "ok": torch.from_numpy(ok),
+            "maps": pred.detach(),
+        }
 
     def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
         out = pose_metrics(decoded["R"], decoded["t"], decoded["ok"], batch)
@@ -218,6 +243,6 @@ class HeatmapTask(Task):
         return out
 
     def panels(self, decoded, batch, i, image):
-        gt = batch["heatmap"][i].max(0).values.cpu().numpy() if "heatmap" in batch else None
+        gt = batch["heatmaps"][i].max(0).values.cpu().numpy() if "heatmaps" in batch else None
         pr = decoded["maps"][i].float().max(0).values.clamp(0, 1).cpu().numpy()
         return [(f"{self.code}: heatmaps (max over keypoints)", gt, pr)]

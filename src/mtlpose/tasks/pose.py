@@ -32,7 +32,12 @@ from mtlpose.tasks.anchors import AnchorGrid, assign_anchors
 from mtlpose.tasks.base import Task, pose_metrics, summarize_pose
 
 __all__ = [
-    "PoseHead", "PoseTask", "decode_translation", "focal_loss", "geodesic_angle", "rot6d_to_matrix",
+    "PoseHead",
+    "PoseTask",
+    "decode_translation",
+    "focal_loss",
+    "geodesic_angle",
+    "rot6d_to_matrix",
     "speed_loss",
 ]
 
@@ -112,8 +117,9 @@ def rot6d_to_matrix(x: Tensor) -> Tensor:
     return torch.stack([r1, r2, r3], dim=-1)
 
 
-def decode_translation(raw: Tensor, centres: Tensor, strides: Tensor, K: Tensor, depth_offset_m: float,
-                       depth_scale_m: float) -> Tensor:
+def decode_translation(
+    raw: Tensor, centres: Tensor, strides: Tensor, K: Tensor, depth_offset_m: float, depth_scale_m: float
+) -> Tensor:
     """EfficientPose translation: projected centre = anchor centre + (dx, dy) * stride, back-projected.
 
     Args:
@@ -140,8 +146,13 @@ def geodesic_angle(R_pred: Tensor, R_true: Tensor, eps: float = 1e-6) -> Tensor:
 
 
 def speed_loss(R_pred: Tensor, t_pred: Tensor, R_true: Tensor, t_true: Tensor) -> Tensor:
-    """Per-sample SPEED loss: geodesic angle (rad) + ||t_pred - t_true|| / ||t_true||. Shapes (..., 3, 3), (..., 3)."""
-    return geodesic_angle(R_pred, R_true) + (t_pred - t_true).norm(dim=-1) / t_true.norm(dim=-1).clamp(min=1e-6)
+    """Per-sample SPEED loss: geodesic angle (rad) + ||t_pred - t_true|| / ||t_true||.
+
+    Shapes: R (..., 3, 3), t (..., 3) -> (...).
+    """
+    return geodesic_angle(R_pred, R_true) + (t_pred - t_true).norm(dim=-1) / t_true.norm(dim=-1).clamp(
+        min=1e-6
+    )
 
 
 def focal_loss(logits: Tensor, state: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
@@ -166,7 +177,8 @@ class PoseTask(Task):
     Args:
         num_anchors: must equal len(anchor_scales) * len(anchor_ratios) (9).
         depth: subnet depth (3); num_iter: refinement steps (1).
-        anchor_scale, anchor_scales, anchor_ratios: anchor geometry (4; 2^0, 2^(1/3), 2^(2/3); 1:1, 1.4:0.7, 0.7:1.4).
+        anchor_scale, anchor_scales, anchor_ratios: anchor geometry (4; 2^0, 2^(1/3), 2^(2/3);
+            1:1, 1.4:0.7, 0.7:1.4).
         pos_iou, neg_iou, match_best: anchor assignment (see :func:`assign_anchors`).
         focal_alpha, focal_gamma: focal loss (0.25, 2).
         depth_offset_m, depth_scale_m: depth parametrisation (see module docstring).
@@ -177,13 +189,30 @@ class PoseTask(Task):
     produces_pose = True
     anchor_strides = (8, 16, 32, 64, 128)
 
-    def __init__(self, *, num_anchors: int, depth: int, num_iter: int, anchor_scale: float,
-                 anchor_scales: Sequence[float], anchor_ratios: Sequence[Sequence[float]], pos_iou: float,
-                 neg_iou: float, match_best: bool, focal_alpha: float, focal_gamma: float,
-                 depth_offset_m: float, depth_scale_m: float, cls_weight: float, pose_weight: float) -> None:
+    def __init__(
+        self,
+        *,
+        num_anchors: int,
+        depth: int,
+        num_iter: int,
+        anchor_scale: float,
+        anchor_scales: Sequence[float],
+        anchor_ratios: Sequence[Sequence[float]],
+        pos_iou: float,
+        neg_iou: float,
+        match_best: bool,
+        focal_alpha: float,
+        focal_gamma: float,
+        depth_offset_m: float,
+        depth_scale_m: float,
+        cls_weight: float,
+        pose_weight: float,
+    ) -> None:
         super().__init__()
         if num_anchors != len(anchor_scales) * len(anchor_ratios):
-            raise ValueError(f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios")
+            raise ValueError(
+                f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios"
+            )
         self.num_anchors, self.depth, self.num_iter = num_anchors, depth, num_iter
         self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
         self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
@@ -199,7 +228,7 @@ class PoseTask(Task):
 
     @property
     def targets(self) -> Mapping[str, Mapping]:
-        return {"bbox": {}}
+        return {"box": {}}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         return PoseHead(channels, self.num_anchors, self.depth, self.num_iter)
@@ -212,14 +241,20 @@ class PoseTask(Task):
     def _pose_at(self, pred, idx_b: Tensor, idx_n: Tensor, K: Tensor, boxes: Tensor, strides: Tensor):
         R = rot6d_to_matrix(pred["rot6d"][idx_b, idx_n].float())
         centres = (boxes[idx_n, :2] + boxes[idx_n, 2:]) / 2
-        t = decode_translation(pred["trans"][idx_b, idx_n].float(), centres, strides[idx_n], K[idx_b],
-                               self.depth_offset_m, self.depth_scale_m)
+        t = decode_translation(
+            pred["trans"][idx_b, idx_n].float(),
+            centres,
+            strides[idx_n],
+            K[idx_b],
+            self.depth_offset_m,
+            self.depth_scale_m,
+        )
         return R, t
 
     def loss(self, pred, batch) -> Tensor:
         boxes, strides = self._anchors(pred, batch)
         # fp32 here: SPNv2 forces the anchor losses and decoding to fp32 under AMP.
-        state = assign_anchors(boxes, batch["bbox"].float(), self.pos_iou, self.neg_iou, self.match_best)
+        state = assign_anchors(boxes, batch["box"].float(), self.pos_iou, self.neg_iou, self.match_best)
         cls = focal_loss(pred["anchor_logits"].float(), state, self.focal_alpha, self.focal_gamma)
         idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
         R, t = self._pose_at(pred, idx_b, idx_n, batch["K"].float(), boxes, strides)
@@ -236,8 +271,13 @@ class PoseTask(Task):
         best = logits.argmax(dim=1)
         idx_b = torch.arange(logits.shape[0], device=logits.device)
         R, t = self._pose_at(pred, idx_b, best, batch["K"].float(), boxes, strides)
-        return {"R": R, "t": t, "ok": torch.ones_like(best, dtype=torch.bool), "anchor": best,
-                "score": torch.sigmoid(logits[idx_b, best])}
+        return {
+            "R": R,
+            "t": t,
+            "ok": torch.ones_like(best, dtype=torch.bool),
+            "anchor": best,
+            "score": torch.sigmoid(logits[idx_b, best]),
+        }
 
     def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
         return pose_metrics(decoded["R"], decoded["t"], decoded["ok"], batch)

@@ -67,7 +67,9 @@ class SegmentationTask(Task):
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         if strides[0] != self.stride:
-            raise ValueError(f"masks at stride {self.stride}, but the finest neck level has stride {strides[0]}")
+            raise ValueError(
+                f"masks at stride {self.stride}, but the finest neck level has stride {strides[0]}"
+            )
         return _P2Head(channels)
 
     def loss(self, pred, batch) -> Tensor:

@@ -20,7 +20,9 @@ class EpochCurve(L.Callback):
         prefixes: logged keys kept, by prefix.
     """
 
-    def __init__(self, path: str | Path, prefixes: tuple[str, ...] = ("val/", "train/loss_", "weight/")) -> None:
+    def __init__(
+        self, path: str | Path, prefixes: tuple[str, ...] = ("val/", "train/loss_", "weight/")
+    ) -> None:
         self.path = Path(path)
         self.prefixes = prefixes
 
@@ -29,7 +31,9 @@ class EpochCurve(L.Callback):
             return
         row = {"epoch": trainer.current_epoch}
         for k, v in sorted(trainer.callback_metrics.items()):
-            if k.startswith(self.prefixes) and (not k.startswith(("train/", "weight/")) or k.endswith("_epoch")):
+            if k.startswith(self.prefixes) and (
+                not k.startswith(("train/", "weight/")) or k.endswith("_epoch")
+            ):
                 row[k] = float(v)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         new = not self.path.is_file()

@@ -77,9 +77,14 @@ def export_onnx(net: MultiTaskNet, tasks, path: str | Path, image_size: tuple[in
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(
-        model, (dummy,), str(path), input_names=["image"], output_names=list(model.output_names),
+        model,
+        (dummy,),
+        str(path),
+        input_names=["image"],
+        output_names=list(model.output_names),
         dynamic_axes={"image": {0: "batch"}, **{n: {0: "batch"} for n in model.output_names}},
-        opset_version=17, dynamo=False,
+        opset_version=17,
+        dynamo=False,
     )
     n = count_params(model)
     log.info("exported %s: %d parameters (heads %s)", path, n, list(model.heads))

@@ -41,7 +41,9 @@ def prediction_figure(module, batch: dict, path: str | Path, index: int = 0) -> 
             ax = axes[row, col]
             ax.axis("off")
             if img is not None:
-                ax.imshow(img, cmap=None if img.ndim == 3 else "magma", vmin=0, vmax=None if img.ndim == 3 else 1)
+                ax.imshow(
+                    img, cmap=None if img.ndim == 3 else "magma", vmin=0, vmax=None if img.ndim == 3 else 1
+                )
             ax.set_title(f"{title}\n{'ground truth' if row == 0 else 'prediction'}", fontsize=8)
     fig.tight_layout()
     path = Path(path)

@@ -58,9 +58,19 @@ class MTLModule(L.LightningModule):
         grad_clip: gradient-norm clip (1.0, as SPNv2); 0 or None disables it.
     """
 
-    def __init__(self, *, net: MultiTaskNet, tasks: Sequence[Task], weighting: Weighting, lr: float,
-                 weight_decay: float, milestones: Sequence[float], gamma: float, max_epochs: int,
-                 grad_clip: float | None) -> None:
+    def __init__(
+        self,
+        *,
+        net: MultiTaskNet,
+        tasks: Sequence[Task],
+        weighting: Weighting,
+        lr: float,
+        weight_decay: float,
+        milestones: Sequence[float],
+        gamma: float,
+        max_epochs: int,
+        grad_clip: float | None,
+    ) -> None:
         super().__init__()
         self.automatic_optimization = False
         self.net = net
@@ -79,8 +89,12 @@ class MTLModule(L.LightningModule):
     # -- optimisation ------------------------------------------------------------------------------
 
     def configure_optimizers(self):
-        groups = [{"params": [p for p in self.net.parameters() if p.requires_grad],
-                   "weight_decay": self.weight_decay}]
+        groups = [
+            {
+                "params": [p for p in self.net.parameters() if p.requires_grad],
+                "weight_decay": self.weight_decay,
+            }
+        ]
         own = [p for p in self.weighting.parameters() if p.requires_grad]
         if own:
             groups.append({"params": own, "lr": self.weighting.param_lr or self.lr, "weight_decay": 0.0})
@@ -106,9 +120,13 @@ class MTLModule(L.LightningModule):
                 return self.losses(self.net(batch["image"]), batch)
 
         ctx = StepContext(
-            backward=self.manual_backward, shared_params=self.net.shared_params(),
-            last_shared_params=self.net.last_shared_params(), recompute_losses=recompute,
-            step=self.global_step, epoch=self.current_epoch, grad_scale=self._grad_scale(),
+            backward=self.manual_backward,
+            shared_params=self.net.shared_params(),
+            last_shared_params=self.net.last_shared_params(),
+            recompute_losses=recompute,
+            step=self.global_step,
+            epoch=self.current_epoch,
+            grad_scale=self._grad_scale(),
         )
         opt.zero_grad(set_to_none=True)
         weights = self.weighting.backward(losses, ctx).detach()
@@ -125,16 +143,23 @@ class MTLModule(L.LightningModule):
             logs[f"weight/{c}"] = weights[k]
         self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
 
-    def on_train_epoch_end(self) -> None:
-        if self._epoch_losses:
-            mean_losses = torch.stack(self._epoch_losses).mean(0)
-            mean_weights = torch.stack(self._epoch_weights).mean(0)
+    def _epoch_means(self) -> tuple[Tensor, Tensor]:
+        return torch.stack(self._epoch_losses).mean(0), torch.stack(self._epoch_weights).mean(0)
+
+    def on_train_batch_end(self, outputs, batch, batch_idx) -> None:
+        # Epoch means are logged with the epoch's last batch, so callbacks see them at epoch end
+        # (Lightning calls the callbacks' on_train_epoch_end before the module's).
+        if batch_idx + 1 == self.trainer.num_training_batches:
+            mean_losses, mean_weights = self._epoch_means()
             logs = {}
             for k, c in enumerate(self.codes):
                 logs[f"train/loss_{c}_epoch"] = mean_losses[k]
                 logs[f"weight/{c}_epoch"] = mean_weights[k]
-            self.log_dict(logs)
-            self.weighting.on_train_epoch_end(self.current_epoch, mean_losses)
+            self.log_dict(logs, on_step=False, on_epoch=True)
+
+    def on_train_epoch_end(self) -> None:
+        if self._epoch_losses:
+            self.weighting.on_train_epoch_end(self.current_epoch, self._epoch_means()[0])
         self._epoch_losses.clear()
         self._epoch_weights.clear()
         self.lr_schedulers().step()
@@ -168,8 +193,12 @@ class MTLModule(L.LightningModule):
             for k, v in m.items():
                 acc.setdefault(code, defaultdict(list))[k].append(np.asarray(v))
         B = batch["image"].shape[0]
-        self.log_dict({f"{split}/loss_{c}": losses[k] for k, c in enumerate(self.codes)},
-                      on_step=False, on_epoch=True, batch_size=B)
+        self.log_dict(
+            {f"{split}/loss_{c}": losses[k] for k, c in enumerate(self.codes)},
+            on_step=False,
+            on_epoch=True,
+            batch_size=B,
+        )
         return metrics
 
     def _eval_epoch_end(self, split: str) -> None:

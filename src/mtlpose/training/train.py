@@ -22,11 +22,22 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
+from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
 from mtlpose.training.callbacks import EpochCurve
 from mtlpose.training.module import MTLModule, build_tasks
 
-__all__ = ["REPO", "TaskSetError", "build_logger", "check_tasks", "main", "run_name", "train"]
+__all__ = [
+    "REPO",
+    "TaskSetError",
+    "build",
+    "build_logger",
+    "check_tasks",
+    "load_run",
+    "main",
+    "run_name",
+    "train",
+]
 
 log = logging.getLogger(__name__)
 
@@ -53,14 +64,16 @@ def check_tasks(tasks, info, conf_dir: Path = REPO / "conf") -> None:
     choices = task_set_choices(conf_dir)
     if not tasks:
         raise TaskSetError(f"no task selected: choose tasks=<configuration>, one of {' '.join(choices)}")
-    provided = {"heatmap", "bbox"} | ({"mask"} if info.has_masks else set())
+    provided = set(info.available_targets)
     lacking = {t.code: sorted(set(t.targets) - provided) for t in tasks}
     lacking = {c: m for c, m in lacking.items() if m}
     if lacking:
         ok = [c for c in choices if not set(c.upper()) & set(lacking)]
         what = "; ".join(f"{c} needs {', '.join(m)}" for c, m in lacking.items())
-        raise TaskSetError(f"the dataset cannot serve these tasks ({what}; it has no masks). "
-                           f"Configurations it supports: {' '.join(ok)} (all: {' '.join(choices)})")
+        raise TaskSetError(
+            f"the dataset cannot build the targets these tasks need ({what}). "
+            f"Configurations it supports: {' '.join(ok)} (all: {' '.join(choices)})"
+        )
 
 
 def run_name(cfg: DictConfig, tasks) -> str:
@@ -70,11 +83,19 @@ def run_name(cfg: DictConfig, tasks) -> str:
     return name if cfg.get("seed", 0) in (0, None) else f"{name}-s{cfg.seed}"
 
 
-def build_logger(cfg: DictConfig, *, run_name: str, tags: dict[str, str], run_id: str | None = None) -> MLFlowLogger:
-    """Lightning's MLflow logger on ``cfg.tracking`` (the URI always explicit: MLflow 3 rejects file stores)."""
+def build_logger(
+    cfg: DictConfig, *, run_name: str, tags: dict[str, str], run_id: str | None = None
+) -> MLFlowLogger:
+    """Lightning's MLflow logger on ``cfg.tracking``.
+
+    The URI is always passed explicitly: Lightning's default is a file store, which MLflow 3 rejects.
+    """
     return MLFlowLogger(
-        experiment_name=cfg.tracking.experiment_name, tracking_uri=cfg.tracking.uri, run_name=run_name,
-        tags=tags, run_id=run_id,
+        experiment_name=cfg.tracking.experiment_name,
+        tracking_uri=cfg.tracking.uri,
+        run_name=run_name,
+        tags=tags,
+        run_id=run_id,
     )
 
 
@@ -98,13 +119,8 @@ def _curated_params(cfg: DictConfig, tasks, strategy: str) -> dict:
     }
 
 
-def train(cfg: DictConfig) -> dict[str, float]:
-    """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``)."""
-    clock = time.perf_counter()
-    L.seed_everything(cfg.get("seed", 0), workers=True)
-    out_dir = Path(cfg.paths.output_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-
+def build(cfg: DictConfig) -> tuple[MTLModule, SpacecraftDataModule]:
+    """The data module and the training module of a config (tasks checked against the data first)."""
     dm = hydra.utils.instantiate(cfg.data)
     info = dm.info()
     tasks = build_tasks(cfg.get("tasks") or {})
@@ -117,6 +133,38 @@ def train(cfg: DictConfig) -> dict[str, float]:
     net = build_network(tasks, **model_cfg)
     weighting = hydra.utils.instantiate(cfg.weighting)
     module = MTLModule(net=net, tasks=tasks, weighting=weighting, max_epochs=cfg.trainer.max_epochs, **optim)
+    return module, dm
+
+
+def load_run(run_dir: str | Path, checkpoint: str = "last.ckpt") -> tuple[MTLModule, SpacecraftDataModule]:
+    """Rebuild a finished run from its saved config (``.hydra/config.yaml``) and load its checkpoint.
+
+    Example (the qualitative figure of a run)::
+
+        module, dm = load_run("outputs/runs/phbs-ew/20260101-120000")
+        dm.setup("test")
+        prediction_figure(module, next(iter(dm.test_dataloader())), "fig.png")
+    """
+    import torch
+
+    run_dir = Path(run_dir)
+    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    cfg.paths.output_dir = str(run_dir)
+    module, dm = build(cfg)
+    state = torch.load(run_dir / "checkpoints" / checkpoint, map_location="cpu", weights_only=False)
+    module.load_state_dict(state["state_dict"])
+    return module.eval(), dm
+
+
+def train(cfg: DictConfig) -> dict[str, float]:
+    """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``)."""
+    clock = time.perf_counter()
+    L.seed_everything(cfg.get("seed", 0), workers=True)
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    module, dm = build(cfg)
+    tasks, net = module.tasks, module.net
 
     ckpt_dir = out_dir / "checkpoints"
     last = ckpt_dir / "last.ckpt"
@@ -125,8 +173,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
     run_id = run_id_file.read_text().strip() if (resume and run_id_file.is_file()) else None
     strategy = str(cfg.weighting._target_).rsplit(".", 1)[-1].lower()
     name = run_name(cfg, tasks)
-    tags = {"tasks": "".join(t.code for t in tasks).lower(), "weighting": strategy,
-            "profile": str(cfg.get("profile", "")), "seed": str(cfg.get("seed"))}
+    tags = {
+        "tasks": "".join(t.code for t in tasks).lower(),
+        "weighting": strategy,
+        "profile": str(cfg.get("profile", "")),
+        "seed": str(cfg.get("seed")),
+    }
     logger = build_logger(cfg, run_name=name, tags=tags, run_id=run_id)
     run_id_file.write_text(logger.run_id)
 
@@ -145,8 +197,13 @@ def train(cfg: DictConfig) -> dict[str, float]:
         logger=logger,
         default_root_dir=str(out_dir),
         callbacks=[
-            ModelCheckpoint(dirpath=str(ckpt_dir), filename="epoch{epoch:03d}", auto_insert_metric_name=False,
-                            save_last=True, save_top_k=1),
+            ModelCheckpoint(
+                dirpath=str(ckpt_dir),
+                filename="epoch{epoch:03d}",
+                auto_insert_metric_name=False,
+                save_last=True,
+                save_top_k=1,
+            ),
             EpochCurve(out_dir / "epochs.csv"),
         ],
     )
@@ -172,14 +229,23 @@ def train(cfg: DictConfig) -> dict[str, float]:
             w.writeheader()
             w.writerows(rows)
     client, rid = logger.experiment, logger.run_id
-    for path, where in ((csv_path, "eval"), (out_dir / "metrics.json", "eval"), (out_dir / "epochs.csv", "eval")):
+    for path, where in (
+        (csv_path, "eval"),
+        (out_dir / "metrics.json", "eval"),
+        (out_dir / "epochs.csv", "eval"),
+    ):
         if path.is_file():
             client.log_artifact(rid, str(path), where)
     if cfg.tracking.get("log_checkpoint") and last.exists():
         client.log_artifact(rid, str(last.resolve()), "checkpoints")
     logger.finalize("success")
-    log.info("timings: setup %.1f s, fit %.1f s, test %.1f s, tracking %.1f s", t_setup, t_fit, t_test,
-             time.perf_counter() - clock - t_setup - t_fit - t_test)
+    log.info(
+        "timings: setup %.1f s, fit %.1f s, test %.1f s, tracking %.1f s",
+        t_setup,
+        t_fit,
+        t_test,
+        time.perf_counter() - clock - t_setup - t_fit - t_test,
+    )
     return metrics
 
 
