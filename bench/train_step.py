@@ -59,6 +59,7 @@ def make_tasks():
             min_threshold=0.1,
             min_keypoints=6,
             ransac_px=4.0,
+            max_depth_m=50.0,
         ),
         "bbox": BBoxTask(**ANCHORS),
         "segmentation": SegmentationTask(stride=4, loss="mse"),

@@ -8,3 +8,4 @@ threshold_step: 0.1
 min_threshold: 0.1
 min_keypoints: 6
 ransac_px: 4.0          # one heatmap cell
+max_depth_m: 50.0       # farther solutions are failures (SPNv2)

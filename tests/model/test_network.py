@@ -42,6 +42,7 @@ def make_tasks(size=64):
             min_threshold=0.1,
             min_keypoints=6,
             ransac_px=4.0,
+            max_depth_m=50.0,
         ),
         BBoxTask(**ANCHORS),
         SegmentationTask(stride=4, loss="mse"),

@@ -20,6 +20,7 @@ def make_task(**kw):
         min_threshold=0.1,
         min_keypoints=6,
         ransac_px=4.0,
+        max_depth_m=50.0,
     )
     args.update(kw)
     t = HeatmapTask(**args)
@@ -98,3 +99,14 @@ def test_value_decode_pose_and_failure():
 def test_error_min_keypoints():
     with pytest.raises(ValueError, match="at least 4"):
         make_task(min_keypoints=3)
+
+
+def test_value_implausible_solution_is_failure():
+    task = make_task(max_depth_m=3.0)  # the target is at about 6 m
+    K = torch.from_numpy(Camera(128, 128, 35.0).K).float()
+    q, t = random_pose(2)
+    kp = project_body_points(TOY_KEYPOINTS, q, t, K.double()).numpy()
+    maps = torch.from_numpy(build_heatmaps(kp, np.ones(18, bool), (32, 32), 4, 2.0))[None]
+    batch = {"image": torch.zeros(1, 3, 128, 128), "K": K[None]}
+    assert not task.decode(maps, batch)["ok"].item()
+    assert make_task().decode(maps, batch)["ok"].item()

@@ -21,6 +21,7 @@ def test_export_drops_auxiliary_heads(tmp_path):
             min_threshold=0.1,
             min_keypoints=6,
             ransac_px=4.0,
+            max_depth_m=50.0,
         ),
         BBoxTask(
             num_anchors=9,

@@ -12,7 +12,8 @@ Deviations from SPNv2, all deliberate:
       a bias of half a cell).
     * PnP is EPnP inside RANSAC, then Levenberg-Marquardt on the inliers (SPNv2: plain EPnP).
     * An image with too few confident keypoints is a failure that counts in the metrics (scored in
-      :func:`mtlpose.tasks.base.pose_metrics`), never dropped.
+      :func:`mtlpose.tasks.base.pose_metrics`), never dropped. As in SPNv2's 2023 fix, so is a PnP
+      solution behind the camera, beyond ``max_depth_m`` or with its origin outside the image.
 """
 
 from __future__ import annotations
@@ -153,6 +154,7 @@ class HeatmapTask(Task):
         min_threshold: ... but not below this; fewer points then is a failure.
         min_keypoints: points needed for PnP (>= 4; 6 gives RANSAC room).
         ransac_px: RANSAC reprojection threshold in input pixels.
+        max_depth_m: a solution farther than this is a failure (SPNv2: 50 m).
     """
 
     code = "H"
@@ -169,13 +171,14 @@ class HeatmapTask(Task):
         min_threshold: float,
         min_keypoints: int,
         ransac_px: float,
+        max_depth_m: float,
     ) -> None:
         super().__init__()
         if min_keypoints < 4:
             raise ValueError(f"PnP needs at least 4 keypoints, min_keypoints={min_keypoints}")
         self.stride, self.sigma, self.reduction = stride, sigma, reduction
         self.threshold, self.threshold_step, self.min_threshold = threshold, threshold_step, min_threshold
-        self.min_keypoints, self.ransac_px = min_keypoints, ransac_px
+        self.min_keypoints, self.ransac_px, self.max_depth_m = min_keypoints, ransac_px, max_depth_m
 
     @property
     def targets(self) -> Mapping[str, Mapping]:
@@ -201,6 +204,13 @@ class HeatmapTask(Task):
             if thr < self.min_threshold - 1e-9:
                 return None
 
+    def _plausible(self, t: np.ndarray, K: np.ndarray, W: int, H: int) -> bool:
+        """In front of the camera, within ``max_depth_m``, body origin projecting inside the image."""
+        if not 0 < t[2] <= self.max_depth_m:
+            return False
+        u, v = (K @ t)[:2] / t[2]
+        return bool(0 <= u <= W and 0 <= v <= H)
+
     def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
         """``keypoints`` (B, K, 2) input px, ``confidence`` (B, K), ``R`` (B, 3, 3), ``t`` (B, 3) m,
         ``ok`` (B,) False where PnP had too few confident keypoints or no solution."""
@@ -218,7 +228,7 @@ class HeatmapTask(Task):
             if keep is None:
                 continue
             sol = solve_pnp(self.info.points_body_m[keep], kps_np[b][keep], Ks[b], ransac_px=self.ransac_px)
-            if sol is not None:
+            if sol is not None and self._plausible(sol[1], Ks[b], W, H):
                 R[b], t[b] = sol
                 ok[b] = True
         return {
