@@ -37,8 +37,10 @@ from mtlpose.tasks.pose import PoseHead
 from mtlpose.weighting.base import StepContext
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "weighting"
-# Loss-level goal 1.05x, GradNorm 1.5x (issue 5); gradient-level methods have no goal (T backwards).
-GOALS = {"rlw": 1.05, "dwa": 1.05, "uw": 1.05, "famo": 1.05, "gradnorm": 1.5}
+# Goals: loss-level strategies 1.05x EW, GradNorm 1.5x; other gradient-level ones (T backward
+# passes) have none.
+LOSS_LEVEL_GOAL = 1.05
+GOALS = {"gradnorm": 1.5}
 
 
 class _P2(nn.Module):
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     for n in names:
         s = benches[n].strategy
         family = "gradient" if s.requires_grads else "loss"
-        goal = GOALS.get(n)
+        goal = None if n == "ew" else GOALS.get(n, None if s.requires_grads else LOSS_LEVEL_GOAL)
         mark = "" if goal is None else (f"<= {goal} ok" if ratio[n] <= goal else f"<= {goal} MISSED")
         print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio[n]:.2f} | {ratio_cpu[n]:.2f} | {mark} |")
     return 0

@@ -6,6 +6,7 @@ import logging
 import os
 import signal
 from collections.abc import Callable
+from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
@@ -17,6 +18,7 @@ from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_o
 log = logging.getLogger(__name__)
 
 TrainFn = Callable[[DictConfig, str], dict[str, float]]
+RUN_ID_FILE = "mlflow_run_id.txt"  # written by training next to its checkpoints
 
 
 def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`: record KILLED like Ctrl-C
@@ -37,9 +39,12 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
         # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
         sweep_id = os.environ.get(SWEEP_ENV, sweep_id)
     choices = dict(hc.runtime.choices)
+    out = Path(cfg.paths.output_dir)
+    resume = out / RUN_ID_FILE if (out / "checkpoints" / "last.ckpt").is_file() else None
+    resume_run_id = resume.read_text().strip() if resume and resume.is_file() else None
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
-        with tracking.cell_run(cfg, choices, sweep_id, swallow_errors=multirun) as cell:
+        with tracking.cell_run(cfg, choices, sweep_id, swallow_errors=multirun, resume_run_id=resume_run_id) as cell:
             if cell.skipped:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
                 return None

@@ -171,13 +171,15 @@ class CellRun:
 
 
 @contextmanager
-def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, swallow_errors: bool):
+def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, swallow_errors: bool,
+             resume_run_id: str | None = None):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
     Yields a :class:`CellRun`. When ``skipped`` is set the body must not train. An exception in the
     body marks the run FAILED with the error as tag ``error`` and ``error.txt``; with
     ``swallow_errors`` (inside a sweep) it is logged and not re-raised, so the sweep goes on. Ctrl-C or
-    SIGTERM marks it KILLED and propagates.
+    SIGTERM marks it KILLED and propagates. ``resume_run_id`` reopens the run of an interrupted
+    training that resumes from its checkpoint, instead of starting a new one.
     """
     uri = cfg.tracking.uri
     check_reachable(uri)
@@ -210,8 +212,13 @@ def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, 
         yield CellRun(run.info.run_id, cell, skipped=f"reused run {origin}")
         return
 
-    run = client.create_run(exp_id, tags=tags)
-    run_id = run.info.run_id
+    if resume_run_id:
+        client.update_run(resume_run_id, status="RUNNING")
+        if "error" in client.get_run(resume_run_id).data.tags:
+            client.delete_tag(resume_run_id, "error")
+        run_id = resume_run_id
+    else:
+        run_id = client.create_run(exp_id, tags=tags).info.run_id
     try:
         yield CellRun(run_id, cell)
     except (KeyboardInterrupt, SystemExit):
