@@ -24,7 +24,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
+from mtlpose.sweep.job import RUN_ID_FILE, run_cell
 from mtlpose.training.callbacks import EpochCurve
+from mtlpose.training.figures import prediction_figure
 from mtlpose.training.module import MTLModule, build_tasks
 
 __all__ = [
@@ -43,7 +45,6 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[3]
 os.environ.setdefault("MTLPOSE_ROOT", str(REPO))
-RUN_ID_FILE = "mlflow_run_id.txt"
 
 
 class TaskSetError(ValueError):
@@ -156,8 +157,12 @@ def load_run(run_dir: str | Path, checkpoint: str = "last.ckpt") -> tuple[MTLMod
     return module.eval(), dm
 
 
-def train(cfg: DictConfig) -> dict[str, float]:
-    """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``)."""
+def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
+    """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``).
+
+    ``run_id``: an MLflow run opened by the sweep layer (``mtlpose.sweep.job``) with the cell's tags;
+    None opens one here. A resumed run keeps the run id saved next to its checkpoints.
+    """
     clock = time.perf_counter()
     L.seed_everything(cfg.get("seed", 0), workers=True)
     out_dir = Path(cfg.paths.output_dir)
@@ -170,7 +175,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     last = ckpt_dir / "last.ckpt"
     resume = last.is_file()
     run_id_file = out_dir / RUN_ID_FILE
-    run_id = run_id_file.read_text().strip() if (resume and run_id_file.is_file()) else None
+    if resume and run_id_file.is_file():
+        run_id = run_id_file.read_text().strip()
     strategy = str(cfg.weighting._target_).rsplit(".", 1)[-1].lower()
     name = run_name(cfg, tasks)
     tags = {
@@ -229,10 +235,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
             w.writeheader()
             w.writerows(rows)
     client, rid = logger.experiment, logger.run_id
+    figure = prediction_figure(module, next(iter(dm.test_dataloader())), out_dir / "figures" / "qualitative.png")
     for path, where in (
         (csv_path, "eval"),
         (out_dir / "metrics.json", "eval"),
         (out_dir / "epochs.csv", "eval"),
+        (figure, "figures"),
     ):
         if path.is_file():
             client.log_artifact(rid, str(path), where)
@@ -251,5 +259,4 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
 @hydra.main(config_path=str(REPO / "conf"), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
-    metrics = train(cfg)
-    return metrics.get("test/P/speed_median", metrics.get("test/H/speed_median"))
+    return run_cell(cfg, train)
