@@ -27,7 +27,7 @@ data: $(STAMP) ## render the quick dataset into data/quick (skips what is alread
 	$(VENV)/bin/mtlpose-render preset=quick
 
 sweep: data ## the main job: the quick task x weighting grid, tracked in MLflow, then the report
-	$(VENV)/bin/mtlpose-train sweep=$(GRID) $(ARGS)
+	$(VENV)/bin/mtlpose-train -m sweep=$(GRID) $(ARGS)
 
 report: $(STAMP) ## rebuild the report of the latest sweep from MLflow
 	$(VENV)/bin/mtlpose-report $(ARGS)

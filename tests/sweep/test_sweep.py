@@ -14,7 +14,7 @@ from mtlpose.sweep import tracking
 REPO = Path(__file__).resolve().parents[2]
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
 TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64",
-        "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "data.batch_size=4", "tracking.log_checkpoint=false"]
+        "trainer.max_epochs=1", "++trainer.limit_train_batches=2", "data.batch_size=4", "tracking.log_checkpoint=false"]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -28,7 +28,7 @@ def toy(tmp_path_factory):
 def launch(sweep_dir, uri, *overrides, grid="quick"):
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
     env.pop("MTLPOSE_SWEEP_ID", None)
-    cmd = [TRAIN, f"sweep={grid}", f"hydra.sweep.dir={sweep_dir}", "tracking.experiment_name=it", *TINY, *overrides]
+    cmd = [TRAIN, "-m", f"sweep={grid}", f"hydra.sweep.dir={sweep_dir}", "tracking.experiment_name=it", *TINY, *overrides]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
     return out.stdout + out.stderr
