@@ -17,6 +17,7 @@ defaults:
 
 seed: 0
 profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)
+torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
 eval_untrained: false    # also test the untrained network first (logged as untrained/<code>/<metric>)
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile

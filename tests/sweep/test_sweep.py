@@ -96,3 +96,31 @@ def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
            f"hydra/launcher={launcher}")
     _, kids = sweep_runs(tracking.client_for(uri), "s")
     assert {n: r.info.status for n, r in kids.items()} == {"ph-ew": "FINISHED", "hb-ew": "FINISHED"}
+
+
+def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
+    import signal
+    import time
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
+    cmd = [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tracking.experiment_name=it", *TINY,
+           "trainer.max_epochs=50", "tasks=ph", "weighting=ew", f"data.root={toy['masks']}"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    client, deadline = None, time.time() + 120
+    try:
+        while time.time() < deadline:
+            time.sleep(1)
+            if client is None and (tmp_path / "mlflow.db").exists():
+                client = tracking.client_for(uri)
+            exp = client and client.get_experiment_by_name("it")
+            if exp and tracking.children(client, exp.experiment_id, tracking.latest_parent(client, exp.experiment_id)):
+                break
+        time.sleep(3)  # inside training
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    finally:
+        proc.kill()
+    parent, kids = sweep_runs(client, "s")
+    assert kids["ph-ew"].info.status == "KILLED"
+    assert parent.info.status == "KILLED"

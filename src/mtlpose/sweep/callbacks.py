@@ -6,6 +6,7 @@ everything it reports is read back from MLflow.
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import time
@@ -66,7 +67,14 @@ class SweepCallback(Callback):
         )
         self.parent_id = run.info.run_id
         self.t0 = time.time()
+        # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
+        atexit.register(self._close_interrupted, uri)
         log.info("sweep %s: parent run %s in experiment %s", sweep_id, self.parent_id, config.tracking.experiment_name)
+
+    def _close_interrupted(self, uri: str) -> None:
+        if self.parent_id is not None:
+            tracking.client_for(uri).set_terminated(self.parent_id, "KILLED")
+            self.parent_id = None
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if self.parent_id is None:
@@ -79,5 +87,6 @@ class SweepCallback(Callback):
         client.log_metric(self.parent_id, "sweep/wall_s", wall)
         n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
         client.set_terminated(self.parent_id, "FINISHED")
+        self.parent_id = None
         print((out / "report.md").read_text())
         print(f"sweep wall time {wall:.1f} s; {len(rep.cells)} cells, {n_bad} failed; report in {out}")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import hydra
 import lightning as L
+import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
@@ -146,8 +147,6 @@ def load_run(run_dir: str | Path, checkpoint: str = "last.ckpt") -> tuple[MTLMod
         dm.setup("test")
         prediction_figure(module, next(iter(dm.test_dataloader())), "fig.png")
     """
-    import torch
-
     run_dir = Path(run_dir)
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     cfg.paths.output_dir = str(run_dir)
@@ -164,6 +163,9 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     None opens one here. A resumed run keeps the run id saved next to its checkpoints.
     """
     clock = time.perf_counter()
+    if cfg.get("torch_threads"):
+        # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run 10x slower
+        torch.set_num_threads(int(cfg.torch_threads))
     L.seed_everything(cfg.get("seed", 0), workers=True)
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -260,3 +262,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
 @hydra.main(config_path=str(REPO / "conf"), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
     return run_cell(cfg, train)
+
+
+if __name__ == "__main__":
+    main()
