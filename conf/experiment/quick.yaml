@@ -3,6 +3,7 @@
 # 42-run grid fits in about 20 minutes. Small input, a narrow neck and timm's tiny test backbone;
 # parameter counts are logged per run, so they show this configuration, not the paper's.
 image_size: 96
+torch_threads: 1          # on a shared 2-core CPU two torch threads can run 10x slower (spin-waiting)
 trainer:
   max_epochs: 2
   limit_train_batches: 10   # 160 images per epoch (reshuffled each epoch)
