@@ -14,9 +14,10 @@ import sys
 from pathlib import Path
 
 import hydra
+from omegaconf import DictConfig, OmegaConf
+
 from mtlpose.render.dataset import RenderConfigError, render_dataset, settings_from_config
 from mtlpose.render.variant import VariantError
-from omegaconf import DictConfig, OmegaConf
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("MTLPOSE_ROOT", str(REPO))

@@ -22,6 +22,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from mtlpose.data.format import (
+    SPLITS,
+    CameraInfo,
+    Record,
+    atomic_write_text,
+    write_camera,
+    write_keypoints,
+    write_split,
+)
+from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
 from mtlpose.render.scene import Background, Scene
 from mtlpose.render.tango import Model, cad_model, tango_model
@@ -35,17 +46,6 @@ from mtlpose.render.writer import (
     write_label,
     write_png,
 )
-
-from mtlpose.data.format import (
-    SPLITS,
-    CameraInfo,
-    Record,
-    atomic_write_text,
-    write_camera,
-    write_keypoints,
-    write_split,
-)
-from mtlpose.geometry import Camera, project_body_points
 
 log = logging.getLogger(__name__)
 

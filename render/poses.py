@@ -17,9 +17,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
 from mtlpose.geometry import Camera
+from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
 MODES = ("random", "trajectory")
 

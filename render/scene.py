@@ -15,10 +15,10 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from mtlpose.render.tango import MATERIALS, Model
-from mtlpose.render.variant import select_variant
 
 from mtlpose.geometry import Camera
+from mtlpose.render.tango import MATERIALS, Model
+from mtlpose.render.variant import select_variant
 
 log = logging.getLogger(__name__)
 

@@ -58,7 +58,9 @@ def test_rejects_focal_that_contradicts_fov():
         Camera.check_focal(35.0, 1024, focal_mm=39.47, pixel_pitch_um=5.86)
 
 
-@pytest.mark.parametrize("bad", [dict(width=0, height=10, fov_deg=35), dict(width=10, height=10, fov_deg=180)])
+@pytest.mark.parametrize(
+    "bad", [dict(width=0, height=10, fov_deg=35), dict(width=10, height=10, fov_deg=180)]
+)
 def test_rejects_bad_camera(bad):
     with pytest.raises(ValueError):
         Camera(**bad)

@@ -1,4 +1,5 @@
 import pytest
+
 from mtlpose.render.dataset import RenderSettings
 
 

@@ -4,14 +4,16 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+
 from mtlpose.render.dataset import RenderConfigError, settings_from_config
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _compose(*overrides):
-    import mtlpose.render.cli  # noqa: F401  (sets MTLPOSE_ROOT when unset)
     from omegaconf import OmegaConf
+
+    import mtlpose.render.cli  # noqa: F401  (sets MTLPOSE_ROOT when unset)
 
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("render", overrides=list(overrides))

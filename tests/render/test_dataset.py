@@ -4,6 +4,9 @@ import os
 import numpy as np
 import pytest
 from conftest import small_settings
+
+from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
+from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.dataset import (
     DatasetRenderer,
     RenderConfigError,
@@ -13,9 +16,6 @@ from mtlpose.render.dataset import (
     shard_indices,
 )
 from mtlpose.render.writer import read_png
-
-from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
-from mtlpose.geometry import Camera, project_body_points
 
 pytestmark = pytest.mark.render
 

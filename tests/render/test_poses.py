@@ -1,5 +1,7 @@
 import numpy as np
 import pytest
+
+from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.poses import (
     PoseConfig,
     PoseSampler,
@@ -8,8 +10,6 @@ from mtlpose.render.poses import (
     quat_to_matrix,
     random_quaternion,
 )
-
-from mtlpose.geometry import Camera, project_body_points
 
 CAM = Camera(512, 512, 35.0)
 CENTRE = np.array([0.0, -0.04, 0.16])

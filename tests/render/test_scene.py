@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 import torch
-from mtlpose.render.scene import Lighting, Scene, look_at_matrix
-from mtlpose.render.tango import Model, Part, box_mesh, tango_model
 
 from mtlpose.geometry import Camera, project_body_points, quaternion_to_rotation_matrix
+from mtlpose.render.scene import Lighting, Scene, look_at_matrix
+from mtlpose.render.tango import Model, Part, box_mesh, tango_model
 
 pytestmark = pytest.mark.render
 

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from mtlpose.render.tango import (
     SPEED_KEYPOINTS_M,
     box_mesh,

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from mtlpose.render.writer import (
     add_noise,
     atomic_write_bytes,

@@ -17,8 +17,12 @@ def _compose(*overrides):
 
 
 def test_slurm_launcher_composes_with_gpu_settings():
-    cfg = _compose("sweep=paper", "hydra/launcher=slurm", "hydra.launcher.gpus_per_node=4",
-                   "hydra.launcher.tasks_per_node=4")
+    cfg = _compose(
+        "sweep=paper",
+        "hydra/launcher=slurm",
+        "hydra.launcher.gpus_per_node=4",
+        "hydra.launcher.tasks_per_node=4",
+    )
     launcher = cfg.hydra.launcher
     assert launcher._target_.endswith("SlurmLauncher")
     assert (launcher.partition, launcher.gpus_per_node, launcher.tasks_per_node) == ("gpu", 4, 4)
@@ -39,6 +43,12 @@ def test_grids_name_the_paper_configurations_and_seeds():
 
 def test_plain_ddp_is_refused_but_spawn_and_slurm_are_fine():
     with pytest.raises(ValueError, match="re-execute the whole sweep.*ddp_spawn"):
-        refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_joblib_launcher.JoblibLauncher")
-    refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp_spawn"}), "hydra._internal.core_plugins.BasicLauncher")
-    refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_submitit_launcher.SlurmLauncher")
+        refuse_subprocess_ddp(
+            OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_joblib_launcher.JoblibLauncher"
+        )
+    refuse_subprocess_ddp(
+        OmegaConf.create({"strategy": "ddp_spawn"}), "hydra._internal.core_plugins.BasicLauncher"
+    )
+    refuse_subprocess_ddp(
+        OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_submitit_launcher.SlurmLauncher"
+    )

@@ -9,9 +9,16 @@ from mtlpose.sweep import report, tracking
 
 
 def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED"):
-    run = client.create_run(exp_id, tags={
-        "mlflow.parentRunId": parent, "tasks": tasks, "weighting": weighting, "seed": str(seed),
-        "single_task": str(len(tasks) == 1).lower()})
+    run = client.create_run(
+        exp_id,
+        tags={
+            "mlflow.parentRunId": parent,
+            "tasks": tasks,
+            "weighting": weighting,
+            "seed": str(seed),
+            "single_task": str(len(tasks) == 1).lower(),
+        },
+    )
     for k, v in metrics.items():
         client.log_metric(run.info.run_id, k, v)
     client.set_terminated(run.info.run_id, status)
@@ -21,12 +28,34 @@ def _sweep(client, name, seeds=(0,)):
     exp_id = tracking.experiment_id(client, name)
     parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": name}).info.run_id
     for s in seeds:
-        _child(client, exp_id, parent, "p", "ew", s, {"test/P/speed_median": 0.20 + 0.01 * s, "test/P/speed_iqr": 0.1})
+        _child(
+            client,
+            exp_id,
+            parent,
+            "p",
+            "ew",
+            s,
+            {"test/P/speed_median": 0.20 + 0.01 * s, "test/P/speed_iqr": 0.1},
+        )
         _child(client, exp_id, parent, "h", "ew", s, {"test/H/speed_median": 0.10, "test/H/speed_iqr": 0.05})
-        _child(client, exp_id, parent, "ph", "ew", s, {"test/P/speed_median": 0.10 + 0.02 * s,
-                                                       "test/H/speed_median": 0.12})
-        _child(client, exp_id, parent, "ph", "dwa", s, {"test/P/speed_median": 0.19 + 0.03 * s * (-1) ** s,
-                                                        "test/H/speed_median": 0.09})
+        _child(
+            client,
+            exp_id,
+            parent,
+            "ph",
+            "ew",
+            s,
+            {"test/P/speed_median": 0.10 + 0.02 * s, "test/H/speed_median": 0.12},
+        )
+        _child(
+            client,
+            exp_id,
+            parent,
+            "ph",
+            "dwa",
+            s,
+            {"test/P/speed_median": 0.19 + 0.03 * s * (-1) ** s, "test/H/speed_median": 0.09},
+        )
     _child(client, exp_id, parent, "hs", "ew", 0, {}, status="FAILED")
     return exp_id, parent
 
@@ -39,10 +68,10 @@ def test_single_seed_tables_match_hand_computation(tmp_path, store):
     assert t3.loc["P", "median"] == pytest.approx(0.20) and t3.loc["P", "iqr"] == pytest.approx(0.1)
     assert t3.loc["H", "median"] == pytest.approx(0.10)
     p = rep.changes["P"].set_index(["tasks", "weighting"])
-    assert p.loc[("ph", "ew"), "change_pct"] == pytest.approx(50.0)     # 0.2 -> 0.1: 50 % better
+    assert p.loc[("ph", "ew"), "change_pct"] == pytest.approx(50.0)  # 0.2 -> 0.1: 50 % better
     assert p.loc[("ph", "dwa"), "change_pct"] == pytest.approx(5.0)
     h = rep.changes["H"].set_index(["tasks", "weighting"])
-    assert h.loc[("ph", "ew"), "change_pct"] == pytest.approx(-20.0)    # worse: negative
+    assert h.loc[("ph", "ew"), "change_pct"] == pytest.approx(-20.0)  # worse: negative
     for name in ("report.md", "cells.csv", "table3.csv", "fig3_P_change.png", "fig4_H_change.png"):
         assert (tmp_path / name).stat().st_size > 0
     md = (tmp_path / "report.md").read_text()

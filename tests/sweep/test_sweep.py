@@ -13,8 +13,16 @@ from mtlpose.sweep import tracking
 
 REPO = Path(__file__).resolve().parents[2]
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
-TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64",
-        "trainer.max_epochs=1", "++trainer.limit_train_batches=2", "data.batch_size=4", "tracking.log_checkpoint=false"]
+TINY = [
+    "model.backbone.name=test_efficientnet",
+    "model.neck.width=16",
+    "model.neck.depth=1",
+    "image_size=64",
+    "trainer.max_epochs=1",
+    "++trainer.limit_train_batches=2",
+    "data.batch_size=4",
+    "tracking.log_checkpoint=false",
+]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -22,13 +30,24 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
     base = tmp_path_factory.mktemp("sweepdata")
-    return {"masks": write_toy_dataset(base / "masks"), "nomasks": write_toy_dataset(base / "nomasks", masks=False)}
+    return {
+        "masks": write_toy_dataset(base / "masks"),
+        "nomasks": write_toy_dataset(base / "nomasks", masks=False),
+    }
 
 
 def launch(sweep_dir, uri, *overrides, grid="quick"):
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
     env.pop("MTLPOSE_SWEEP_ID", None)
-    cmd = [TRAIN, "-m", f"sweep={grid}", f"hydra.sweep.dir={sweep_dir}", "tracking.experiment_name=it", *TINY, *overrides]
+    cmd = [
+        TRAIN,
+        "-m",
+        f"sweep={grid}",
+        f"hydra.sweep.dir={sweep_dir}",
+        "tracking.experiment_name=it",
+        *TINY,
+        *overrides,
+    ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
     return out.stdout + out.stderr
@@ -38,8 +57,10 @@ def sweep_runs(client, sweep_id):
     exp_id = tracking.experiment_id(client, "it")
     parent = tracking.find_parent(client, exp_id, sweep_id)
     assert parent, f"no parent run for {sweep_id}"
-    return client.get_run(parent), {f"{r.data.tags['tasks']}-{r.data.tags['weighting']}": r
-                                    for r in tracking.children(client, exp_id, parent)}
+    return client.get_run(parent), {
+        f"{r.data.tags['tasks']}-{r.data.tags['weighting']}": r
+        for r in tracking.children(client, exp_id, parent)
+    }
 
 
 def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
@@ -60,11 +81,15 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
         row = cells[(cells.tasks + "-" + cells.weighting) == name].iloc[0]
         assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
         assert f"{r.data.metrics['test/H/speed_median']:.4f}" in md
-    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {"report/report.md",
-                                                                                       "report/cells.csv"}
+    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {
+        "report/report.md",
+        "report/cells.csv",
+    }
 
     # relaunching the same grid trains nothing: every cell is recorded as reused
-    log = launch(tmp_path / "s2", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}")
+    log = launch(
+        tmp_path / "s2", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}"
+    )
     _, again = sweep_runs(client, "s2")
     assert sorted(again) == sorted(kids)
     for name, r in again.items():
@@ -76,7 +101,11 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     launch(tmp_path / "s3", mlflow_server, "tasks=h,ph,hb,hs", "weighting=ew", f"data.root={toy['nomasks']}")
     _, mixed = sweep_runs(client, "s3")
     assert {n: r.info.status for n, r in mixed.items()} == {
-        "h-ew": "FINISHED", "ph-ew": "FINISHED", "hb-ew": "FINISHED", "hs-ew": "FAILED"}
+        "h-ew": "FINISHED",
+        "ph-ew": "FINISHED",
+        "hb-ew": "FINISHED",
+        "hs-ew": "FAILED",
+    }
     assert "mask" in mixed["hs-ew"].data.tags["error"]
     report_dir = tmp_path / "s3" / "report"
     md = (report_dir / "report.md").read_text()
@@ -92,8 +121,14 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
 @pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])
 def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    launch(tmp_path / "s", uri, "tasks=ph,hb", "weighting=ew", f"data.root={toy['masks']}",
-           f"hydra/launcher={launcher}")
+    launch(
+        tmp_path / "s",
+        uri,
+        "tasks=ph,hb",
+        "weighting=ew",
+        f"data.root={toy['masks']}",
+        f"hydra/launcher={launcher}",
+    )
     _, kids = sweep_runs(tracking.client_for(uri), "s")
     assert {n: r.info.status for n, r in kids.items()} == {"ph-ew": "FINISHED", "hb-ew": "FINISHED"}
 
@@ -104,8 +139,18 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
-    cmd = [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tracking.experiment_name=it", *TINY,
-           "trainer.max_epochs=50", "tasks=ph", "weighting=ew", f"data.root={toy['masks']}"]
+    cmd = [
+        TRAIN,
+        "-m",
+        "sweep=quick",
+        f"hydra.sweep.dir={tmp_path / 's'}",
+        "tracking.experiment_name=it",
+        *TINY,
+        "trainer.max_epochs=50",
+        "tasks=ph",
+        "weighting=ew",
+        f"data.root={toy['masks']}",
+    ]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     client, deadline = None, time.time() + 120
     try:
@@ -114,7 +159,9 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
             if client is None and (tmp_path / "mlflow.db").exists():
                 client = tracking.client_for(uri)
             exp = client and client.get_experiment_by_name("it")
-            if exp and tracking.children(client, exp.experiment_id, tracking.latest_parent(client, exp.experiment_id)):
+            if exp and tracking.children(
+                client, exp.experiment_id, tracking.latest_parent(client, exp.experiment_id)
+            ):
                 break
         time.sleep(3)  # inside training
         proc.send_signal(signal.SIGINT)

@@ -7,14 +7,16 @@ from mtlpose.sweep import tracking
 
 
 def _cfg(uri, tmp_path, tasks=("pose", "heatmap"), weighting="ew", seed=0, lr=1e-3, exp="t"):
-    return OmegaConf.create({
-        "tasks": {t: {"_target_": f"x.{t}"} for t in tasks},
-        "weighting": {"_target_": f"w.{weighting}"},
-        "seed": seed,
-        "model": {"lr": lr},
-        "paths": {"root": str(tmp_path), "output_dir": str(tmp_path / "o")},
-        "tracking": {"uri": uri, "experiment_name": exp},
-    })
+    return OmegaConf.create(
+        {
+            "tasks": {t: {"_target_": f"x.{t}"} for t in tasks},
+            "weighting": {"_target_": f"w.{weighting}"},
+            "seed": seed,
+            "model": {"lr": lr},
+            "paths": {"root": str(tmp_path), "output_dir": str(tmp_path / "o")},
+            "tracking": {"uri": uri, "experiment_name": exp},
+        }
+    )
 
 
 def _choices(tasks="ph", weighting="ew"):
@@ -27,7 +29,10 @@ def test_cell_hash_ignores_paths_and_weighting_of_single_task(tmp_path, store):
     b = tracking.cell_of(_cfg(uri, tmp_path / "elsewhere"), _choices())
     assert a.config_hash == b.config_hash
     assert tracking.cell_of(_cfg(uri, tmp_path, lr=2e-3), _choices()).config_hash != a.config_hash
-    assert tracking.cell_of(_cfg(uri, tmp_path, weighting="dwa"), _choices(weighting="dwa")).config_hash != a.config_hash
+    assert (
+        tracking.cell_of(_cfg(uri, tmp_path, weighting="dwa"), _choices(weighting="dwa")).config_hash
+        != a.config_hash
+    )
     p_ew = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",)), _choices("p"))
     p_dwa = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa"), _choices("p", "dwa"))
     assert p_ew.single_task and p_ew.config_hash == p_dwa.config_hash
@@ -51,7 +56,11 @@ def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
     first = client.get_run(trained[0])
     assert first.info.status == "FINISHED"
     assert first.data.tags["tasks"] == "ph" and first.data.tags["weighting"] == "ew"
-    assert first.data.tags["seed"] == "0" and first.data.tags["profile"] == "quick" and "git_sha" in first.data.tags
+    assert (
+        first.data.tags["seed"] == "0"
+        and first.data.tags["profile"] == "quick"
+        and "git_sha" in first.data.tags
+    )
 
     _parent(client, "reuse", "s2")
     with tracking.cell_run(cfg, _choices(), "s2", swallow_errors=True) as run:
@@ -64,8 +73,12 @@ def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
     p_cfg = _cfg(uri, tmp_path, tasks=("pose",), exp="reuse")
     with tracking.cell_run(p_cfg, _choices("p"), "s2", swallow_errors=True) as run:
         assert run.skipped is None
-    with tracking.cell_run(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa", exp="reuse"),
-                           _choices("p", "dwa"), "s2", swallow_errors=True) as run:
+    with tracking.cell_run(
+        _cfg(uri, tmp_path, tasks=("pose",), weighting="dwa", exp="reuse"),
+        _choices("p", "dwa"),
+        "s2",
+        swallow_errors=True,
+    ) as run:
         assert run.skipped == "already run in this sweep"
     parent2 = tracking.find_parent(client, exp_id, "s2")
     assert len(tracking.children(client, exp_id, parent2)) == 2
@@ -89,7 +102,9 @@ def test_failure_is_recorded_and_swallowed_in_a_sweep(tmp_path, store):
 def test_interrupt_marks_killed(tmp_path, store):
     uri, client = store
     with pytest.raises(KeyboardInterrupt):
-        with tracking.cell_run(_cfg(uri, tmp_path, lr=7.0, exp="kill"), _choices(), None, swallow_errors=True) as run:
+        with tracking.cell_run(
+            _cfg(uri, tmp_path, lr=7.0, exp="kill"), _choices(), None, swallow_errors=True
+        ) as run:
             raise KeyboardInterrupt
     assert client.get_run(run.run_id).info.status == "KILLED"
 

@@ -218,7 +218,9 @@ def mask_path(root: Path, rec: Record) -> Path | None:
     return p if p.is_file() else None
 
 
-def read_split(root: Path, split: str, num_keypoints: int | None = None, check_files: bool = True) -> list[Record]:
+def read_split(
+    root: Path, split: str, num_keypoints: int | None = None, check_files: bool = True
+) -> list[Record]:
     """Read and validate ``<root>/<split>.json``.
 
     Raises:

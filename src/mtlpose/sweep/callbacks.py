@@ -61,15 +61,25 @@ class SweepCallback(Callback):
         grid = config.hydra.runtime.choices.get("sweep") or "custom"
         run = client.create_run(
             exp_id,
-            tags={"kind": tracking.SWEEP_KIND, "sweep_id": sweep_id, "grid": grid,
-                  "mlflow.runName": f"sweep-{grid}-{sweep_id}", "git_sha": tracking.git_sha(config.paths.root),
-                  "sweep_dir": str(config.hydra.sweep.dir)},
+            tags={
+                "kind": tracking.SWEEP_KIND,
+                "sweep_id": sweep_id,
+                "grid": grid,
+                "mlflow.runName": f"sweep-{grid}-{sweep_id}",
+                "git_sha": tracking.git_sha(config.paths.root),
+                "sweep_dir": str(config.hydra.sweep.dir),
+            },
         )
         self.parent_id = run.info.run_id
         self.t0 = time.time()
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
         atexit.register(self._close_interrupted, uri)
-        log.info("sweep %s: parent run %s in experiment %s", sweep_id, self.parent_id, config.tracking.experiment_name)
+        log.info(
+            "sweep %s: parent run %s in experiment %s",
+            sweep_id,
+            self.parent_id,
+            config.tracking.experiment_name,
+        )
 
     def _close_interrupted(self, uri: str) -> None:
         if self.parent_id is not None:

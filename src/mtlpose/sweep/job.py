@@ -44,7 +44,9 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     resume_run_id = resume.read_text().strip() if resume and resume.is_file() else None
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
-        with tracking.cell_run(cfg, choices, sweep_id, swallow_errors=multirun, resume_run_id=resume_run_id) as cell:
+        with tracking.cell_run(
+            cfg, choices, sweep_id, swallow_errors=multirun, resume_run_id=resume_run_id
+        ) as cell:
             if cell.skipped:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
                 return None

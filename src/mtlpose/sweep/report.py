@@ -34,8 +34,11 @@ HEADS = ("P", "H")
 QUALITATIVE_CELL = ("phbs", "ew")
 QUALITATIVE_DIR = "figures"
 PAPER_ORDER = ("ew", "rlw", "dwa", "gradnorm")
-SUMMARY_METRICS = [f"test/{h}/{m}" for h in HEADS for m in ("speed_median", "speed_iqr", "rot_deg_median",
-                                                          "trans_m_median", "failures")]
+SUMMARY_METRICS = [
+    f"test/{h}/{m}"
+    for h in HEADS
+    for m in ("speed_median", "speed_iqr", "rot_deg_median", "trans_m_median", "failures")
+]
 
 
 @dataclass
@@ -97,8 +100,14 @@ def table3(cells: pd.DataFrame) -> pd.DataFrame:
         base = ok[ok[col].notna()].drop_duplicates("seed")
         if base.empty:
             continue
-        rows.append({"model": head, "median": float(base[col].mean()),
-                     "iqr": float(base[f"test/{head}/speed_iqr"].mean()), "seeds": len(base)})
+        rows.append(
+            {
+                "model": head,
+                "median": float(base[col].mean()),
+                "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
+                "seeds": len(base),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -111,12 +120,22 @@ def changes(cells: pd.DataFrame, head: str) -> pd.DataFrame:
     base = ok[ok.single_task].drop_duplicates("seed").set_index("seed")[col]
     rows = []
     for (tasks, weighting), g in ok[~ok.single_task].groupby(["tasks", "weighting"]):
-        pct = np.array([100.0 * (base[s] - v) / base[s] for s, v in zip(g.seed, g[col]) if s in base.index])
+        pairs = zip(g.seed, g[col], strict=True)
+        pct = np.array([100.0 * (base[s] - v) / base[s] for s, v in pairs if s in base.index])
         if len(pct) == 0:
             continue
         mean, lo, hi = _ci(pct)
-        rows.append({"tasks": tasks, "weighting": weighting, "change_pct": mean, "lo": lo, "hi": hi,
-                     "seeds": len(pct), "significant": bool(len(pct) < 2 or lo > 0 or hi < 0)})
+        rows.append(
+            {
+                "tasks": tasks,
+                "weighting": weighting,
+                "change_pct": mean,
+                "lo": lo,
+                "hi": hi,
+                "seeds": len(pct),
+                "significant": bool(len(pct) < 2 or lo > 0 or hi < 0),
+            }
+        )
     return pd.DataFrame(rows)
 
 
@@ -127,7 +146,9 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     configs = sorted(df.tasks.unique(), key=lambda s: (-len(s), s))
-    strategies = sorted(df.weighting.unique(), key=lambda w: (PAPER_ORDER.index(w) if w in PAPER_ORDER else 99, w))
+    strategies = sorted(
+        df.weighting.unique(), key=lambda w: (PAPER_ORDER.index(w) if w in PAPER_ORDER else 99, w)
+    )
     width = 0.8 / max(len(strategies), 1)
     fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.9 * len(configs)), 3.6))
     for i, w in enumerate(strategies):
@@ -137,7 +158,7 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
         if (sub.seeds > 1).any():
             err = np.vstack([sub.change_pct - sub.lo, sub.hi - sub.change_pct])
         bars = ax.bar(x, sub.change_pct, width, yerr=err, capsize=2, label=w.upper())
-        for bar, sig in zip(bars, sub.significant.fillna(True)):
+        for bar, sig in zip(bars, sub.significant.fillna(True), strict=True):
             if not sig:
                 bar.set_hatch("//")
                 bar.set_alpha(0.5)
@@ -182,8 +203,11 @@ def _change_table(df: pd.DataFrame) -> pd.DataFrame:
 def _fetch_qualitative(client, cells: pd.DataFrame, out: Path) -> Path | None:
     if cells.empty:
         return None
-    hit = cells[(cells.tasks == QUALITATIVE_CELL[0]) & (cells.weighting == QUALITATIVE_CELL[1])
-                & (cells.status == "FINISHED")]
+    hit = cells[
+        (cells.tasks == QUALITATIVE_CELL[0])
+        & (cells.weighting == QUALITATIVE_CELL[1])
+        & (cells.status == "FINISHED")
+    ]
     if hit.empty:
         return None
     row = hit.iloc[0]
@@ -213,14 +237,21 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     cells.to_csv(out / "cells.csv", index=False)
     t3.to_csv(out / "table3.csv", index=False)
     files += [out / "cells.csv", out / "table3.csv"]
-    parts = ["# Sweep report\n", f"Parent run `{parent_id}`; {len(cells)} cells.\n",
-             "## Table 3: single-task SPEED score (test set)\n", _md(t3)]
-    for head, fig_no in zip(HEADS, (3, 4)):
+    parts = [
+        "# Sweep report\n",
+        f"Parent run `{parent_id}`; {len(cells)} cells.\n",
+        "## Table 3: single-task SPEED score (test set)\n",
+        _md(t3),
+    ]
+    for head, fig_no in zip(HEADS, (3, 4), strict=True):
         df = ch[head]
         df.to_csv(out / f"fig{fig_no}_{head}_change.csv", index=False)
         files.append(out / f"fig{fig_no}_{head}_change.csv")
-        parts += [f"\n## Fig. {fig_no}: % change of the {head} SPEED median vs single-task {head} "
-                  "(positive = better)\n", _md(_change_table(df), ".1f")]
+        parts += [
+            f"\n## Fig. {fig_no}: % change of the {head} SPEED median vs single-task {head} "
+            "(positive = better)\n",
+            _md(_change_table(df), ".1f"),
+        ]
         if not df.empty:
             _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png")
             files.append(out / f"fig{fig_no}_{head}_change.png")
@@ -236,9 +267,12 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
         bad = cells[cells.status != "FINISHED"][["tasks", "weighting", "seed", "status", "error"]]
         parts += ["\n## Failed or unfinished cells\n", _md(bad)]
         timing = cells[["tasks", "weighting", "seed", "status", "wall_s", "reused_from"]].copy()
-        parts += ["\n## Timing (wall seconds per cell; reused cells cost 0)\n", _md(timing, ".1f"),
-                  f"\nTotal training wall time: {cells.wall_s.sum():.1f} s over "
-                  f"{int((cells.reused_from == '').sum())} trained cells.\n"]
+        parts += [
+            "\n## Timing (wall seconds per cell; reused cells cost 0)\n",
+            _md(timing, ".1f"),
+            f"\nTotal training wall time: {cells.wall_s.sum():.1f} s over "
+            f"{int((cells.reused_from == '').sum())} trained cells.\n",
+        ]
     (out / "report.md").write_text("\n".join(parts))
     files.insert(0, out / "report.md")
     if log_to_parent:
@@ -247,7 +281,9 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     return Report(cells, t3, ch, files)
 
 
-@hydra.main(config_path=str(Path(__file__).resolve().parents[3] / "conf"), config_name="report", version_base="1.3")
+@hydra.main(
+    config_path=str(Path(__file__).resolve().parents[3] / "conf"), config_name="report", version_base="1.3"
+)
 def _app(cfg: DictConfig) -> None:
     client = tracking.client_for(cfg.tracking.uri)
     exp = client.get_experiment_by_name(cfg.tracking.experiment_name)
@@ -257,7 +293,9 @@ def _app(cfg: DictConfig) -> None:
     if parent is None:
         raise SystemExit(f"experiment {cfg.tracking.experiment_name!r} has no sweep runs yet")
     sweep_id = client.get_run(parent).data.tags.get("sweep_id", parent)
-    out = Path(cfg.out_dir or Path(cfg.paths.output_root) / "reports" / cfg.tracking.experiment_name / sweep_id)
+    out = Path(
+        cfg.out_dir or Path(cfg.paths.output_root) / "reports" / cfg.tracking.experiment_name / sweep_id
+    )
     rep = build(client, exp.experiment_id, parent, out, log_to_parent=cfg.log_to_parent)
     print((out / "report.md").read_text())
     print(f"report written to {out}")

@@ -52,7 +52,8 @@ def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
         Path(uri[len("sqlite:///") :]).parent.mkdir(parents=True, exist_ok=True)
     elif uri.startswith("file:") or "://" not in uri:
         raise TrackingUnreachable(
-            f"tracking uri {uri!r} is a file store, which MLflow >= 3.13 rejects: use sqlite:///PATH/mlflow.db "
+            f"tracking uri {uri!r} is a file store, which MLflow >= 3.13 rejects: "
+            "use sqlite:///PATH/mlflow.db "
             "or an http:// server"
         )
 
@@ -61,7 +62,11 @@ def git_sha(root: str | Path) -> str:
     try:
         out = subprocess.run(
             ["git", "describe", "--always", "--dirty", "--abbrev=12"],
-            cwd=root, capture_output=True, text=True, timeout=10, check=True,
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
         )
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
@@ -152,13 +157,18 @@ def finished_runs(client, exp_id: str, config_hash: str):
 
 def latest_parent(client, exp_id: str) -> str | None:
     runs = client.search_runs(
-        [exp_id], filter_string=f"tags.kind = '{SWEEP_KIND}'", order_by=["attributes.start_time DESC"], max_results=1
+        [exp_id],
+        filter_string=f"tags.kind = '{SWEEP_KIND}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
     )
     return runs[0].info.run_id if runs else None
 
 
 def children(client, exp_id: str, parent_id: str):
-    return client.search_runs([exp_id], filter_string=f"tags.mlflow.parentRunId = '{parent_id}'", max_results=5000)
+    return client.search_runs(
+        [exp_id], filter_string=f"tags.mlflow.parentRunId = '{parent_id}'", max_results=5000
+    )
 
 
 @dataclass
@@ -171,8 +181,14 @@ class CellRun:
 
 
 @contextmanager
-def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, swallow_errors: bool,
-             resume_run_id: str | None = None):
+def cell_run(
+    cfg: DictConfig,
+    choices: dict[str, str],
+    sweep_id: str | None,
+    *,
+    swallow_errors: bool,
+    resume_run_id: str | None = None,
+):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
     Yields a :class:`CellRun`. When ``skipped`` is set the body must not train. An exception in the
@@ -188,7 +204,9 @@ def cell_run(cfg: DictConfig, choices: dict[str, str], sweep_id: str | None, *, 
     cell = cell_of(cfg, choices)
     parent = find_parent(client, exp_id, sweep_id) if sweep_id else None
     if sweep_id and parent is None:
-        log.warning("no parent run for sweep %s (launched without a sweep= grid?): a standalone run", sweep_id)
+        log.warning(
+            "no parent run for sweep %s (launched without a sweep= grid?): a standalone run", sweep_id
+        )
     tags = {**cell.tags(), "git_sha": git_sha(cfg.paths.root), "mlflow.runName": cell.name}
     if parent:
         tags.update({"mlflow.parentRunId": parent, "sweep_id": sweep_id})

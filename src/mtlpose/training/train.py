@@ -237,7 +237,8 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
             w.writeheader()
             w.writerows(rows)
     client, rid = logger.experiment, logger.run_id
-    figure = prediction_figure(module, next(iter(dm.test_dataloader())), out_dir / "figures" / "qualitative.png")
+    batch = next(iter(dm.test_dataloader()))
+    figure = prediction_figure(module, batch, out_dir / "figures" / "qualitative.png")
     for path, where in (
         (csv_path, "eval"),
         (out_dir / "metrics.json", "eval"),
