@@ -3,7 +3,7 @@ import os
 
 import numpy as np
 import pytest
-from conftest import small_settings
+from .conftest import small_settings
 
 from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
 from mtlpose.geometry import Camera, project_body_points

@@ -139,6 +139,11 @@ def changes(cells: pd.DataFrame, head: str) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _strategy_order(name: str) -> tuple[int, str]:
+    """The paper's strategies first, in its order; others alphabetically after them."""
+    return (PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER), name)
+
+
 def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
     import matplotlib
 
@@ -146,9 +151,7 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     configs = sorted(df.tasks.unique(), key=lambda s: (-len(s), s))
-    strategies = sorted(
-        df.weighting.unique(), key=lambda w: (PAPER_ORDER.index(w) if w in PAPER_ORDER else 99, w)
-    )
+    strategies = sorted(df.weighting.unique(), key=_strategy_order)
     width = 0.8 / max(len(strategies), 1)
     fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.9 * len(configs)), 3.6))
     for i, w in enumerate(strategies):
@@ -196,6 +199,7 @@ def _change_table(df: pd.DataFrame) -> pd.DataFrame:
 
     out = df.assign(cell=df.apply(fmt, axis=1)).pivot(index="tasks", columns="weighting", values="cell")
     out = out.reindex(sorted(out.index, key=lambda s: (-len(s), s)))
+    out = out[sorted(out.columns, key=_strategy_order)]
     out.index = [i.upper() for i in out.index]
     return out.reset_index(names="config").fillna("")
 
