@@ -151,17 +151,15 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
         "weighting=ew",
         f"data.root={toy['masks']}",
     ]
+    client = tracking.client_for(uri)  # the store exists before the sweep writes to it
+    exp_id = tracking.experiment_id(client, "it")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    client, deadline = None, time.time() + 120
+    deadline = time.time() + 120
     try:
         while time.time() < deadline:
             time.sleep(1)
-            if client is None and (tmp_path / "mlflow.db").exists():
-                client = tracking.client_for(uri)
-            exp = client and client.get_experiment_by_name("it")
-            if exp and tracking.children(
-                client, exp.experiment_id, tracking.latest_parent(client, exp.experiment_id)
-            ):
+            parent = tracking.latest_parent(client, exp_id)
+            if parent and tracking.children(client, exp_id, parent):
                 break
         time.sleep(3)  # inside training
         proc.send_signal(signal.SIGINT)
