@@ -96,3 +96,30 @@ def test_seeds_give_intervals_and_mark_changes_indistinguishable_from_zero(tmp_p
     assert "n.s." in (tmp_path / "report.md").read_text()
     assert rep.table3.set_index("model").loc["P", "seeds"] == 3
     assert isinstance(rep.cells, pd.DataFrame) and len(rep.cells) == 13
+
+
+def test_cli_rebuilds_the_latest_sweep(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    _sweep(tracking.client_for(uri), "cli")
+    exe = str(Path(sys.executable).parent / "mtlpose-report")
+    out = subprocess.run(
+        [exe, f"tracking.uri={uri}", "tracking.experiment_name=cli", f"out_dir={tmp_path / 'rep'}"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "+50.0" in (tmp_path / "rep" / "report.md").read_text()
+    missing = subprocess.run(
+        [exe, f"tracking.uri={uri}", "tracking.experiment_name=nope"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert missing.returncode != 0 and "no experiment 'nope'" in missing.stderr
