@@ -3,7 +3,6 @@ import os
 
 import numpy as np
 import pytest
-from .conftest import small_settings
 
 from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
 from mtlpose.geometry import Camera, project_body_points
@@ -16,6 +15,8 @@ from mtlpose.render.dataset import (
     shard_indices,
 )
 from mtlpose.render.writer import read_png
+
+from .conftest import small_settings
 
 pytestmark = pytest.mark.render
 
