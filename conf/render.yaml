@@ -19,6 +19,8 @@ resolution:
   write: 512                 # written; labels refer to this one
 camera:
   fov_deg: 35.0              # horizontal = vertical on a square sensor
+  focal_mm: null             # optional lens spec; rejected unless it agrees with fov_deg at the
+  pixel_pitch_um: null       # render resolution (the paper's 39.47 mm at 5.86 um does not: 8.7 deg)
 spp: 16
 max_depth: 4
 variant: auto                # auto (llvm_ad_rgb, else scalar_rgb) | llvm_ad_rgb | cuda_ad_rgb | scalar_rgb

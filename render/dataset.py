@@ -482,6 +482,12 @@ def settings_from_config(cfg: dict) -> RenderSettings:
             star_brightness=bg["star_brightness"],
         )
         res = cfg["resolution"]
+        cam = cfg["camera"]
+        if cam.get("focal_mm") is not None or cam.get("pixel_pitch_um") is not None:
+            # The system is defined by FOV + resolution; a lens spec must agree with it.
+            Camera.check_focal(
+                float(cam["fov_deg"]), _pair(res["render"])[0], cam["focal_mm"], cam["pixel_pitch_um"]
+            )
         return RenderSettings(
             out_dir=Path(cfg["out_dir"]),
             num_images=int(cfg["num_images"]),

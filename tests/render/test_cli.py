@@ -65,3 +65,24 @@ def test_cli_bad_option_gives_one_clear_error(tmp_path):
     assert "Traceback" not in proc.stderr
     errors = [line for line in proc.stderr.splitlines() if line.startswith("mtlpose-render: error:")]
     assert errors == ["mtlpose-render: error: spp must be a positive integer, got 0"]
+
+
+def test_cli_rejects_a_lens_that_contradicts_the_fov(tmp_path):
+    """The paper's 39.47 mm at 5.86 um/px is an 8.7 deg FOV over 1024 px, not 35 deg."""
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "mtlpose.render.cli",
+            f"out_dir={tmp_path}",
+            "num_images=2",
+            "camera.focal_mm=39.47",
+            "camera.pixel_pitch_um=5.86",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "6735.5 px" in proc.stderr and "1623.9 px" in proc.stderr
+    assert not any(tmp_path.iterdir())
