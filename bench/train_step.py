@@ -21,49 +21,11 @@ import torch
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.model.network import build_network
-from mtlpose.tasks.bbox import BBoxTask
-from mtlpose.tasks.heatmap import HeatmapTask
-from mtlpose.tasks.pose import PoseTask
-from mtlpose.tasks.segmentation import SegmentationTask
-
-ANCHORS = dict(
-    num_anchors=9,
-    depth=3,
-    anchor_scale=4.0,
-    anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-    anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
-    pos_iou=0.5,
-    neg_iou=0.4,
-    match_best=True,
-)
+from mtlpose.training.module import load_tasks
 
 
 def make_tasks():
-    return {
-        "pose": PoseTask(
-            **ANCHORS,
-            num_iter=1,
-            focal_alpha=0.25,
-            focal_gamma=2.0,
-            depth_offset_m=10.0,
-            depth_scale_m=1.0,
-            cls_weight=1.0,
-            pose_weight=1.0,
-        ),
-        "heatmap": HeatmapTask(
-            stride=4,
-            sigma=2.0,
-            reduction="sum",
-            threshold=0.5,
-            threshold_step=0.1,
-            min_threshold=0.1,
-            min_keypoints=6,
-            ransac_px=4.0,
-            max_depth_m=50.0,
-        ),
-        "bbox": BBoxTask(**ANCHORS),
-        "segmentation": SegmentationTask(stride=4, loss="mse"),
-    }
+    return {t.name: t for t in load_tasks(["pose", "heatmap", "bbox", "segmentation"])}
 
 
 def main() -> None:
@@ -108,8 +70,7 @@ def main() -> None:
     )
     info = dm.info()
     tasks = make_tasks()
-    for name, t in tasks.items():
-        t.name = name
+    for t in tasks.values():
         t.setup(info)
         dm.request_targets(t.targets)
     dm.setup("fit")

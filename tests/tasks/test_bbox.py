@@ -2,20 +2,12 @@ import torch
 
 from mtlpose.data.dataset import DataInfo
 from mtlpose.data.toy import TOY_KEYPOINTS
-from mtlpose.tasks.bbox import BBoxTask, ciou_loss, decode_boxes
+from mtlpose.tasks.bbox import ciou_loss, decode_boxes
+from mtlpose.training.module import load_tasks
 
 
 def make_task():
-    t = BBoxTask(
-        num_anchors=9,
-        depth=3,
-        anchor_scale=4.0,
-        anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-        anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
-        pos_iou=0.5,
-        neg_iou=0.4,
-        match_best=True,
-    )
+    (t,) = load_tasks(["bbox"])
     t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
     return t
 

@@ -1,29 +1,19 @@
 import numpy as np
 import pytest
 import torch
+from hydra.errors import InstantiationException
 from kornia.geometry.conversions import axis_angle_to_quaternion
 
 from mtlpose.data.dataset import DataInfo
 from mtlpose.data.targets import build_heatmaps
 from mtlpose.data.toy import TOY_KEYPOINTS
 from mtlpose.geometry import Camera, project_body_points, quaternion_to_rotation_matrix, speed_score
-from mtlpose.tasks.heatmap import HeatmapTask, decode_heatmaps, heatmap_loss, solve_pnp
+from mtlpose.tasks.heatmap import decode_heatmaps, heatmap_loss, solve_pnp
+from mtlpose.training.module import load_tasks
 
 
 def make_task(**kw):
-    args = dict(
-        stride=4,
-        sigma=2.0,
-        reduction="sum",
-        threshold=0.5,
-        threshold_step=0.1,
-        min_threshold=0.1,
-        min_keypoints=6,
-        ransac_px=4.0,
-        max_depth_m=50.0,
-    )
-    args.update(kw)
-    t = HeatmapTask(**args)
+    (t,) = load_tasks(["heatmap"], {"heatmap": kw})
     t.setup(DataInfo(18, TOY_KEYPOINTS, (128, 128), True))
     return t
 
@@ -97,7 +87,7 @@ def test_value_decode_pose_and_failure():
 
 
 def test_error_min_keypoints():
-    with pytest.raises(ValueError, match="at least 4"):
+    with pytest.raises(InstantiationException, match="at least 4"):
         make_task(min_keypoints=3)
 
 

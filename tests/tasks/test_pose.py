@@ -2,34 +2,18 @@ import math
 
 import pytest
 import torch
+from hydra.errors import InstantiationException
 from kornia.geometry.conversions import axis_angle_to_quaternion
 
 from mtlpose.data.dataset import DataInfo
 from mtlpose.data.toy import TOY_KEYPOINTS
 from mtlpose.geometry import Camera, quaternion_to_rotation_matrix
-from mtlpose.tasks.pose import PoseTask, decode_translation, focal_loss, geodesic_angle, rot6d_to_matrix
+from mtlpose.tasks.pose import decode_translation, focal_loss, geodesic_angle, rot6d_to_matrix
+from mtlpose.training.module import load_tasks
 
 
 def make_task(**kw):
-    args = dict(
-        num_anchors=9,
-        depth=3,
-        num_iter=1,
-        anchor_scale=4.0,
-        anchor_scales=[1.0, 2 ** (1 / 3), 2 ** (2 / 3)],
-        anchor_ratios=[[1, 1], [1.4, 0.7], [0.7, 1.4]],
-        pos_iou=0.5,
-        neg_iou=0.4,
-        match_best=True,
-        focal_alpha=0.25,
-        focal_gamma=2.0,
-        depth_offset_m=0.0,
-        depth_scale_m=1.0,
-        cls_weight=1.0,
-        pose_weight=1.0,
-    )
-    args.update(kw)
-    t = PoseTask(**args)
+    (t,) = load_tasks(["pose"], {"pose": {"depth_offset_m": 0.0, **kw}})
     t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
     return t
 
@@ -111,5 +95,5 @@ def test_value_decode_picks_best_anchor_and_loss_zero_at_truth():
 
 
 def test_error_anchor_count():
-    with pytest.raises(ValueError, match="num_anchors"):
+    with pytest.raises(InstantiationException, match="num_anchors"):
         make_task(num_anchors=3)

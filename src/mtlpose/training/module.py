@@ -11,11 +11,13 @@ from __future__ import annotations
 import logging
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 from torch import Tensor
 
 from mtlpose.model.network import MultiTaskNet
@@ -40,6 +42,20 @@ def build_tasks(tasks_cfg: Mapping) -> list[Task]:
     if len(set(codes)) != len(codes):
         raise ValueError(f"two tasks share a code: {codes}")
     return tasks
+
+
+def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = None) -> list[Task]:
+    """Build tasks from ``conf/task/<name>.yaml``, where their defaults live (for tests and benchmarks).
+
+    Args:
+        names: task names in order, e.g. ``["pose", "heatmap"]``.
+        overrides: per task name, keyword values that replace the yaml's.
+    """
+    conf = Path(__file__).resolve().parents[3] / "conf" / "task"
+    overrides = overrides or {}
+    return build_tasks(
+        {n: OmegaConf.merge(OmegaConf.load(conf / f"{n}.yaml"), overrides.get(n, {})) for n in names}
+    )
 
 
 class MTLModule(L.LightningModule):
