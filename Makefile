@@ -8,7 +8,7 @@ ARGS ?=
 export MTLPOSE_ROOT := $(CURDIR)
 
 .DEFAULT_GOAL := help
-.PHONY: help install data sweep report ui test test-fast bench clean
+.PHONY: help install data sweep learn report ui test test-fast bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -28,6 +28,10 @@ data: $(STAMP) ## render the quick dataset into data/quick (skips what is alread
 
 sweep: data ## the main job: the quick task x weighting grid, tracked in MLflow, then the report
 	$(VENV)/bin/mtlpose-train -m sweep=$(GRID) $(ARGS)
+
+learn: $(STAMP) ## the evidence run: render data/learn, then one PH run (~15 CPU minutes) vs untrained + prior
+	$(VENV)/bin/mtlpose-render preset=learn
+	$(VENV)/bin/mtlpose-train experiment=learn $(ARGS)
 
 report: $(STAMP) ## rebuild the report of the latest sweep from MLflow
 	$(VENV)/bin/mtlpose-report $(ARGS)

@@ -35,6 +35,8 @@ background:
 poses:
   range_m: [1.0, 25.0]       # random mode: distance to the target centre, uniform
   center_margin: 0.1         # the target centre projects inside [m, 1 - m] of the frame
+  attitude_spread_deg: 180   # random mode: attitudes within this angle of attitude_nominal (180: all)
+  attitude_nominal: [1.0, 0.0, 0.0, 0.0]   # (w, x, y, z)
   trajectory:
     sequence_length: 100
     start_range_m: 25.0

@@ -18,7 +18,7 @@ defaults:
 seed: 0
 profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)
 torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
-eval_untrained: false    # also test the untrained network first (logged as untrained/<code>/<metric>)
+eval_untrained: false    # also test the untrained network and the label prior first (untrained/..., prior/...)
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile
 paths:

@@ -27,7 +27,7 @@ from mtlpose.data.format import (
     SPLITS,
     CameraInfo,
     Record,
-    atomic_write_text,
+    atomic_write,
     write_camera,
     write_keypoints,
     write_split,
@@ -268,7 +268,7 @@ class DatasetRenderer:
         for sub in ("images", "masks", "labels"):
             (root / sub).mkdir(parents=True, exist_ok=True)
         if not settings_file.is_file():
-            atomic_write_text(settings_file, json.dumps(fp, indent=2))
+            atomic_write(settings_file, json.dumps(fp, indent=2))
         write_camera(root, CameraInfo.from_camera(self.camera, self.s.render_resolution))
         write_keypoints(root, self.model.keypoint_names, self.model.keypoints_m)
 
@@ -461,6 +461,8 @@ def settings_from_config(cfg: dict) -> RenderSettings:
             mode=cfg["mode"],
             range_m=tuple(p["range_m"]),
             center_margin=p["center_margin"],
+            attitude_spread_deg=p["attitude_spread_deg"],
+            attitude_nominal=tuple(p["attitude_nominal"]),
             sequence_length=traj["sequence_length"],
             start_range_m=traj["start_range_m"],
             end_range_m=traj["end_range_m"],

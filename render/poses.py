@@ -1,10 +1,12 @@
 """Pose, sun and Earth placement per image, deterministic in ``(seed, index)``.
 
-``random`` mode draws every image independently: a uniform rotation on SO(3), a range uniform in
-``range_m`` and a lateral offset that puts the target centre at a uniform position inside the frame
-(minus a margin). ``trajectory`` mode cuts the index range into sequences of ``sequence_length``
-frames, ordered in time: a geometric approach from ``start_range_m`` to ``end_range_m`` while the
-chaser flies around the target and the target tumbles at a constant body rate.
+``random`` mode draws every image independently: a uniform rotation on SO(3) (or, with
+``attitude_spread_deg`` below 180, uniform among the rotations within that angle of
+``attitude_nominal``), a range uniform in ``range_m`` and a lateral offset that puts the target centre
+at a uniform position inside the frame (minus a margin). ``trajectory`` mode cuts the index range
+into sequences of ``sequence_length`` frames, ordered in time: a geometric approach from
+``start_range_m`` to ``end_range_m`` while the chaser flies around the target and the target tumbles
+at a constant body rate.
 
 Convention:
     Poses are ``(q, t)`` with ``p_cam = R(q) p_body + t`` (``mtlpose.geometry``), q = (w, x, y, z)
@@ -32,6 +34,9 @@ class PoseConfig:
         mode: ``random`` or ``trajectory``.
         range_m: (min, max) distance camera to target centre, metres (random mode).
         center_margin: the target centre projects inside ``[m, 1 - m]`` of the frame (fraction).
+        attitude_spread_deg: random mode: the largest angle between an image's attitude and
+            ``attitude_nominal`` (180: all of SO(3)); draws are uniform (Haar) inside that ball.
+        attitude_nominal: (w, x, y, z) centre of the attitude ball.
         sequence_length: frames per trajectory.
         start_range_m, end_range_m: distance at the first and last frame of a trajectory, metres.
         tumble_deg_per_frame: (min, max) target body rate, degrees per frame.
@@ -49,6 +54,8 @@ class PoseConfig:
     mode: str = "random"
     range_m: tuple[float, float] = (1.0, 25.0)
     center_margin: float = 0.1
+    attitude_spread_deg: float = 180.0
+    attitude_nominal: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     sequence_length: int = 100
     start_range_m: float = 25.0
     end_range_m: float = 2.0
@@ -71,6 +78,14 @@ class PoseConfig:
             raise ValueError("start_range_m and end_range_m must be positive")
         if not 0 <= self.center_margin < 0.5:
             raise ValueError(f"center_margin must lie in [0, 0.5), got {self.center_margin}")
+        if not 0 < self.attitude_spread_deg <= 180:
+            raise ValueError(f"attitude_spread_deg must lie in (0, 180], got {self.attitude_spread_deg}")
+        if len(self.attitude_nominal) != 4 or not np.isclose(
+            np.linalg.norm(self.attitude_nominal), 1, atol=1e-3
+        ):
+            raise ValueError(
+                f"attitude_nominal must be a unit quaternion (w, x, y, z), got {self.attitude_nominal}"
+            )
         if self.sequence_length < 1:
             raise ValueError(f"sequence_length must be >= 1, got {self.sequence_length}")
         if not 0 <= self.irradiance[0] <= self.irradiance[1]:
@@ -109,6 +124,26 @@ class Shot:
 def random_quaternion(rng: np.random.Generator) -> np.ndarray:
     """Uniform on SO(3): a normalised 4D Gaussian, sign fixed to w >= 0."""
     q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def quaternion_near(rng: np.random.Generator, nominal: np.ndarray, spread_deg: float) -> np.ndarray:
+    """Uniform (Haar) among the rotations within ``spread_deg`` of ``nominal``, sign w >= 0.
+
+    The angle of a Haar-uniform rotation has density proportional to 1 - cos(angle) on [0, pi]; it is
+    drawn on [0, spread] by rejection against that density, about a uniform axis, and applied after
+    the nominal rotation in the body frame (q = nominal * delta).
+    """
+    if spread_deg >= 180.0:
+        return random_quaternion(rng)
+    top = math.radians(spread_deg)
+    while True:
+        angle = rng.uniform(0.0, top)
+        if rng.uniform() * (1 - math.cos(top)) <= 1 - math.cos(angle):
+            break
+    nominal = np.asarray(nominal, float) / np.linalg.norm(nominal)
+    q = quat_mul(nominal, axis_angle_quat(_unit(rng), angle))
     q /= np.linalg.norm(q)
     return q if q[0] >= 0 else -q
 
@@ -232,7 +267,7 @@ class PoseSampler:
     def _random(self, seed: int, index: int) -> Shot:
         cfg, W, H = self.cfg, self.camera.width, self.camera.height
         rng = np.random.default_rng([seed, index])
-        q = random_quaternion(rng)
+        q = quaternion_near(rng, cfg.attitude_nominal, cfg.attitude_spread_deg)
         m = cfg.center_margin
         u, v = rng.uniform(m * W, (1 - m) * W), rng.uniform(m * H, (1 - m) * H)
         R, t = self._place(q, self._ray(u, v), rng.uniform(*cfg.range_m))

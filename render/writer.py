@@ -8,27 +8,12 @@ presence marks the image as done.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from mtlpose.data.format import Record, atomic_write_text
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` via a temp file + rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from mtlpose.data.format import Record, atomic_write
 
 
 def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
@@ -40,7 +25,7 @@ def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image), params)
     if not ok:
         raise OSError(f"PNG encoding failed for {path}")
-    atomic_write_bytes(path, buf.tobytes())
+    atomic_write(path, buf.tobytes())
 
 
 def read_png(path: Path) -> np.ndarray:
@@ -98,7 +83,7 @@ def mask_bbox(mask: np.ndarray) -> list[float] | None:
 
 
 def write_label(path: Path, record: Record) -> None:
-    atomic_write_text(path, json.dumps(record.to_json()))
+    atomic_write(path, json.dumps(record.to_json()))
 
 
 def read_label(path: Path) -> dict:

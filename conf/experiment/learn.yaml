@@ -1,14 +1,14 @@
 # @package _global_
-# Evidence that the pipeline learns: one PH run on data/learn in <= 15 min on a 2-core CPU, testing
-# the untrained network first (untrained/<code>/<metric>) against the same test set.
-# The targets are small (median box 30 px at 256 px), so the input stays at the rendered 256 px and
-# the budget goes to a small backbone and a narrow neck instead.
+# Evidence that the pipeline learns (`make learn`): one PH run on data/learn (conf/render/preset/
+# learn.yaml: 3-6 m, attitudes within 60 deg of a nominal view, 128 px) in <= 15 min on a 2-core CPU.
+# The untrained network and the label prior are scored on the same test set first
+# (untrained/<code>/<metric>, prior/<metric>). A small backbone and a narrow neck buy the epochs.
 defaults:
   - override /tasks: ph
-image_size: 256
+image_size: 128
 eval_untrained: true
 trainer:
-  max_epochs: 4
+  max_epochs: 5
   log_every_n_steps: 10
 data:
   root: ${paths.root}/data/learn

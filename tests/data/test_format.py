@@ -108,6 +108,6 @@ def test_errors_name_the_file_and_record(tmp_path):
 
 
 def test_atomic_write_leaves_no_temp_files(tmp_path):
-    fmt.atomic_write_text(tmp_path / "x.json", "1")
-    fmt.atomic_write_text(tmp_path / "x.json", "2")
+    fmt.atomic_write(tmp_path / "x.json", "1")
+    fmt.atomic_write(tmp_path / "x.json", "2")
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"] and (tmp_path / "x.json").read_text() == "2"

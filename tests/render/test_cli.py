@@ -27,11 +27,15 @@ def test_default_is_paper_setup():
     assert s.fov_deg == 35.0 and s.poses.mode == "random" and s.background.black
 
 
-@pytest.mark.parametrize("name, n", [("quick", 480), ("learn", 3000)])
-def test_presets(name, n):
-    s = settings_from_config(_compose(f"preset={name}"))
-    assert s.out_dir == Path(REPO) / "data" / name
-    assert s.num_images == n and s.render_resolution == s.write_resolution == (256, 256)
+def test_presets():
+    s = settings_from_config(_compose("preset=quick"))
+    assert s.out_dir == Path(REPO) / "data" / "quick"
+    assert s.num_images == 480 and s.render_resolution == s.write_resolution == (256, 256)
+    assert s.poses.attitude_spread_deg == 180  # all of SO(3)
+    s = settings_from_config(_compose("preset=learn"))
+    assert s.out_dir == Path(REPO) / "data" / "learn" and s.num_images == 6000
+    assert s.render_resolution == (256, 256) and s.write_resolution == (128, 128)
+    assert s.poses.range_m == (3.0, 6.0) and s.poses.attitude_spread_deg == 60
 
 
 def test_every_preset_composes():
@@ -45,6 +49,8 @@ def test_every_preset_composes():
         ("poses.range_m=[25,1]", "range_m"),
         ("spp=0", "spp"),
         ("mode=spiral", "unknown mode"),
+        ("poses.attitude_spread_deg=0", "attitude_spread_deg"),
+        ("poses.attitude_nominal=[1,1,0,0]", "unit quaternion"),
     ],
 )
 def test_bad_options_from_config(override, match):

@@ -8,6 +8,7 @@ from mtlpose.render.poses import (
     axis_angle_quat,
     quat_mul,
     quat_to_matrix,
+    quaternion_near,
     random_quaternion,
 )
 
@@ -27,6 +28,37 @@ def test_random_quaternion_uniform_on_so3():
     zaxis = np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], 1)
     assert np.abs(zaxis.mean(0)).max() < 0.04
     np.testing.assert_allclose((zaxis**2).mean(0), 1 / 3, atol=0.03)
+
+
+def test_quaternion_near_is_haar_inside_the_ball():
+    """Within the spread of the nominal attitude, and distributed as Haar restricted to that ball:
+    the angle to the nominal has CDF (a - sin a) / (s - sin s) on [0, s]."""
+    nominal = np.array([0.9063, 0.2988, 0.2988, 0.0])
+    nominal /= np.linalg.norm(nominal)
+    spread = np.radians(60.0)
+    rng = np.random.default_rng(3)
+    q = np.stack([quaternion_near(rng, nominal, 60.0) for _ in range(4000)])
+    assert (q[:, 0] >= 0).all()
+    # Angle between q and the nominal: 2 arccos |<q, nominal>|.
+    angle = 2 * np.arccos(np.clip(np.abs(q @ nominal), -1, 1))
+    assert angle.max() <= spread + 1e-9
+    ecdf = np.sort(angle)
+    cdf = (ecdf - np.sin(ecdf)) / (spread - np.sin(spread))
+    ks = np.abs(cdf - np.arange(1, len(ecdf) + 1) / len(ecdf)).max()
+    assert ks < 1.36 / np.sqrt(len(ecdf))  # Kolmogorov-Smirnov at 5 %
+    # The deviation's axis is uniform: its mean vanishes.
+    delta = np.stack([quat_mul(nominal * [1, -1, -1, -1], x) for x in q])
+    axes = delta[:, 1:] * np.sign(delta[:, :1]) / np.linalg.norm(delta[:, 1:], axis=1, keepdims=True)
+    assert np.abs(axes.mean(0)).max() < 0.05
+
+
+def test_full_spread_keeps_the_uniform_stream():
+    """spread 180 draws exactly the uniform rotations (datasets rendered before the option stay)."""
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    for _ in range(20):
+        np.testing.assert_array_equal(
+            quaternion_near(a, np.array([1.0, 0, 0, 0]), 180.0), random_quaternion(b)
+        )
 
 
 def test_random_mode_range_and_centre_in_frame():
@@ -97,6 +129,9 @@ def test_quat_mul_composes_rotations():
         (dict(mode="spiral"), "unknown mode"),
         (dict(center_margin=0.6), "center_margin"),
         (dict(irradiance=(3.0, 1.0)), "irradiance"),
+        (dict(attitude_spread_deg=0.0), "attitude_spread_deg"),
+        (dict(attitude_spread_deg=200.0), "attitude_spread_deg"),
+        (dict(attitude_nominal=(1.0, 1.0, 0.0, 0.0)), "unit quaternion"),
     ],
 )
 def test_bad_options(kw, match):

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from mtlpose.data.format import atomic_write
 from mtlpose.render.writer import (
     add_noise,
-    atomic_write_bytes,
     downsample_area,
     linear_to_srgb8,
     mask_bbox,
@@ -50,6 +50,6 @@ def test_png_round_trip_and_atomic(tmp_path):
     np.testing.assert_array_equal(read_png(tmp_path / "a.png"), rgb)
     write_png(tmp_path / "m.png", (rgb[..., 0] > 100).astype(np.uint8) * 255)
     assert read_png(tmp_path / "m.png").ndim == 2
-    with pytest.raises(TypeError):
-        atomic_write_bytes(tmp_path / "b.bin", "not bytes")
+    with pytest.raises(TypeError, match="str or bytes"):
+        atomic_write(tmp_path / "b.bin", [1, 2])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png", "m.png"]  # no temp file left

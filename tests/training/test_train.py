@@ -8,9 +8,11 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from mtlpose.data.format import read_split
 from mtlpose.model.layers import MapHead
 from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
+from mtlpose.training.prior import prior_metrics
 from mtlpose.training.train import TaskSetError, load_run, train
 
 TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
@@ -60,8 +62,12 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
         "train/loss_P",
         "weight/H",
         "untrained/H/speed_median",
+        "prior/speed_median",
     ):
         assert key in run.data.metrics, key
+    # the label prior is computed from the labels alone: recompute it from the dataset files
+    prior = prior_metrics(read_split(toy_root, "train"), read_split(toy_root, "test"))
+    assert run.data.metrics["prior/rot_deg_median"] == pytest.approx(prior["rot_deg_median"])
     arts = {a.path for a in client.list_artifacts(run_id, "eval")}
     assert {"eval/test_per_image.csv", "eval/metrics.json"} <= arts
     assert client.list_artifacts(run_id, "config")[0].path == "config/config.yaml"

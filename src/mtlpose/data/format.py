@@ -74,14 +74,17 @@ class CameraInfo:
         return cls(camera.K, np.zeros(5), camera.width, camera.height, camera.fov_deg, render_resolution)
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write via a temp file + rename, so a reader never sees a half-written file."""
+def atomic_write(path: Path, data: str | bytes) -> None:
+    """Write text or bytes via a temp file + rename, so a reader (or a resumed render) never sees a
+    half-written file."""
+    if not isinstance(data, (str, bytes)):
+        raise TypeError(f"atomic_write takes str or bytes, got {type(data).__name__}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+        with os.fdopen(fd, "w" if isinstance(data, str) else "wb") as f:
+            f.write(data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -114,7 +117,7 @@ def write_camera(root: Path, info: CameraInfo) -> None:
         d["fov_deg"] = info.fov_deg
     if info.render_resolution is not None:
         d["render_resolution"] = list(info.render_resolution)
-    atomic_write_text(Path(root) / "camera.json", json.dumps(d, indent=2))
+    atomic_write(Path(root) / "camera.json", json.dumps(d, indent=2))
 
 
 def find_camera_file(root: Path) -> Path:
@@ -145,7 +148,7 @@ def write_keypoints(root: Path, names: list[str], points_body_m: np.ndarray) -> 
     if pts.shape != (len(names), 3):
         raise ValueError(f"keypoints: {len(names)} names but points of shape {pts.shape}")
     d = {"names": list(names), "points_body_m": pts.tolist(), "frame": "Tango body frame (SPEED)"}
-    atomic_write_text(Path(root) / "keypoints.json", json.dumps(d, indent=2))
+    atomic_write(Path(root) / "keypoints.json", json.dumps(d, indent=2))
 
 
 def read_keypoints(root: Path, keypoints_path: Path | None = None) -> tuple[list[str], np.ndarray]:
@@ -163,7 +166,7 @@ def read_keypoints(root: Path, keypoints_path: Path | None = None) -> tuple[list
 
 
 def write_split(root: Path, split: str, records: list[Record]) -> None:
-    atomic_write_text(Path(root) / f"{split}.json", json.dumps([r.to_json() for r in records], indent=1))
+    atomic_write(Path(root) / f"{split}.json", json.dumps([r.to_json() for r in records], indent=1))
 
 
 def _check_vec(path: Path, i: int, name: str, value, n: int) -> list[float]:

@@ -9,12 +9,14 @@ Convention:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import torch
 from torch import Tensor
 
-__all__ = ["AnchorGrid", "assign_anchors", "box_iou", "make_anchors"]
+from mtlpose.tasks.base import Task
+
+__all__ = ["AnchorGrid", "AnchoredTask", "assign_anchors", "box_iou", "make_anchors"]
 
 
 def make_anchors(
@@ -121,3 +123,55 @@ class AnchorGrid:
                 f"head output has {n} anchors, the grid {self.boxes.shape[0]}: the network input "
                 "size differs from the size the task was set up with"
             )
+
+
+class AnchoredTask(Task):
+    """A task that regresses per anchor on P3-P7 (P and B): anchor geometry, assignment, the grid.
+
+    Args:
+        num_anchors: anchors per cell; must equal len(anchor_scales) * len(anchor_ratios) (9).
+        anchor_scale, anchor_scales, anchor_ratios: see :func:`make_anchors` (4; 2^0, 2^(1/3),
+            2^(2/3); 1:1, 1.4:0.7, 0.7:1.4). Keep them equal across tasks so all share the anchors.
+        pos_iou, neg_iou, match_best: see :func:`assign_anchors`.
+    """
+
+    anchor_strides = (8, 16, 32, 64, 128)
+
+    def __init__(
+        self,
+        *,
+        num_anchors: int,
+        anchor_scale: float,
+        anchor_scales: Sequence[float],
+        anchor_ratios: Sequence[Sequence[float]],
+        pos_iou: float,
+        neg_iou: float,
+        match_best: bool,
+    ) -> None:
+        super().__init__()
+        if num_anchors != len(anchor_scales) * len(anchor_ratios):
+            raise ValueError(
+                f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios"
+            )
+        self.num_anchors = num_anchors
+        self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
+        self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
+        self.grid: AnchorGrid | None = None
+
+    def setup(self, info) -> None:
+        super().setup(info)
+        scales, ratios, anchor_scale = self.anchor_args
+        self.grid = AnchorGrid(info.image_size, self.anchor_strides, scales, ratios, anchor_scale)
+
+    @property
+    def targets(self) -> Mapping[str, Mapping]:
+        return {"box": {}}  # assignment uses the ground-truth box, whether or not B is active
+
+    def anchors(self, n: int, device: torch.device) -> tuple[Tensor, Tensor]:
+        """(boxes (N, 4), strides (N,)) for a head output with ``n`` anchors (checked against the grid)."""
+        self.grid.check(n)
+        return self.grid.on(device)
+
+    def assign(self, boxes: Tensor, gt_boxes: Tensor) -> Tensor:
+        """(B, N) anchor states for the ground-truth boxes (B, 4), see :func:`assign_anchors`."""
+        return assign_anchors(boxes, gt_boxes.float(), self.pos_iou, self.neg_iou, self.match_best)

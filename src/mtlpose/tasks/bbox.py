@@ -23,8 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from mtlpose.model.layers import LevelConvs, SeparableConv
-from mtlpose.tasks.anchors import AnchorGrid, assign_anchors, box_iou
-from mtlpose.tasks.base import Task
+from mtlpose.tasks.anchors import AnchoredTask, box_iou
 
 __all__ = ["BBoxTask", "BoxHead", "ciou_loss", "decode_boxes"]
 
@@ -113,57 +112,27 @@ def ciou_loss(pred: Tensor, target: Tensor, eps: float = 1e-7) -> Tensor:
     return 1 - ciou
 
 
-class BBoxTask(Task):
+class BBoxTask(AnchoredTask):
     """Bounding-box estimation (B).
 
     Args:
-        num_anchors, depth, anchor_scale, anchor_scales, anchor_ratios, pos_iou, neg_iou, match_best:
-            as in :class:`mtlpose.tasks.pose.PoseTask` (keep them equal so both use the same anchors).
+        depth: box-net depth (3).
+        **anchor_args: anchor geometry and assignment, see :class:`AnchoredTask` (keep them equal
+            to P's so both use the same anchors).
     """
 
     code = "B"
-    anchor_strides = (8, 16, 32, 64, 128)
 
-    def __init__(
-        self,
-        *,
-        num_anchors: int,
-        depth: int,
-        anchor_scale: float,
-        anchor_scales: Sequence[float],
-        anchor_ratios: Sequence[Sequence[float]],
-        pos_iou: float,
-        neg_iou: float,
-        match_best: bool,
-    ) -> None:
-        super().__init__()
-        if num_anchors != len(anchor_scales) * len(anchor_ratios):
-            raise ValueError(
-                f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios"
-            )
-        self.num_anchors, self.depth = num_anchors, depth
-        self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
-        self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
-        self.grid: AnchorGrid | None = None
-
-    def setup(self, info) -> None:
-        super().setup(info)
-        scales, ratios, anchor_scale = self.anchor_args
-        self.grid = AnchorGrid(info.image_size, self.anchor_strides, scales, ratios, anchor_scale)
-
-    @property
-    def targets(self) -> Mapping[str, Mapping]:
-        return {"box": {}}
+    def __init__(self, *, depth: int, **anchor_args) -> None:
+        super().__init__(**anchor_args)
+        self.depth = depth
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         return BoxHead(channels, self.num_anchors, self.depth)
 
     def _state(self, pred, batch):
-        self.grid.check(pred.shape[1])
-        anchors, _ = self.grid.on(pred.device)
-        return anchors, assign_anchors(
-            anchors, batch["box"].float(), self.pos_iou, self.neg_iou, self.match_best
-        )
+        anchors, _ = self.anchors(pred.shape[1], pred.device)
+        return anchors, self.assign(anchors, batch["box"])
 
     def loss(self, pred, batch) -> Tensor:
         anchors, state = self._state(pred, batch)

@@ -19,7 +19,7 @@ Deviations from SPNv2, all deliberate:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -28,8 +28,8 @@ from torch import Tensor, nn
 
 from mtlpose.geometry import project_body_points, quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
 from mtlpose.model.layers import LevelConvs, SeparableConv
-from mtlpose.tasks.anchors import AnchorGrid, assign_anchors
-from mtlpose.tasks.base import Task, pose_metrics, summarize_pose
+from mtlpose.tasks.anchors import AnchoredTask
+from mtlpose.tasks.base import pose_metrics, summarize_pose
 
 __all__ = [
     "PoseHead",
@@ -171,72 +171,44 @@ def focal_loss(logits: Tensor, state: Tensor, alpha: float = 0.25, gamma: float 
     return loss.sum() / target.sum().clamp(min=1.0)
 
 
-class PoseTask(Task):
+class PoseTask(AnchoredTask):
     """Direct pose estimation (P).
 
     Args:
-        num_anchors: must equal len(anchor_scales) * len(anchor_ratios) (9).
         depth: subnet depth (3); num_iter: refinement steps (1).
-        anchor_scale, anchor_scales, anchor_ratios: anchor geometry (4; 2^0, 2^(1/3), 2^(2/3);
-            1:1, 1.4:0.7, 0.7:1.4).
-        pos_iou, neg_iou, match_best: anchor assignment (see :func:`assign_anchors`).
         focal_alpha, focal_gamma: focal loss (0.25, 2).
         depth_offset_m, depth_scale_m: depth parametrisation (see module docstring).
         cls_weight, pose_weight: weights of the focal and SPEED terms inside the task's loss (1, 1).
+        **anchor_args: anchor geometry and assignment, see :class:`AnchoredTask`.
     """
 
     code = "P"
     produces_pose = True
-    anchor_strides = (8, 16, 32, 64, 128)
 
     def __init__(
         self,
         *,
-        num_anchors: int,
         depth: int,
         num_iter: int,
-        anchor_scale: float,
-        anchor_scales: Sequence[float],
-        anchor_ratios: Sequence[Sequence[float]],
-        pos_iou: float,
-        neg_iou: float,
-        match_best: bool,
         focal_alpha: float,
         focal_gamma: float,
         depth_offset_m: float,
         depth_scale_m: float,
         cls_weight: float,
         pose_weight: float,
+        **anchor_args,
     ) -> None:
-        super().__init__()
-        if num_anchors != len(anchor_scales) * len(anchor_ratios):
-            raise ValueError(
-                f"num_anchors={num_anchors} but {len(anchor_scales)} scales x {len(anchor_ratios)} ratios"
-            )
-        self.num_anchors, self.depth, self.num_iter = num_anchors, depth, num_iter
-        self.anchor_args = (list(anchor_scales), [tuple(r) for r in anchor_ratios], anchor_scale)
-        self.pos_iou, self.neg_iou, self.match_best = pos_iou, neg_iou, match_best
+        super().__init__(**anchor_args)
+        self.depth, self.num_iter = depth, num_iter
         self.focal_alpha, self.focal_gamma = focal_alpha, focal_gamma
         self.depth_offset_m, self.depth_scale_m = depth_offset_m, depth_scale_m
         self.cls_weight, self.pose_weight = cls_weight, pose_weight
-        self.grid: AnchorGrid | None = None
-
-    def setup(self, info) -> None:
-        super().setup(info)
-        scales, ratios, anchor_scale = self.anchor_args
-        self.grid = AnchorGrid(info.image_size, self.anchor_strides, scales, ratios, anchor_scale)
-
-    @property
-    def targets(self) -> Mapping[str, Mapping]:
-        return {"box": {}}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         return PoseHead(channels, self.num_anchors, self.depth, self.num_iter)
 
     def _anchors(self, pred, batch):
-        self.grid.check(pred["anchor_logits"].shape[1])
-        boxes, strides = self.grid.on(pred["anchor_logits"].device)
-        return boxes, strides
+        return self.anchors(pred["anchor_logits"].shape[1], pred["anchor_logits"].device)
 
     def _pose_at(self, pred, idx_b: Tensor, idx_n: Tensor, K: Tensor, boxes: Tensor, strides: Tensor):
         R = rot6d_to_matrix(pred["rot6d"][idx_b, idx_n].float())
@@ -254,7 +226,7 @@ class PoseTask(Task):
     def loss(self, pred, batch) -> Tensor:
         boxes, strides = self._anchors(pred, batch)
         # fp32 here: SPNv2 forces the anchor losses and decoding to fp32 under AMP.
-        state = assign_anchors(boxes, batch["box"].float(), self.pos_iou, self.neg_iou, self.match_best)
+        state = self.assign(boxes, batch["box"])
         cls = focal_loss(pred["anchor_logits"].float(), state, self.focal_alpha, self.focal_gamma)
         idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
         R, t = self._pose_at(pred, idx_b, idx_n, batch["K"].float(), boxes, strides)

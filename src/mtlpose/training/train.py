@@ -29,6 +29,7 @@ from mtlpose.sweep.job import RUN_ID_FILE, run_cell
 from mtlpose.training.callbacks import EpochCurve
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.module import MTLModule, build_tasks
+from mtlpose.training.prior import prior_metrics
 
 __all__ = [
     "REPO",
@@ -216,10 +217,15 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
         ],
     )
     if cfg.get("eval_untrained") and not resume:
+        # Reference points: the untrained network, and the label prior (the image ignored).
+        dm.setup("fit")
         dm.setup("test")
         base = module.evaluate(dm.test_dataloader())
         logger.log_metrics({f"untrained/{k}": v for k, v in base.items()}, step=0)
         (out_dir / "untrained.json").write_text(json.dumps(base, indent=1))
+        prior = prior_metrics(dm.datasets["train"].records, dm.datasets["test"].records)
+        logger.log_metrics({f"prior/{k}": v for k, v in prior.items()}, step=0)
+        (out_dir / "prior.json").write_text(json.dumps(prior, indent=1))
     t_setup = time.perf_counter() - clock
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume else None)
     t_fit = time.perf_counter() - clock - t_setup
