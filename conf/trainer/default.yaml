@@ -1,6 +1,9 @@
 # Lightning Trainer arguments (CPU or a single GPU, picked automatically).
 accelerator: auto
 devices: 1
+strategy: auto             # ddp_spawn for several devices in one process (inside a multirun too);
+                           # plain ddp through SLURM tasks or torchrun (see the README)
+sync_batchnorm: false
 max_epochs: 40
 precision: 32-true
 log_every_n_steps: 10

@@ -66,9 +66,21 @@ class ToyRun:
         num_tasks: number of tasks T.
         grad_scale: loss scale applied by ``ctx.backward`` and divided out before the step, as AMP.
         seed: seeds the model initialisation.
+        rank, world: data-parallel shard: each step's batch is split across ``world`` ranks (an
+            initialised process group) and gradients are averaged after the backward, as DDP's
+            reducer does; ``world=1`` is one process on the whole batch.
     """
 
-    def __init__(self, strategy: Weighting, num_tasks: int, grad_scale: float = 1.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        strategy: Weighting,
+        num_tasks: int,
+        grad_scale: float = 1.0,
+        seed: int = 0,
+        rank: int = 0,
+        world: int = 1,
+    ) -> None:
+        self.rank, self.world = rank, world
         torch.manual_seed(seed)
         self.model = ToyNet(num_tasks)
         self.strategy = strategy
@@ -85,8 +97,9 @@ class ToyRun:
         self.losses: list[Tensor] = []
 
     def batch(self) -> Tensor:
-        """The batch of the current step (a function of the step only, so resumed runs see it too)."""
-        return torch.randn(16, self.model.mix.shape[1], generator=torch.Generator().manual_seed(self.step))
+        """This rank's share of the step's batch (a function of the step only, so resumed runs see it too)."""
+        x = torch.randn(16, self.model.mix.shape[1], generator=torch.Generator().manual_seed(self.step))
+        return x[self.rank :: self.world]
 
     def _backward(self, loss: Tensor, **kwargs) -> None:
         (loss * self.grad_scale).backward(**kwargs)
@@ -103,12 +116,16 @@ class ToyRun:
             step=self.step,
             epoch=self.epoch,
             grad_scale=self.grad_scale,
+            params=[p for group in self.opt.param_groups for p in group["params"]],
         )
         weights = self.strategy.backward(losses, ctx)
         for group in self.opt.param_groups:
             for p in group["params"]:
                 if p.grad is not None:
                     p.grad /= self.grad_scale
+                    if self.world > 1:  # DDP's reducer (a no-op on gradients a strategy synced itself)
+                        torch.distributed.all_reduce(p.grad)
+                        p.grad /= self.world
         self.opt.step()
         self.strategy.on_after_optimizer_step(losses.detach(), ctx)
         self.step += 1

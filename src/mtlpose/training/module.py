@@ -8,6 +8,8 @@ tasks or which strategy it holds.
 
 from __future__ import annotations
 
+import contextlib
+import csv
 import logging
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
@@ -22,7 +24,7 @@ from torch import Tensor
 
 from mtlpose.model.network import MultiTaskNet
 from mtlpose.tasks.base import Task
-from mtlpose.weighting.base import StepContext, Weighting
+from mtlpose.weighting.base import StepContext, Weighting, world_size
 
 __all__ = ["MTLModule", "build_tasks"]
 
@@ -56,6 +58,18 @@ def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = N
     return build_tasks(
         {n: OmegaConf.merge(OmegaConf.load(conf / f"{n}.yaml"), overrides.get(n, {})) for n in names}
     )
+
+
+def write_rows(path: Path, rows: Sequence[Mapping], records: Sequence) -> None:
+    """The per-image test CSV: one row per image (``filename``, ``index``, ``<code>/<metric>``...)."""
+    if not rows:
+        return
+    rows = [{"filename": records[r["index"]].filename, **r} for r in rows]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 class MTLModule(L.LightningModule):
@@ -100,7 +114,8 @@ class MTLModule(L.LightningModule):
         self._epoch_losses: list[Tensor] = []
         self._epoch_weights: list[Tensor] = []
         self._per_image: dict[str, dict[str, list]] = {}
-        self.test_rows: list[dict] = []
+        self.test_rows: list[dict] = []  # per test image, after the test epoch (every rank)
+        self.test_rows_path: Path | None = None  # where rank 0 writes them (set by the entry point)
 
     # -- optimisation ------------------------------------------------------------------------------
 
@@ -143,6 +158,8 @@ class MTLModule(L.LightningModule):
             step=self.global_step,
             epoch=self.current_epoch,
             grad_scale=self._grad_scale(),
+            no_sync=self._no_sync,
+            params=[p for p in self.parameters() if p.requires_grad],
         )
         opt.zero_grad(set_to_none=True)
         weights = self.weighting.backward(losses, ctx).detach()
@@ -158,6 +175,12 @@ class MTLModule(L.LightningModule):
             logs[f"train/loss_{c}"] = losses[k].detach()
             logs[f"weight/{c}"] = weights[k]
         self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
+
+    def _no_sync(self):
+        """DDP's reducer off for the backward passes inside (per-task passes average themselves)."""
+        strategy = self._trainer.strategy if self._trainer is not None else None
+        block = getattr(strategy, "block_backward_sync", None)
+        return block() if block is not None else contextlib.nullcontext()
 
     def _epoch_means(self) -> tuple[Tensor, Tensor]:
         return torch.stack(self._epoch_losses).mean(0), torch.stack(self._epoch_weights).mean(0)
@@ -193,18 +216,18 @@ class MTLModule(L.LightningModule):
             metrics[t.code] = t.metrics(decoded[t.code], batch)
         return losses, metrics, decoded
 
-    def summarize(self, per_image: Mapping[str, Mapping[str, Sequence]]) -> dict[str, float]:
-        """{``<code>/<metric>``: value} over a split, from accumulated per-image metrics."""
+    def summarize(self, per_image: Mapping[str, Mapping[str, np.ndarray]]) -> dict[str, float]:
+        """{``<code>/<metric>``: value} over a split, from per-image metrics {code: {metric: (N,)}}."""
         out = {}
         for t in self.tasks:
             if t.code in per_image:
-                arrays = {k: np.concatenate(v) for k, v in per_image[t.code].items()}
-                out.update({f"{t.code}/{k}": v for k, v in t.summarize(arrays).items()})
+                out.update({f"{t.code}/{k}": v for k, v in t.summarize(per_image[t.code]).items()})
         return out
 
     def _eval_step(self, split: str, batch) -> dict:
         losses, metrics, _ = self.evaluate_batch(batch)
         acc = self._per_image.setdefault(split, {})
+        acc.setdefault("index", []).append(batch["index"].cpu().numpy())
         for code, m in metrics.items():
             for k, v in m.items():
                 acc.setdefault(code, defaultdict(list))[k].append(np.asarray(v))
@@ -214,13 +237,41 @@ class MTLModule(L.LightningModule):
             on_step=False,
             on_epoch=True,
             batch_size=B,
+            sync_dist=world_size() > 1,
         )
         return metrics
 
+    def _gather(self, split: str) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+        """This split's per-image metrics over every rank, each image once, in dataset order.
+
+        Under DDP each rank evaluates a shard (the sampler pads the shards with repeated images),
+        and a median over one shard is not the split's median: gather, then drop the repeats.
+        """
+        acc = self._per_image.pop(split, {})
+        index = np.concatenate(acc.pop("index", [np.zeros(0, dtype=np.int64)]))
+        local = {code: {k: np.concatenate(v) for k, v in m.items()} for code, m in acc.items()}
+        if world_size() > 1:
+            parts: list = [None] * world_size()
+            torch.distributed.all_gather_object(parts, (index, local))
+            index = np.concatenate([p[0] for p in parts])
+            local = {
+                code: {k: np.concatenate([p[1][code][k] for p in parts]) for k in m}
+                for code, m in parts[0][1].items()
+            }
+        index, first = np.unique(index, return_index=True)
+        return index, {code: {k: v[first] for k, v in m.items()} for code, m in local.items()}
+
     def _eval_epoch_end(self, split: str) -> None:
-        per_image = self._per_image.pop(split, {})
+        index, per_image = self._gather(split)
         if per_image:
-            self.log_dict({f"{split}/{k}": v for k, v in self.summarize(per_image).items()})
+            out = self.summarize(per_image)
+            self.log_dict({f"{split}/{k}": v for k, v in out.items()}, sync_dist=world_size() > 1)
+        if split == "test":
+            cols = {f"{c}/{k}": v for c, m in per_image.items() for k, v in m.items()}
+            self.test_rows = [
+                {"index": int(i), **{name: float(v[j]) for name, v in cols.items()}}
+                for j, i in enumerate(index)
+            ]
 
     def validation_step(self, batch, batch_idx):
         self._eval_step("val", batch)
@@ -228,20 +279,13 @@ class MTLModule(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         self._eval_epoch_end("val")
 
-    def on_test_epoch_start(self) -> None:
-        self.test_rows = []
-
     def test_step(self, batch, batch_idx):
-        metrics = self._eval_step("test", batch)
-        idx = batch["index"].cpu().numpy()
-        for b in range(len(idx)):
-            row = {"index": int(idx[b])}
-            for code, m in metrics.items():
-                row.update({f"{code}/{k}": float(v[b]) for k, v in m.items()})
-            self.test_rows.append(row)
+        self._eval_step("test", batch)
 
     def on_test_epoch_end(self) -> None:
         self._eval_epoch_end("test")
+        if self.test_rows_path is not None and self.global_rank == 0:
+            write_rows(self.test_rows_path, self.test_rows, self.trainer.datamodule.datasets["test"].records)
 
     def evaluate(self, loader) -> dict[str, float]:
         """Summary metrics over a loader without logging (e.g. the untrained network's baseline)."""
@@ -255,4 +299,4 @@ class MTLModule(L.LightningModule):
                 for k, v in m.items():
                     per_image.setdefault(code, defaultdict(list))[k].append(np.asarray(v))
         self.train(was_training)
-        return self.summarize(per_image)
+        return self.summarize({c: {k: np.concatenate(v) for k, v in m.items()} for c, m in per_image.items()})

@@ -9,7 +9,6 @@ folder holds ``checkpoints/last.ckpt`` resumes from it, into the same MLflow run
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import os
@@ -167,6 +166,10 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     if cfg.get("torch_threads"):
         # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run 10x slower
         torch.set_num_threads(int(cfg.torch_threads))
+    if "spawn" in str(cfg.trainer.get("strategy", "")):
+        # The spawned ranks unpickle the module and data; torch's default file-descriptor sharing
+        # fails on them ("unable to resize file"), file-system sharing does not.
+        torch.multiprocessing.set_sharing_strategy("file_system")
     L.seed_everything(cfg.get("seed", 0), workers=True)
     out_dir = Path(cfg.paths.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -229,20 +232,15 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     t_setup = time.perf_counter() - clock
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume else None)
     t_fit = time.perf_counter() - clock - t_setup
+    csv_path = out_dir / "test_per_image.csv"
+    module.test_rows_path = csv_path  # written by rank 0 (under ddp_spawn a worker process)
     trainer.test(module, datamodule=dm, verbose=False)
     t_test = time.perf_counter() - clock - t_setup - t_fit
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
-    csv_path = out_dir / "test_per_image.csv"
-    records = dm.datasets["test"].records
-    rows = [{"filename": records[r["index"]].filename, **r} for r in module.test_rows]
-    if rows:
-        with csv_path.open("w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
     client, rid = logger.experiment, logger.run_id
+    dm.setup("test")  # under ddp_spawn only the workers set it up
     batch = next(iter(dm.test_dataloader()))
     figure = prediction_figure(module, batch, out_dir / "figures" / "qualitative.png")
     for path, where in (

@@ -26,16 +26,43 @@ Conventions every strategy keeps:
 
 The module runs Lightning's manual optimisation for every strategy, so both families share one
 training step.
+
+Data parallel (DDP): every rank must hold the same strategy state and apply the same weights, or
+the ranks' weights drift apart (GradNorm's logits, DWA's epoch means, FAMO's logits) while DDP still
+averages their gradients. Whatever a strategy derives from losses or gradients therefore goes
+through :func:`all_mean` first, so each rank sees the global-batch value a single process would;
+RLW's generator is seeded alike on every rank. Gradient-level methods run their per-task passes
+without DDP's reducer (``ctx.no_sync``) and average the per-task gradients themselves.
 """
 
 from __future__ import annotations
 
 import abc
+import contextlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import torch
+import torch.distributed as dist
 from torch import Tensor, nn
+
+
+def world_size() -> int:
+    """Number of data-parallel ranks (1 without an initialised process group)."""
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+
+def all_mean(x: Tensor) -> Tensor:
+    """Mean of ``x`` over the data-parallel ranks (``x`` itself in one process), detached.
+
+    Every rank must call it at the same point: it is a collective.
+    """
+    n = world_size()
+    if n == 1:
+        return x.detach()
+    y = x.detach().clone()
+    dist.all_reduce(y, op=dist.ReduceOp.SUM)
+    return y / n
 
 
 @dataclass
@@ -54,6 +81,10 @@ class StepContext:
         epoch: current epoch (0-based).
         grad_scale: AMP loss scale (1.0 without a scaler): gradients a strategy writes itself must be
             multiplied by it, because the optimiser step divides by it.
+        no_sync: a context manager that keeps DDP's reducer out of the backward passes inside it
+            (a no-op in one process); per-task passes run in it and average by :func:`all_mean`.
+        params: every trainable parameter of the model (the heads' gradients of per-task passes are
+            averaged over ranks through it).
     """
 
     backward: Callable[..., None]
@@ -63,6 +94,8 @@ class StepContext:
     step: int = 0
     epoch: int = 0
     grad_scale: float = 1.0
+    no_sync: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
+    params: list[nn.Parameter] = field(default_factory=list)
 
 
 class Weighting(nn.Module, abc.ABC):
@@ -151,7 +184,8 @@ class Weighting(nn.Module, abc.ABC):
         underflow); the shared ``.grad`` is read and cleared after each pass, so on return the shared
         parameters hold no gradient and every other parameter (the heads, disjoint per task) holds
         its own task's unweighted gradient. Costs T backward passes, the graph freed by the last.
-        Expects the gradients to have been zeroed before the step.
+        Expects the gradients to have been zeroed before the step. Under DDP the passes bypass the
+        reducer and the per-task gradients, and the heads' gradients, are averaged over ranks here.
 
         Args:
             losses: (T,) unweighted task losses attached to the graph.
@@ -162,14 +196,19 @@ class Weighting(nn.Module, abc.ABC):
         """
         params = ctx.shared_params
         rows = []
-        for k in range(losses.shape[0]):
-            ctx.backward(losses[k], retain_graph=k < losses.shape[0] - 1)
-            row = []
-            for p in params:
-                row.append(p.grad.reshape(-1) if p.grad is not None else p.new_zeros(p.numel()))
-                p.grad = None
-            rows.append(torch.cat(row).float() / ctx.grad_scale)
-        return torch.stack(rows)
+        with ctx.no_sync():
+            for k in range(losses.shape[0]):
+                ctx.backward(losses[k], retain_graph=k < losses.shape[0] - 1)
+                row = []
+                for p in params:
+                    row.append(p.grad.reshape(-1) if p.grad is not None else p.new_zeros(p.numel()))
+                    p.grad = None
+                rows.append(torch.cat(row).float() / ctx.grad_scale)
+        if world_size() > 1:
+            for p in ctx.params:
+                if p.grad is not None:
+                    p.grad.copy_(all_mean(p.grad))
+        return all_mean(torch.stack(rows))
 
 
 class GradientWeighting(Weighting):

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import StepContext, Weighting
+from mtlpose.weighting.base import StepContext, Weighting, all_mean
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +50,7 @@ class DWA(Weighting):
     @torch.no_grad()
     def on_train_epoch_end(self, epoch: int, mean_losses: Tensor) -> None:
         self.history[0] = self.history[1]
-        self.history[1] = mean_losses.detach().to(self.history)
+        self.history[1] = all_mean(mean_losses).to(self.history)  # every DDP rank: the global means
         self.epochs_seen += 1
         if self.epochs_seen < 2:
             return

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean
 
 _EPS = 1e-8
 
@@ -52,7 +52,7 @@ class FAMO(Weighting):
         if losses.shape[0] == 1:
             return self.sum_backward(losses, ctx)
         z = torch.softmax(self.logits.value, dim=0)
-        gap = torch.exp(self._log_gap(losses))
+        gap = torch.exp(self._log_gap(all_mean(losses)))  # the global batch's loss under DDP
         weights = z / (gap * (z / gap).sum())
         weights = weights.to(losses)
         ctx.backward((weights * losses).sum())
@@ -65,7 +65,7 @@ class FAMO(Weighting):
             raise RuntimeError("FAMO needs ctx.recompute_losses (a no-grad forward after the step)")
         with torch.no_grad():
             new_losses = ctx.recompute_losses()
-        delta = (self._log_gap(losses) - self._log_gap(new_losses)).to(self.logits.value)
+        delta = (self._log_gap(all_mean(losses)) - self._log_gap(all_mean(new_losses))).to(self.logits.value)
         if not torch.isfinite(delta).all():
             return
         z = torch.softmax(self.logits.value, dim=0)

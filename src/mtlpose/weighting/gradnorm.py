@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean
 
 _INITIAL_LOSS = ("first_step", "epoch_mean")
 
@@ -85,7 +85,7 @@ class GradNorm(Weighting):
             if self.initial_loss == "epoch_mean":
                 ctx.backward((weights * losses).sum())
                 return weights
-            self.initial_losses.copy_(losses.detach())
+            self.initial_losses.copy_(all_mean(losses))
             self.has_initial.fill_(True)
         if ctx.step % self.update_every:
             ctx.backward((weights * losses).sum())
@@ -93,23 +93,22 @@ class GradNorm(Weighting):
         layer = ctx.last_shared_params or ctx.shared_params
         norms = self._grad_norms(losses, layer, ctx.grad_scale)
         ctx.backward((weights * losses).sum())
-        self._update(losses.detach(), norms)
+        self._update(all_mean(losses), norms)
         return weights
 
     def on_train_epoch_end(self, epoch: int, mean_losses: Tensor) -> None:
         if self.initial_loss == "epoch_mean" and not self.has_initial:
-            self.initial_losses.copy_(mean_losses.detach())
+            self.initial_losses.copy_(all_mean(mean_losses))
             self.has_initial.fill_(True)
 
     @staticmethod
     def _grad_norms(losses: Tensor, params: Sequence[nn.Parameter], grad_scale: float) -> Tensor:
-        """(T,) norms ``||grad_params L_k||`` of the unscaled per-task gradients."""
-        norms = []
-        for k in range(losses.shape[0]):
-            grads = torch.autograd.grad(losses[k] * grad_scale, params, retain_graph=True, allow_unused=True)
-            sq = sum((g.float() ** 2).sum() for g in grads if g is not None)
-            norms.append(torch.as_tensor(sq).sqrt() / grad_scale)
-        return torch.stack(norms).detach()
+        """(T,) norms ``||grad_params L_k||`` of the unscaled per-task gradients.
+
+        Under DDP, of the rank-averaged gradients (the global batch's), not an average of norms.
+        """
+        grads = Weighting.task_gradients(losses * grad_scale, params).float()
+        return (all_mean(grads) / grad_scale).norm(dim=1)
 
     def _update(self, losses: Tensor, norms: Tensor) -> None:
         """One Adam step of the logits on ``L_grad``, given (T,) losses and (T,) gradient norms."""
