@@ -146,7 +146,8 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
         f"hydra.sweep.dir={tmp_path / 's'}",
         "tracking.experiment_name=it",
         *TINY,
-        "trainer.max_epochs=50",
+        "trainer.max_epochs=100000",  # cannot finish before the signal, however fast the machine
+        "trainer.log_every_n_steps=1",
         "tasks=ph",
         "weighting=ew",
         f"data.root={toy['masks']}",
@@ -156,12 +157,12 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     try:
-        while time.time() < deadline:
+        while time.time() < deadline:  # until the cell has logged a training step
             time.sleep(1)
             parent = tracking.latest_parent(client, exp_id)
-            if parent and tracking.children(client, exp_id, parent):
+            kids = tracking.children(client, exp_id, parent) if parent else []
+            if kids and client.get_run(kids[0].info.run_id).data.metrics:
                 break
-        time.sleep(3)  # inside training
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)
     finally:
