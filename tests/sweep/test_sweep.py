@@ -154,7 +154,15 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     ]
     client = tracking.client_for(uri)  # the store exists before the sweep writes to it
     exp_id = tracking.experiment_id(client, "it")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # A shell's background job inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt: give the sweep the default disposition, as an interactive terminal does.
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 120
     try:
         while time.time() < deadline:  # until the cell has logged a training step
