@@ -15,10 +15,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import GradientWeighting, StepContext, all_mean
+from mtlpose.weighting.base import StepContext, Weighting, all_mean
 
 
-class DBMTL(GradientWeighting):
+class DBMTL(Weighting):
     """DB-MTL on the shared parameters.
 
     Scale: the returned weights ``max_j ||m_j|| / ||m_k||`` apply to the averaged log-loss gradients
@@ -31,6 +31,8 @@ class DBMTL(GradientWeighting):
         eps: added to the losses before the log and to the norms.
     """
 
+    requires_grads = True  # per-task gradients every step, like the GradientWeighting family
+
     def __init__(self, *, beta: float, beta_sigma: float, eps: float = 1e-8) -> None:
         super().__init__()
         if not 0 <= beta < 1:
@@ -38,9 +40,6 @@ class DBMTL(GradientWeighting):
         self.beta, self.beta_sigma, self.eps = beta, beta_sigma, eps
         self.average: Tensor | None = None
         self.steps = 0
-
-    def weigh(self, grads: Tensor, losses: Tensor) -> Tensor:  # backward is overridden below
-        raise NotImplementedError("DB-MTL keeps a moving average; it runs through backward()")
 
     def backward(self, losses: Tensor, ctx: StepContext) -> Tensor:
         if losses.shape[0] == 1:
