@@ -76,6 +76,24 @@ def test_single_seed_tables_match_hand_computation(tmp_path, store):
         assert (tmp_path / name).stat().st_size > 0
     md = (tmp_path / "report.md").read_text()
     assert "+50.0" in md and "-20.0" in md and "FAILED" in md
+    assert "Caveat" not in md  # no median is the failure value
+
+
+def test_report_flags_medians_that_are_the_failure_value(tmp_path, store):
+    """A median of pi + 1 means more than half the images failed: the report says so, per head."""
+    _, client = store
+    exp_id = tracking.experiment_id(client, "fails")
+    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "fails"}).info.run_id
+    fail = float(np.pi) + 1
+    iqr = {"test/P/speed_iqr": 0.1, "test/H/speed_iqr": 0.0}
+    _child(client, exp_id, parent, "h", "ew", 0, {"test/H/speed_median": fail, **iqr})
+    _child(client, exp_id, parent, "ph", "ew", 0, {"test/P/speed_median": 0.3, "test/H/speed_median": fail})
+    _child(client, exp_id, parent, "hb", "ew", 0, {"test/H/speed_median": 0.9})
+    _child(client, exp_id, parent, "p", "ew", 0, {"test/P/speed_median": 0.4, **iqr})
+    report.build(client, exp_id, parent, tmp_path)
+    md = (tmp_path / "report.md").read_text()
+    assert "in 2 of 3 cells the H median SPEED is the failure value" in md
+    assert "the P median" not in md
     logged = {a.path for a in client.list_artifacts(parent, "report")}
     assert "report/report.md" in logged and "report/fig3_P_change.png" in logged
 

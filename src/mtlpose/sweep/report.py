@@ -41,6 +41,24 @@ SUMMARY_METRICS = [
 ]
 
 
+# SPEED of a failed image (rotation error pi, zero translation: relative error 1); a median equal to
+# it means more than half of the test images failed.
+FAILURE_SPEED = float(np.pi) + 1.0
+
+
+def failure_medians(cells: pd.DataFrame) -> dict[str, tuple[int, int]]:
+    """{head: (cells whose median SPEED is the failure value, cells with that head)}, heads with any."""
+    out = {}
+    for head in HEADS:
+        col = f"test/{head}/speed_median"
+        if col in cells:
+            v = cells[col].dropna()
+            n = int(np.isclose(v, FAILURE_SPEED, rtol=0, atol=1e-6).sum())
+            if n:
+                out[head] = (n, len(v))
+    return out
+
+
 @dataclass
 class Report:
     cells: pd.DataFrame
@@ -241,12 +259,14 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     cells.to_csv(out / "cells.csv", index=False)
     t3.to_csv(out / "table3.csv", index=False)
     files += [out / "cells.csv", out / "table3.csv"]
-    parts = [
-        "# Sweep report\n",
-        f"Parent run `{parent_id}`; {len(cells)} cells.\n",
-        "## Table 3: single-task SPEED score (test set)\n",
-        _md(t3),
-    ]
+    parts = ["# Sweep report\n", f"Parent run `{parent_id}`; {len(cells)} cells.\n"]
+    for head, (n, total) in failure_medians(cells).items():
+        parts.append(
+            f"> **Caveat:** in {n} of {total} cells the {head} median SPEED is the failure value "
+            f"π + 1 = {FAILURE_SPEED:.4f}: more than half of their test images are failures (no pose), "
+            f"so {head}'s medians and its % changes there say nothing about the methods.\n"
+        )
+    parts += ["## Table 3: single-task SPEED score (test set)\n", _md(t3)]
     for head, fig_no in zip(HEADS, (3, 4), strict=True):
         df = ch[head]
         df.to_csv(out / f"fig{fig_no}_{head}_change.csv", index=False)
