@@ -22,11 +22,14 @@ import time
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.model.network import build_network
 from mtlpose.training.module import load_tasks
+
+DATA_YAML = Path(__file__).resolve().parents[1] / "conf" / "data" / "default.yaml"
 
 
 def make_tasks():
@@ -74,13 +77,7 @@ def main() -> None:
         num_workers=args.workers,
         pin_memory=device.type == "cuda",
         cache_images=False,
-        augment={
-            "p": 0.5,
-            "brightness": 0.2,
-            "contrast": 0.2,
-            "blur_sigma": [0.5, 1.5],
-            "noise_std": [0.01, 0.05],
-        },
+        augment=OmegaConf.to_container(OmegaConf.load(DATA_YAML).augment),  # the training default
     )
     info = dm.info()
     tasks = make_tasks()

@@ -19,7 +19,7 @@ data:
     validation: 96          # per-epoch validation curve on a fixed subset; the test set is complete
 model:
   backbone:
-    name: mobilenetv3_small_100   # 0.93 M parameters: capacity for keypoint identities, 1.3 s per step
+    name: mobilenetv3_small_100   # 0.93 M parameters; ~0.48 s per step of 16 at 128 px
   neck:
     width: 32
   bn_momentum:
