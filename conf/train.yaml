@@ -13,12 +13,12 @@ defaults:
   - experiment: quick
   - sweep: null
   - optional local: default
-  - override hydra/launcher: local
 
 seed: 0
 profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)
 torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
-eval_untrained: false    # also test the untrained network and the label prior first (untrained/..., prior/...)
+profile_note: null       # what the profile cannot show (the report's header), set by the profiles
+eval_untrained: false    # also test the untrained network first (untrained/...); the label prior is always scored
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile
 paths:

@@ -6,6 +6,7 @@
 #   mtlpose-train sweep=quick tasks=p,ph weighting=ew,dwa   (narrowed; the report still works)
 defaults:
   - override /experiment: quick
+  - override /hydra/launcher: local_parallel   # 2 cells side by side, one torch thread each
 
 tracking:
   experiment_name: quick

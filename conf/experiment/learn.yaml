@@ -7,6 +7,9 @@ defaults:
   - override /tasks: ph
 image_size: 128
 eval_untrained: true
+profile_note: >-
+  one PH network from random initialisation on a narrowed problem (3-6 m, attitudes within 60 deg,
+  128 px): evidence that the pipeline learns, not a comparison of methods
 trainer:
   max_epochs: 5
   log_every_n_steps: 10

@@ -2,7 +2,7 @@
 # The paper's Table 1: 40 epochs, batch 16, LR 5e-4 x0.1 at 75 % and 90 %, 512 x 512 input, on a GPU.
 defaults:
   - override /trainer: gpu
-experiment_name: paper
+profile_note: the paper's Table 1 schedule; one seed per cell unless the grid repeats seeds
 image_size: 512
 trainer:
   max_epochs: 40
@@ -14,5 +14,6 @@ data:
 model:
   backbone:
     name: efficientnet_b0
+    pretrained: hub          # timm's ImageNet weights (SPNv2 starts from ImageNet); needs the model hub
   optim:
     lr: 5.0e-4

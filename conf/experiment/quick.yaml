@@ -1,23 +1,37 @@
 # @package _global_
-# The system demo: one run (fit + val + test) in about 20 s on a 2-core CPU with data/quick, so the
-# 42-run grid fits in about 20 minutes. Small input, a narrow neck and timm's tiny test backbone;
-# parameter counts are logged per run, so they show this configuration, not the paper's.
+# The quick grid (`make sweep`): every cell learns on a 2-core CPU, 42 cells in under 30 minutes.
+# Data: data/quick (conf/render/preset/quick.yaml: 3-6 m, attitudes within 60 deg, 128 px).
+# What buys the learning in 180 steps (measured, README "The quick profile"): ImageNet weights
+# (EfficientNet-Lite0 from an offline package, mtlpose.model.weights), batch 8 at lr 3e-3, frozen
+# early stages and NHWC convolutions (cheaper steps), a narrow neck, 96 px input.
+# Parameter counts are logged per run: they show this configuration, not the paper's.
 image_size: 96
-torch_threads: 1          # on a shared 2-core CPU two torch threads can run 10x slower (spin-waiting)
+profile_note: >-
+  a CPU demo on a narrowed problem (3-6 m, attitudes within 60 deg, 96 px, 180 steps from ImageNet
+  weights): it shows that every cell learns and how the strategies compare after short training on
+  easy data; the paper's accuracy and its comparisons need the paper profile (40 epochs, 512 px,
+  all attitudes, 1-25 m) on a GPU
+torch_threads: 1          # two cells side by side (sweeps/quick.yaml), one thread each
 trainer:
-  max_epochs: 2
-  limit_train_batches: 10   # 160 images per epoch (reshuffled each epoch)
+  max_epochs: 3             # DWA's weights leave 1 from the third epoch (they use two epochs' means)
+  limit_train_batches: 60   # 480 images per epoch, reshuffled each epoch: 180 steps per cell
   log_every_n_steps: 5
 data:
   root: ${paths.root}/data/quick
-  batch_size: 16
+  batch_size: 8
   num_workers: 0          # two cores: a worker would compete with the training step
   cache_images: true
+  limit:
+    validation: 48          # the per-epoch curve on a fixed subset; the test set (240) is complete
 model:
   backbone:
-    name: test_efficientnet
+    name: tf_efficientnet_lite0
+    pretrained: lite0
+    freeze: 4               # stem + the stride-2/4/8 stages fixed: 0.77x the step time
   neck:
     width: 32
   bn_momentum:            # few steps: running statistics must settle fast
     neck: 0.1
     heads: 0.1
+  optim:
+    lr: 3.0e-3

@@ -1,13 +1,16 @@
 # SPNv2 at phi = 0: EfficientNet-B0 + BiFPN (P2-P7, width 64, depth 3); optimiser of the paper's Table 1.
 backbone:
   name: efficientnet_b0      # any timm model with features_only taps at strides 4-32
-  pretrained: false          # true: timm weights (must be available offline); or a checkpoint path
+  pretrained: false          # false | hub (timm's weights, needs the model hub) | lite0 (offline
+                             # package, with name=tf_efficientnet_lite0) | a checkpoint path
+  freeze: 0                  # leading stages kept fixed (stem = 1); 0 trains everything
 neck:
   width: 64
   depth: 3
 bn_momentum:                 # null keeps SPNv2's (neck 0.01, heads 0.003); short runs want ~0.1
   neck: null
   heads: null
+channels_last: true          # NHWC convolutions: same results, faster on CPU (and with AMP on GPU)
 optim:
   lr: 5.0e-4
   weight_decay: 1.0e-4

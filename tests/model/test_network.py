@@ -56,3 +56,30 @@ def test_bn_momentum_override():
     head_m = {m.momentum for m in net.heads.modules() if isinstance(m, torch.nn.BatchNorm2d)}
     assert neck_m == {0.2}
     assert head_m == {0.003}  # SPNv2 head default kept
+
+
+def test_channels_last_computes_the_same_function_and_gradients():
+    nets = []
+    for cl in (False, True):
+        torch.manual_seed(0)
+        nets.append(
+            build_network(
+                make_tasks(64),
+                backbone={"name": "test_efficientnet", "pretrained": False},
+                neck={"width": 16, "depth": 1},
+                channels_last=cl,
+            ).eval()
+        )
+    assert nets[1].backbone.body.conv_stem.weight.is_contiguous(memory_format=torch.channels_last)
+    x = torch.rand(2, 3, 64, 64)
+    a, b = nets[0](x), nets[1](x)
+    torch.testing.assert_close(a["heatmap"], b["heatmap"], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(a["pose"]["rot6d"], b["pose"]["rot6d"], rtol=1e-4, atol=1e-5)
+    for out in (a, b):
+        (out["heatmap"].square().mean() + out["segmentation"].mean()).backward()
+    torch.testing.assert_close(
+        nets[0].neck.last_shared_params()[0].grad,
+        nets[1].neck.last_shared_params()[0].grad,
+        rtol=1e-4,
+        atol=1e-6,
+    )

@@ -30,8 +30,8 @@ def test_default_is_paper_setup():
 def test_presets():
     s = settings_from_config(_compose("preset=quick"))
     assert s.out_dir == Path(REPO) / "data" / "quick"
-    assert s.num_images == 480 and s.render_resolution == s.write_resolution == (256, 256)
-    assert s.poses.attitude_spread_deg == 180  # all of SO(3)
+    assert s.num_images == 2400 and s.render_resolution == (256, 256) and s.write_resolution == (128, 128)
+    assert s.poses.range_m == (3.0, 6.0) and s.poses.attitude_spread_deg == 60  # the learn distribution
     s = settings_from_config(_compose("preset=learn"))
     assert s.out_dir == Path(REPO) / "data" / "learn" and s.num_images == 6000
     assert s.render_resolution == (256, 256) and s.write_resolution == (128, 128)

@@ -6,9 +6,10 @@ import pytest
 from scipy import stats
 
 from mtlpose.sweep import report, tracking
+from mtlpose.sweep import stats as boot
 
 
-def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED"):
+def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None):
     run = client.create_run(
         exp_id,
         tags={
@@ -21,7 +22,17 @@ def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINI
     )
     for k, v in metrics.items():
         client.log_metric(run.info.run_id, k, v)
+    if per_image is not None:  # {column: values}: the per-image test CSV a training run logs
+        import tempfile
+        from pathlib import Path
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "test_per_image.csv"
+            n = len(next(iter(per_image.values())))
+            pd.DataFrame({"filename": [f"img{i:04d}.png" for i in range(n)], **per_image}).to_csv(path)
+            client.log_artifact(run.info.run_id, str(path), "eval")
     client.set_terminated(run.info.run_id, status)
+    return run.info.run_id
 
 
 def _sweep(client, name, seeds=(0,)):
@@ -111,7 +122,10 @@ def test_seeds_give_intervals_and_mark_changes_indistinguishable_from_zero(tmp_p
         assert row.change_pct == pytest.approx(pct.mean())
         assert (row.lo, row.hi) == pytest.approx((pct.mean() - half, pct.mean() + half))
         assert row.seeds == 3 and bool(row.significant) is sig
-    assert "n.s." in (tmp_path / "report.md").read_text()
+    md = (tmp_path / "report.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| PH |") and "[" in line)
+    ew, dwa = row.split("|")[2:4]  # the strategy columns in the paper's order: EW then DWA
+    assert ew.strip().endswith("*") and not dwa.strip().endswith("*")
     assert rep.table3.set_index("model").loc["P", "seeds"] == 3
     assert isinstance(rep.cells, pd.DataFrame) and len(rep.cells) == 13
 
@@ -141,3 +155,36 @@ def test_cli_rebuilds_the_latest_sweep(tmp_path):
         timeout=120,
     )
     assert missing.returncode != 0 and "no experiment 'nope'" in missing.stderr
+
+
+def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path, store):
+    """Table 3 and the % changes get their intervals from the per-image CSVs: the baseline's median
+    interval, and a paired interval that is exactly 0 for an identical cell and exactly the scale for
+    a uniformly scaled one; the label prior appears beside them."""
+    _, client = store
+    exp_id = tracking.experiment_id(client, "boot")
+    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "boot"}).info.run_id
+    rng = np.random.default_rng(0)
+    h = rng.exponential(0.3, size=120)
+    ref = {"prior/speed_median": 1.0}
+
+    def cell(tasks, w, scores):
+        m = {"test/H/speed_median": float(np.median(scores)), "test/H/speed_iqr": 0.1, **ref}
+        _child(client, exp_id, parent, tasks, w, 0, m, per_image={"H/speed": scores})
+
+    cell("h", "ew", h)
+    cell("hb", "ew", h.copy())
+    cell("hs", "ew", 0.8 * h)
+    rep = report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
+    t3 = rep.table3.set_index("model").loc["H"]
+    expect = boot.bootstrap_median(h)
+    assert (t3["median"], t3.lo, t3.hi) == pytest.approx(tuple(expect))
+    assert t3.prior == pytest.approx(1.0)
+    ch = rep.changes["H"].set_index("tasks")
+    assert (ch.loc["hb", "lo"], ch.loc["hb", "hi"]) == (0.0, 0.0) and not ch.loc["hb", "significant"]
+    assert ch.loc["hs", "change_pct"] == pytest.approx(20.0) and ch.loc["hs", "lo"] == pytest.approx(20.0)
+    assert ch.loc["hs", "significant"]
+    md = (tmp_path / "report.md").read_text()
+    assert f"{expect.estimate:.3f} [{expect.lo:.3f}, {expect.hi:.3f}]" in md
+    assert "+20.0 [+20.0, +20.0] *" in md and "label prior" in md
+    assert "Against the floor" in md and "0.80x the prior" not in md  # the worst cell is h itself

@@ -10,14 +10,12 @@ import pytest
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import tracking
+from tests.overrides import TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[2]
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
 TINY = [
-    "model.backbone.name=test_efficientnet",
-    "model.neck.width=16",
-    "model.neck.depth=1",
-    "image_size=64",
+    *TINY_MODEL,
     "trainer.max_epochs=1",
     "++trainer.limit_train_batches=2",
     "data.batch_size=4",
@@ -80,7 +78,7 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     for name, r in kids.items():
         row = cells[(cells.tasks + "-" + cells.weighting) == name].iloc[0]
         assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
-        assert f"{r.data.metrics['test/H/speed_median']:.4f}" in md
+        assert f"{r.data.metrics['test/H/speed_median']:.3f}" in md
     assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {
         "report/report.md",
         "report/cells.csv",
@@ -120,17 +118,24 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
 
 @pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])
 def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
+    """Under launchers that start cells side by side, a single-task cell listed under two strategies
+    still trains once (the cells claim their config in the sweep folder)."""
     uri = f"sqlite:///{tmp_path}/mlflow.db"
     launch(
         tmp_path / "s",
         uri,
-        "tasks=ph,hb",
-        "weighting=ew",
+        "tasks=h,ph",
+        "weighting=ew,rlw",
         f"data.root={toy['masks']}",
         f"hydra/launcher={launcher}",
     )
     _, kids = sweep_runs(tracking.client_for(uri), "s")
-    assert {n: r.info.status for n, r in kids.items()} == {"ph-ew": "FINISHED", "hb-ew": "FINISHED"}
+    assert {n: r.info.status for n, r in kids.items() if n.startswith("ph")} == {
+        "ph-ew": "FINISHED",
+        "ph-rlw": "FINISHED",
+    }
+    single = [r for n, r in kids.items() if n.startswith("h-")]
+    assert len(single) == 1 and single[0].info.status == "FINISHED"
 
 
 def test_ctrl_c_leaves_no_run_running(toy, tmp_path):

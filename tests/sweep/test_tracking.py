@@ -118,3 +118,13 @@ def test_unreachable_server_fails_fast():
     assert time.time() - t0 < 5
     with pytest.raises(tracking.TrackingUnreachable, match="file store"):
         tracking.check_reachable("./mlruns")
+
+
+def test_a_cell_is_claimed_once_per_sweep_across_processes(tmp_path):
+    """Eight processes race for one claim: exactly one wins; another sweep (parent) claims anew."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(8) as pool:
+        won = pool.starmap(tracking.claim, [(tmp_path, "parent1", "abc")] * 8)
+    assert sum(won) == 1
+    assert tracking.claim(tmp_path, "parent2", "abc") and not tracking.claim(tmp_path, "parent2", "abc")

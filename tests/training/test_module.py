@@ -11,9 +11,10 @@ from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
 from mtlpose.training.module import MTLModule, build_tasks
 from mtlpose.weighting.base import Weighting
+from tests.overrides import TINY_MODEL
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
-TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
+TINY = TINY_MODEL
 
 CONFIGS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
 

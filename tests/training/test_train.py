@@ -14,8 +14,9 @@ from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
 from mtlpose.training.prior import prior_metrics
 from mtlpose.training.train import TaskSetError, load_run, train
+from tests.overrides import TINY_MODEL
 
-TINY = ["model.backbone.name=test_efficientnet", "model.neck.width=16", "model.neck.depth=1", "image_size=64"]
+TINY = TINY_MODEL
 
 
 def overrides(root, out, db, *extra):

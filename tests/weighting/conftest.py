@@ -199,6 +199,13 @@ def train_config(toy_data, tmp_path):
                 overrides=[
                     "experiment=quick",
                     "tasks=ph",
+                    # a tiny backbone and the former quick schedule: these tests are about the strategies
+                    "model.backbone.name=test_efficientnet",
+                    "model.backbone.pretrained=false",
+                    "model.backbone.freeze=0",
+                    "trainer.max_epochs=2",
+                    "data.batch_size=16",
+                    "model.optim.lr=1e-3",
                     f"data.root={toy_data}",
                     "data.cache_images=false",
                     "trainer.log_every_n_steps=1",

@@ -1,8 +1,17 @@
 # @package _global_
-# The quick dataset of `make data`: 480 images rendered directly at 256 px, about a minute on 2 cores.
+# The dataset of `make sweep` (the quick grid on a 2-core CPU): 2,400 images rendered at 256 px and
+# written at 128 px, with the pose distribution of the learn preset: targets at 3-6 m and attitudes
+# within 60 deg of a three-quarter view. Over all of SO(3) and 1-25 m no cell learns in a CPU budget
+# of about a minute; this narrows the problem, not the pipeline (the report states the distribution
+# and scores the label prior beside every cell). Black space: the simple look, for CPU training.
 name: quick
-num_images: 480
+num_images: 2400
 resolution:
   render: 256
-  write: 256
+  write: 128
 spp: 16
+poses:
+  range_m: [3.0, 6.0]
+  center_margin: 0.25
+  attitude_spread_deg: 60
+  attitude_nominal: [0.9063, 0.2988, 0.2988, 0.0]   # 50 deg about (1, 1, 0): bus, panel and antennas in view

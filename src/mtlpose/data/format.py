@@ -243,3 +243,23 @@ def read_split(
             if rec.mask and not (Path(root) / rec.mask).is_file():
                 raise DatasetError(f"{path}: record {i}: mask {Path(root) / rec.mask} not found")
     return records
+
+
+def describe(root: Path) -> dict[str, str]:
+    """What a dataset folder holds, for a run's parameters: its pose distribution and resolution.
+
+    Read from ``render_settings.json`` (our renders); a folder without one (SPEED+) gives its name only.
+    """
+    root = Path(root)
+    out = {"data/source": root.name}
+    path = root / "render_settings.json"
+    if not path.is_file():
+        return out
+    s = json.loads(path.read_text())
+    poses = s.get("poses", {})
+    r = poses.get("range_m")
+    spread = poses.get("attitude_spread_deg", 180)
+    attitude = "all attitudes" if spread >= 180 else f"attitudes within {spread} deg of a nominal view"
+    out["data/poses"] = f"{poses.get('mode', 'random')} poses, {r[0]:g}-{r[1]:g} m, {attitude}" if r else "?"
+    out["data/images"] = f"{s.get('num_images', '?')} at {s.get('write_resolution', '?')} px"
+    return out

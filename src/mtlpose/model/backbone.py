@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import timm
 import torch
 from torch import Tensor, nn
+
+from mtlpose.model import weights
 
 __all__ = ["Backbone"]
 
@@ -23,31 +24,44 @@ class Backbone(nn.Module):
 
     Args:
         name: timm model name (``efficientnet_b0``, ``test_efficientnet``, ``mobilenetv3_small_100``...).
-        pretrained: False for random initialisation; True to load timm's weights (needs them cached
-            locally or a download); or a path to a local checkpoint (a ``state_dict`` of the timm
-            model, with or without its classifier).
+        pretrained: False for random initialisation; ``hub`` (or True) for timm's weights from the
+            model hub; an offline source of :data:`mtlpose.model.weights.OFFLINE` (``lite0``); or a
+            path to a local checkpoint. See :mod:`mtlpose.model.weights`.
         out_indices: timm feature indices; (1, 2, 3, 4) are strides 4-32 for most CNN families.
+        freeze: leading stages kept fixed (the stem counts as one): no gradient, batch-norm
+            statistics frozen. 0 trains everything.
+
+    Attributes:
+        weights: where the initial weights came from (``random``, ``hub``, a source or a path).
+        mean, std: the input normalisation the weights expect (from timm's pretrained config).
 
     Shape:
         (B, 3, H, W) -> list of 4 tensors (B, C_i, H / s_i, W / s_i), s = (4, 8, 16, 32).
     """
 
     def __init__(
-        self, name: str, pretrained: bool | str = False, out_indices: tuple[int, ...] = (1, 2, 3, 4)
+        self,
+        name: str,
+        pretrained: bool | str = False,
+        out_indices: tuple[int, ...] = (1, 2, 3, 4),
+        freeze: int = 0,
     ):
         super().__init__()
-        from_file = isinstance(pretrained, str | Path) and not isinstance(pretrained, bool)
-        self.body = timm.create_model(
-            name,
-            features_only=True,
-            out_indices=tuple(out_indices),
-            pretrained=bool(pretrained) and not from_file,
-        )
-        if from_file:
-            state = torch.load(pretrained, map_location="cpu", weights_only=True)
-            state = state.get("state_dict", state)
-            missing, unexpected = self.body.load_state_dict(state, strict=False)
-            log.info("loaded %s: %d missing, %d unused keys", pretrained, len(missing), len(unexpected))
+        source = weights.resolve(pretrained)
+        self.body = _create(name, out_indices, hub=source == "hub")
+        self.weights = "random" if source is None else "hub" if source == "hub" else None
+        if self.weights is None:
+            self.weights = weights.load_into(self.body, name, source)
+        # The input statistics the weights were trained with (ImageNet's, or 0.5/0.5 for TF ports).
+        cfg = self.body.pretrained_cfg
+        self.mean = tuple(cfg.get("mean", (0.485, 0.456, 0.406)))
+        self.std = tuple(cfg.get("std", (0.229, 0.224, 0.225)))
+        stages = [nn.ModuleList([self.body.conv_stem, self.body.bn1]), *self.body.blocks] if freeze else []
+        if freeze > len(stages):
+            raise ValueError(f"model.backbone.freeze={freeze}: {name} has {len(stages)} stages")
+        self.frozen = nn.ModuleList(stages[:freeze])
+        for p in self.frozen.parameters():
+            p.requires_grad_(False)
         was_training = self.body.training
         self.body.eval()
         with torch.no_grad():
@@ -61,5 +75,24 @@ class Backbone(nn.Module):
                 "expected [4, 8, 16, 32]"
             )
 
+    def train(self, mode: bool = True) -> Backbone:
+        super().train(mode)
+        self.frozen.eval()  # frozen stages keep the statistics their weights were trained with
+        return self
+
     def forward(self, x: Tensor) -> list[Tensor]:
         return self.body(x)
+
+
+def _create(name: str, out_indices, *, hub: bool) -> nn.Module:
+    try:
+        return timm.create_model(name, features_only=True, out_indices=tuple(out_indices), pretrained=hub)
+    except (OSError, RuntimeError) as e:  # huggingface_hub raises OSError subclasses when offline
+        if not hub:
+            raise
+        offline = [f"{k} (model.backbone.name={v.arch})" for k, v in weights.OFFLINE.items()]
+        raise weights.PretrainedWeightsError(
+            f"timm's pretrained weights for {name} cannot be loaded from the model hub ({type(e).__name__}: "
+            f"{e}). Without the hub use model.backbone.pretrained=<offline source>: {', '.join(offline)}; "
+            "or a local checkpoint path"
+        ) from e

@@ -12,10 +12,6 @@ from mtlpose.model.bifpn import BiFPN
 
 __all__ = ["MultiTaskNet", "build_network", "count_params"]
 
-# ImageNet statistics: timm backbones (and their pretrained weights) expect them.
-_MEAN = (0.485, 0.456, 0.406)
-_STD = (0.229, 0.224, 0.225)
-
 
 def count_params(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
@@ -33,16 +29,23 @@ class MultiTaskNet(nn.Module):
         (B, 3, H, W) image in [0, 1] (normalised inside) -> {task name: head output}.
     """
 
-    def __init__(self, backbone: Backbone, neck: BiFPN, heads: Mapping[str, nn.Module]):
+    def __init__(
+        self, backbone: Backbone, neck: BiFPN, heads: Mapping[str, nn.Module], channels_last: bool = False
+    ):
         super().__init__()
+        self.channels_last = channels_last
         self.backbone = backbone
         self.neck = neck
         self.heads = nn.ModuleDict(dict(heads))
-        self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
+        # The statistics the backbone's weights expect (ImageNet's for timm, 0.5/0.5 for TF ports).
+        self.register_buffer("mean", torch.tensor(backbone.mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
 
     def features(self, image: Tensor) -> list[Tensor]:
-        return self.neck(self.backbone((image - self.mean) / self.std))
+        x = (image - self.mean) / self.std
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        return self.neck(self.backbone(x))
 
     def forward(self, image: Tensor) -> dict:
         feats = self.features(image)
@@ -78,22 +81,29 @@ class MultiTaskNet(nn.Module):
 
 
 def build_network(
-    tasks: Sequence, *, backbone: Mapping, neck: Mapping, bn_momentum: Mapping | None = None
+    tasks: Sequence,
+    *,
+    backbone: Mapping,
+    neck: Mapping,
+    bn_momentum: Mapping | None = None,
+    channels_last: bool = False,
 ) -> MultiTaskNet:
     """Build the network for a set of (set-up) tasks.
 
     Args:
         tasks: :class:`mtlpose.tasks.base.Task` objects, already given their data facts.
-        backbone: ``name`` (timm) and ``pretrained`` (False, True or a checkpoint path).
+        backbone: keyword arguments of :class:`Backbone` (``name``, ``pretrained``, ``freeze``...).
         neck: BiFPN ``width`` and ``depth``.
         bn_momentum: optional ``{neck: m, heads: m}`` overriding the BatchNorm momentum of the
             neck (SPNv2: 0.01) or of the heads (0.003); None keeps those. Short runs need a larger
             one (e.g. 0.1): at 0.003 the running statistics need ~1000 steps to settle.
+        channels_last: NHWC memory format for the convolutions (the same function; on a CPU the
+            depthwise convolutions of EfficientNet run ~1.4x faster, see ``bench/train_step.py``).
     """
-    bb = Backbone(backbone["name"], backbone.get("pretrained", False))
+    bb = Backbone(**backbone)
     fpn = BiFPN(bb.channels, int(neck["width"]), int(neck["depth"]))
     heads = {t.name: t.build_head(fpn.width, fpn.strides) for t in tasks}
-    net = MultiTaskNet(bb, fpn, heads)
+    net = MultiTaskNet(bb, fpn, heads, channels_last=channels_last)
     bn_momentum = bn_momentum or {}
     for part, modules in (("neck", [fpn]), ("heads", list(net.heads.values()))):
         m = bn_momentum.get(part)
@@ -103,4 +113,4 @@ def build_network(
             for layer in mod.modules():
                 if isinstance(layer, nn.BatchNorm2d):
                     layer.momentum = float(m)
-    return net
+    return net.to(memory_format=torch.channels_last) if channels_last else net

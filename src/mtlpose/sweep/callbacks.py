@@ -73,7 +73,7 @@ class SweepCallback(Callback):
         self.parent_id = run.info.run_id
         self.t0 = time.time()
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
-        atexit.register(self._close_interrupted, uri)
+        atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
         log.info(
             "sweep %s: parent run %s in experiment %s",
             sweep_id,
@@ -81,10 +81,18 @@ class SweepCallback(Callback):
             config.tracking.experiment_name,
         )
 
-    def _close_interrupted(self, uri: str) -> None:
-        if self.parent_id is not None:
-            tracking.client_for(uri).set_terminated(self.parent_id, "KILLED")
-            self.parent_id = None
+    def _close_interrupted(self, uri: str, exp_name: str) -> None:
+        if self.parent_id is None:
+            return
+        client = tracking.client_for(uri)
+        # A cell in a worker process (joblib, submitit) may not see the signal the launcher got.
+        exp_id = tracking.experiment_id(client, exp_name)
+        for run in tracking.children(client, exp_id, self.parent_id):
+            if run.info.status == "RUNNING":
+                client.set_tag(run.info.run_id, "error", "interrupted")
+                client.set_terminated(run.info.run_id, "KILLED")
+        client.set_terminated(self.parent_id, "KILLED")
+        self.parent_id = None
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if self.parent_id is None:

@@ -45,7 +45,12 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         with tracking.cell_run(
-            cfg, choices, sweep_id, swallow_errors=multirun, resume_run_id=resume_run_id
+            cfg,
+            choices,
+            sweep_id,
+            swallow_errors=multirun,
+            resume_run_id=resume_run_id,
+            claim_dir=hc.sweep.dir if multirun else None,
         ) as cell:
             if cell.skipped:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)

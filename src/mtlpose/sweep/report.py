@@ -15,7 +15,6 @@ and PNG files to disk and logs them to the parent run.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import tempfile
 from dataclasses import dataclass
@@ -26,9 +25,11 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
-from mtlpose.sweep import tracking
+from mtlpose.sweep import stats, tracking
 
 log = logging.getLogger(__name__)
+
+nan = float("nan")
 
 HEADS = ("P", "H")
 QUALITATIVE_CELL = ("phbs", "ew")
@@ -63,12 +64,16 @@ def failure_medians(cells: pd.DataFrame) -> dict[str, tuple[int, int]]:
 class Report:
     cells: pd.DataFrame
     table3: pd.DataFrame
-    changes: dict[str, pd.DataFrame]  # head -> rows (tasks, weighting): mean, lo, hi, n, significant
+    changes: dict[
+        str, pd.DataFrame
+    ]  # head -> rows (tasks, weighting): change_pct, lo, hi, seeds, significant
     files: list[Path]
+    profile: dict[str, str]
 
 
 def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
-    """One row per child run: tags, status, duration and the final test metrics."""
+    """One row per child run: tags, status, duration, the final test metrics and the references
+    (``prior/*``, ``untrained/*``), the last epoch's mean weights and the steps trained."""
     rows = []
     for r in tracking.children(client, exp_id, parent_id):
         t, m = r.data.tags, r.data.metrics
@@ -84,7 +89,12 @@ def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
                 "reused_from": t.get("reused_from", ""),
                 "error": t.get("error", ""),
                 "wall_s": 0.0 if t.get("reused_from") else (end - r.info.start_time) / 1000.0,
-                **{k: v for k, v in m.items() if k.startswith("test/")},
+                **{
+                    k: v
+                    for k, v in m.items()
+                    if k.startswith(("test/", "prior/", "untrained/", "train/steps"))
+                    or (k.startswith("weight/") and k.endswith("_epoch"))
+                },
             }
         )
     df = pd.DataFrame(rows)
@@ -93,20 +103,66 @@ def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
     return df
 
 
-def _ci(values: np.ndarray) -> tuple[float, float, float]:
-    """Mean and 95 % t-interval (the interval collapses to the mean for one value)."""
-    from scipy import stats
-
-    n = len(values)
-    mean = float(np.mean(values))
-    if n < 2:
-        return mean, mean, mean
-    half = float(stats.t.ppf(0.975, n - 1) * np.std(values, ddof=1) / math.sqrt(n))
-    return mean, mean - half, mean + half
+PER_IMAGE_ARTIFACT = "eval/test_per_image.csv"
 
 
-def table3(cells: pd.DataFrame) -> pd.DataFrame:
-    """Median and IQR of the single-task P and H networks (means over seeds, with the seed count)."""
+def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """{run_id: per-image test CSV} of every FINISHED cell (a reused cell reads the run that trained)."""
+    out = {}
+    if cells.empty:
+        return out
+    with tempfile.TemporaryDirectory() as tmp:
+        for row in cells[cells.status == "FINISHED"].itertuples():
+            source = row.reused_from or row.run_id
+            try:
+                path = client.download_artifacts(source, PER_IMAGE_ARTIFACT, str(Path(tmp) / source))
+            except Exception as e:  # noqa: BLE001 - a cell without the CSV gets no interval, not a crash
+                log.warning("no per-image scores for run %s: %s", source, e)
+                continue
+            out[row.run_id] = pd.read_csv(path).set_index("filename").sort_index()
+    return out
+
+
+def _scores(images: dict[str, pd.DataFrame], run_id: str, head: str) -> pd.Series | None:
+    df = images.get(run_id)
+    col = f"{head}/speed"
+    return None if df is None or col not in df else df[col]
+
+
+def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
+    """What the sweep trained, from the params of its first trained cell (the header of the report)."""
+    if cells.empty:
+        return {}
+    done = cells[cells.status == "FINISHED"]
+    if done.empty:
+        return {}
+    row = done.iloc[0]
+    run = client.get_run(row.reused_from or row.run_id)
+    params = run.data.params
+    steps = row.get("train/steps")
+    out = {
+        "profile": run.data.tags.get("profile", "?"),
+        "data": params.get("data/poses", "?")
+        + f"; {params.get('data/source', params.get('data_root', '?'))}",
+        "input": f"{params.get('image_size', '?')} px",
+        "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
+        f"frozen stages {params.get('freeze', '0')}",
+        "training": f"{params.get('epochs', '?')} epochs, "
+        + (f"{int(steps)} steps, " if steps == steps and steps is not None else "")
+        + f"batch {params.get('batch_size', '?')}, lr {params.get('lr', '?')}",
+    }
+    if params.get("profile_note"):
+        out["cannot show"] = params["profile_note"]
+    return out
+
+
+def table3(cells: pd.DataFrame, images: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
+    """Single-task P and H: median SPEED with its interval, IQR, failures and the references.
+
+    One seed: the interval is the bootstrap over test images; several: the t-interval of the
+    per-seed medians across seeds.
+    """
+    images = images or {}
     rows = []
     if cells.empty:
         return pd.DataFrame(rows)
@@ -118,40 +174,75 @@ def table3(cells: pd.DataFrame) -> pd.DataFrame:
         base = ok[ok[col].notna()].drop_duplicates("seed")
         if base.empty:
             continue
-        rows.append(
-            {
-                "model": head,
-                "median": float(base[col].mean()),
-                "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
-                "seeds": len(base),
-            }
-        )
+        if len(base) == 1 and _scores(images, base.run_id.iloc[0], head) is not None:
+            ci = stats.bootstrap_median(_scores(images, base.run_id.iloc[0], head).to_numpy())
+        else:
+            ci = stats.t_interval(base[col].to_numpy()) if len(base) > 1 else (base[col].iloc[0], nan, nan)
+        row = {
+            "model": head,
+            "median": float(base[col].mean()),
+            "lo": ci[1],
+            "hi": ci[2],
+            "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
+            "failures": float(base.get(f"test/{head}/failures", pd.Series([nan])).mean()),
+            "prior": float(base["prior/speed_median"].mean()) if "prior/speed_median" in base else nan,
+            "untrained": float(base[f"untrained/{head}/speed_median"].mean())
+            if f"untrained/{head}/speed_median" in base
+            else nan,
+            "seeds": len(base),
+        }
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
-def changes(cells: pd.DataFrame, head: str) -> pd.DataFrame:
-    """% change of ``head``'s SPEED median vs its single-task baseline, per (tasks, weighting)."""
+def changes(cells: pd.DataFrame, head: str, images: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
+    """% change of ``head``'s SPEED median vs its single-task baseline, per (tasks, weighting).
+
+    One seed: a paired bootstrap over the test images both were scored on (NaN bounds when a
+    per-image CSV is missing); several seeds: mean and t-interval of the per-seed changes.
+    ``significant``: the interval excludes 0. Also the cell's median and its bootstrap interval.
+    """
+    images = images or {}
     col = f"test/{head}/speed_median"
     if cells.empty or col not in cells:
         return pd.DataFrame()
     ok = cells[(cells.status == "FINISHED") & cells[col].notna()]
-    base = ok[ok.single_task].drop_duplicates("seed").set_index("seed")[col]
+    base = ok[ok.single_task].drop_duplicates("seed").set_index("seed")
     rows = []
     for (tasks, weighting), g in ok[~ok.single_task].groupby(["tasks", "weighting"]):
-        pairs = zip(g.seed, g[col], strict=True)
-        pct = np.array([100.0 * (base[s] - v) / base[s] for s, v in pairs if s in base.index])
-        if len(pct) == 0:
+        g = g[g.seed.isin(base.index)]
+        if g.empty:
             continue
-        mean, lo, hi = _ci(pct)
+        if len(g) > 1:
+            pct = (
+                100.0
+                * (base.loc[g.seed, col].to_numpy() - g[col].to_numpy())
+                / base.loc[g.seed, col].to_numpy()
+            )
+            ci = stats.t_interval(pct)
+            med = (float(g[col].mean()), nan, nan)
+        else:
+            row = g.iloc[0]
+            b = _scores(images, base.loc[row.seed, "run_id"], head)
+            c = _scores(images, row.run_id, head)
+            if b is not None and c is not None and b.index.equals(c.index):
+                ci = stats.paired_change(c.to_numpy(), b.to_numpy())
+                med = stats.bootstrap_median(c.to_numpy())
+            else:
+                ci = (100.0 * (base.loc[row.seed, col] - row[col]) / base.loc[row.seed, col], nan, nan)
+                med = (float(row[col]), nan, nan)
         rows.append(
             {
                 "tasks": tasks,
                 "weighting": weighting,
-                "change_pct": mean,
-                "lo": lo,
-                "hi": hi,
-                "seeds": len(pct),
-                "significant": bool(len(pct) < 2 or lo > 0 or hi < 0),
+                "change_pct": float(ci[0]),
+                "lo": float(ci[1]),
+                "hi": float(ci[2]),
+                "seeds": len(g),
+                "significant": bool(ci[1] > 0 or ci[2] < 0),  # NaN bounds: not shown to differ
+                "median": med[0],
+                "median_lo": med[1],
+                "median_hi": med[2],
             }
         )
     return pd.DataFrame(rows)
@@ -162,7 +253,9 @@ def _strategy_order(name: str) -> tuple[int, str]:
     return (PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER), name)
 
 
-def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
+def _plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: float) -> None:
+    """Top: % change with its interval (hatched: the interval contains 0). Bottom: each cell's median
+    SPEED with its interval against the single-task baseline and the label prior."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -171,23 +264,35 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path) -> None:
     configs = sorted(df.tasks.unique(), key=lambda s: (-len(s), s))
     strategies = sorted(df.weighting.unique(), key=_strategy_order)
     width = 0.8 / max(len(strategies), 1)
-    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.9 * len(configs)), 3.6))
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(max(5.0, 1.5 + 0.9 * len(configs)), 6.4), sharex=True, height_ratios=(3, 2)
+    )
+    x0 = np.arange(len(configs))
     for i, w in enumerate(strategies):
         sub = df[df.weighting == w].set_index("tasks").reindex(configs)
-        x = np.arange(len(configs)) + (i - (len(strategies) - 1) / 2) * width
-        err = None
-        if (sub.seeds > 1).any():
-            err = np.vstack([sub.change_pct - sub.lo, sub.hi - sub.change_pct])
-        bars = ax.bar(x, sub.change_pct, width, yerr=err, capsize=2, label=w.upper())
+        x = x0 + (i - (len(strategies) - 1) / 2) * width
+        err = np.vstack([sub.change_pct - sub.lo, sub.hi - sub.change_pct])
+        bars = ax.bar(x, sub.change_pct, width, yerr=np.nan_to_num(err), capsize=2, label=w.upper())
         for bar, sig in zip(bars, sub.significant.fillna(True), strict=True):
             if not sig:
                 bar.set_hatch("//")
                 bar.set_alpha(0.5)
+        color = bars.patches[0].get_facecolor() if len(bars.patches) else None
+        merr = np.vstack([sub["median"] - sub.median_lo, sub.median_hi - sub["median"]])
+        ax2.errorbar(x, sub["median"], yerr=np.nan_to_num(merr), fmt="o", ms=3, capsize=2, color=color)
     ax.axhline(0, color="k", lw=0.8)
-    ax.set_xticks(np.arange(len(configs)), [c.upper() for c in configs])
     ax.set_ylabel(f"% change of {head} SPEED median\n(positive = better)")
-    ax.set_title(f"{head}: change vs single-task {head}")
+    ax.set_title(f"{head}: change vs single-task {head} (95 % intervals; hatched: contains 0)")
     ax.legend(fontsize=8, ncols=min(len(strategies), 4))
+    ax2.axhline(base, color="k", lw=1.0, label=f"single-task {head} {base:.3f}")
+    if prior == prior:
+        ax2.axhline(prior, color="tab:red", lw=1.0, ls="--", label=f"label prior {prior:.3f}")
+    ax2.set_ylim(
+        0, max(prior if prior == prior else 0, float(np.nanmax(df.median_hi.fillna(df["median"])))) * 1.1
+    )
+    ax2.set_ylabel(f"{head} SPEED median")
+    ax2.legend(fontsize=8, loc="lower right")
+    ax2.set_xticks(x0, [c.upper() for c in configs])
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -204,22 +309,92 @@ def _md(df: pd.DataFrame, floatfmt: str = ".4f") -> str:
     return "\n".join(lines) + "\n"
 
 
+def _with_interval(v: float, lo: float, hi: float, fmt: str = ".3f") -> str:
+    if v != v:
+        return ""
+    return format(v, fmt) + (f" [{lo:{fmt}}, {hi:{fmt}}]" if lo == lo and hi == hi else "")
+
+
 def _change_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Pivot: configurations x strategies, '+12.3' or '+12.3 [lo, hi] n.s.'."""
+    """Pivot: configurations x strategies, '+12.3 [+5.1, +19.0] *' (* = the interval excludes 0)."""
     if df.empty:
         return df
 
     def fmt(r):
-        s = f"{r.change_pct:+.1f}"
-        if r.seeds > 1:
-            s += f" [{r.lo:+.1f}, {r.hi:+.1f}]"
-        return s + ("" if r.significant else " n.s.")
+        return _with_interval(r.change_pct, r.lo, r.hi, "+.1f") + (" *" if r.significant else "")
 
     out = df.assign(cell=df.apply(fmt, axis=1)).pivot(index="tasks", columns="weighting", values="cell")
     out = out.reindex(sorted(out.index, key=lambda s: (-len(s), s)))
     out = out[sorted(out.columns, key=_strategy_order)]
     out.index = [i.upper() for i in out.index]
     return out.reset_index(names="config").fillna("")
+
+
+def _table3_md(t3: pd.DataFrame) -> pd.DataFrame:
+    if t3.empty:
+        return t3
+    return pd.DataFrame(
+        {
+            "model": t3.model,
+            "median [95 % CI]": [_with_interval(r.median, r.lo, r.hi) for r in t3.itertuples()],
+            "IQR": t3.iqr.map("{:.3f}".format),
+            "failures": t3.failures.map(lambda v: "" if v != v else f"{v:.0f}"),
+            "label prior": t3.prior.map(lambda v: "" if v != v else f"{v:.3f}"),
+            "/ prior": (t3["median"] / t3.prior).map(lambda v: "" if v != v else f"{v:.2f}"),
+            "untrained": t3.untrained.map(lambda v: "" if v != v else f"{v:.3f}"),
+            "seeds": t3.seeds,
+        }
+    )
+
+
+def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """Every cell: status, P/H median [CI], H failures, medians / label prior, last epoch's mean weights."""
+    rows = []
+    for r in cells.itertuples():
+        # a single-task cell is the same under every strategy: it trained under whichever came first
+        weighting = "(any)" if r.single_task else r.weighting
+        row = {"tasks": r.tasks, "weighting": weighting, "seed": r.seed, "status": r.status}
+        prior = cells.at[r.Index, "prior/speed_median"] if "prior/speed_median" in cells else nan
+        for head in HEADS:
+            col = f"test/{head}/speed_median"
+            v = cells.at[r.Index, col] if col in cells else nan
+            sc = _scores(images, r.run_id, head)
+            ci = stats.bootstrap_median(sc.to_numpy()) if sc is not None and v == v else (v, nan, nan)
+            row[head] = _with_interval(float(v), ci[1], ci[2]) if v == v else ""
+            row[f"{head} / prior"] = f"{v / prior:.2f}" if v == v and prior == prior else ""
+        fail = cells.at[r.Index, "test/H/failures"] if "test/H/failures" in cells else nan
+        row["H failures"] = "" if fail != fail else f"{fail:.0f}"
+        weights = [
+            f"{code} {cells.at[r.Index, f'weight/{code}_epoch']:.2f}"
+            for code in r.tasks.upper()
+            if f"weight/{code}_epoch" in cells
+            and cells.at[r.Index, f"weight/{code}_epoch"] == cells.at[r.Index, f"weight/{code}_epoch"]
+        ]
+        row["weights (last epoch)"] = " ".join(weights) if len(weights) > 1 else ""
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _signal(cells: pd.DataFrame) -> list[str]:
+    """One line per head: do the cells beat the label prior (the image ignored)?"""
+    lines = []
+    if cells.empty or "prior/speed_median" not in cells:
+        return lines
+    ok = cells[cells.status == "FINISHED"]
+    for head in HEADS:
+        col = f"test/{head}/speed_median"
+        if col not in ok or ok[col].notna().sum() == 0:
+            continue
+        g = ok[ok[col].notna()]
+        ratio = g[col] / g["prior/speed_median"]
+        lines.append(
+            f"- {head}: {len(g)} cells, median SPEED {g[col].min():.3f} to {g[col].max():.3f} against the "
+            f"label prior's {g['prior/speed_median'].mean():.3f}; the worst cell is "
+            f"{ratio.max():.2f}x the prior"
+            + ("" if ratio.max() < 1 else " (**not better than ignoring the image**)")
+            + "."
+        )
+    return lines
 
 
 def _fetch_qualitative(client, cells: pd.DataFrame, out: Path) -> Path | None:
@@ -253,20 +428,33 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cells = cells_frame(client, exp_id, parent_id)
-    t3 = table3(cells)
-    ch = {head: changes(cells, head) for head in HEADS}
+    images = per_image_scores(client, cells)
+    profile = profile_of(client, cells)
+    t3 = table3(cells, images)
+    ch = {head: changes(cells, head, images) for head in HEADS}
     files = []
     cells.to_csv(out / "cells.csv", index=False)
     t3.to_csv(out / "table3.csv", index=False)
     files += [out / "cells.csv", out / "table3.csv"]
     parts = ["# Sweep report\n", f"Parent run `{parent_id}`; {len(cells)} cells.\n"]
+    if profile:
+        parts += ["## What was trained\n", "\n".join(f"- **{k}**: {v}" for k, v in profile.items()) + "\n"]
+    signal = _signal(cells)
+    if signal:
+        parts += ["## Against the floor\n", "\n".join(signal) + "\n"]
     for head, (n, total) in failure_medians(cells).items():
         parts.append(
             f"> **Caveat:** in {n} of {total} cells the {head} median SPEED is the failure value "
             f"π + 1 = {FAILURE_SPEED:.4f}: more than half of their test images are failures (no pose), "
             f"so {head}'s medians and its % changes there say nothing about the methods.\n"
         )
-    parts += ["## Table 3: single-task SPEED score (test set)\n", _md(t3)]
+    n_test = max((len(v) for v in images.values()), default=0)
+    parts += [
+        "## Table 3: single-task SPEED score (test set)\n",
+        f"Intervals: 95 %, bootstrap over the {n_test} test images (one seed) or t across seeds.\n",
+        _md(_table3_md(t3)),
+    ]
+    t3i = t3.set_index("model") if not t3.empty else t3
     for head, fig_no in zip(HEADS, (3, 4), strict=True):
         df = ch[head]
         df.to_csv(out / f"fig{fig_no}_{head}_change.csv", index=False)
@@ -274,15 +462,17 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
         parts += [
             f"\n## Fig. {fig_no}: % change of the {head} SPEED median vs single-task {head} "
             "(positive = better)\n",
+            "95 % intervals: paired bootstrap over the same test images (one seed) or t across seeds; "
+            "`*`: the interval excludes 0.\n",
             _md(_change_table(df), ".1f"),
         ]
-        if not df.empty:
-            _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png")
+        if not df.empty and head in t3i.index:
+            base, prior = t3i.loc[head, "median"], t3i.loc[head, "prior"]
+            _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png", base, prior)
             files.append(out / f"fig{fig_no}_{head}_change.png")
             parts.append(f"\n![Fig. {fig_no}](fig{fig_no}_{head}_change.png)\n")
     if not cells.empty:
-        cols = ["tasks", "weighting", "seed", "status"] + [c for c in SUMMARY_METRICS if c in cells]
-        parts += ["\n## All cells (test set)\n", _md(cells[cols])]
+        parts += ["\n## All cells (test median SPEED [95 % CI])\n", _md(_cells_md(cells, images))]
     q = _fetch_qualitative(client, cells, out)
     if q:
         files.append(q)
@@ -302,7 +492,7 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     if log_to_parent:
         for f in files:
             client.log_artifact(parent_id, str(f), "report")
-    return Report(cells, t3, ch, files)
+    return Report(cells, t3, ch, files, profile)
 
 
 @hydra.main(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import subprocess
 import traceback
 import urllib.error
@@ -171,6 +172,19 @@ def children(client, exp_id: str, parent_id: str):
     )
 
 
+def claim(folder: Path, parent_id: str, config_hash: str) -> bool:
+    """Claim a cell of one sweep (parent run) by creating a file atomically; False if it was claimed."""
+    folder = folder / ".claims"
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(folder / f"{parent_id}-{config_hash}", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return False
+    os.write(fd, str(os.getpid()).encode())
+    os.close(fd)
+    return True
+
+
 @dataclass
 class CellRun:
     """What :func:`cell_run` hands the job: the run to log into, or why nothing needs training."""
@@ -188,6 +202,7 @@ def cell_run(
     *,
     swallow_errors: bool,
     resume_run_id: str | None = None,
+    claim_dir: str | Path | None = None,
 ):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
@@ -196,6 +211,10 @@ def cell_run(
     ``swallow_errors`` (inside a sweep) it is logged and not re-raised, so the sweep goes on. Ctrl-C or
     SIGTERM marks it KILLED and propagates. ``resume_run_id`` reopens the run of an interrupted
     training that resumes from its checkpoint, instead of starting a new one.
+
+    ``claim_dir`` (the sweep's folder): a cell first claims its config hash there, atomically, so that
+    identical cells of one sweep (a single-task configuration under every strategy) train once even
+    when a parallel launcher starts them at the same moment; the others are skipped.
     """
     uri = cfg.tracking.uri
     check_reachable(uri)
@@ -211,9 +230,12 @@ def cell_run(
     if parent:
         tags.update({"mlflow.parentRunId": parent, "sweep_id": sweep_id})
 
+    if parent and claim_dir is not None and not claim(Path(claim_dir), parent, cell.config_hash):
+        # A single-task cell under another strategy name: another job of this sweep trains it.
+        yield CellRun(None, cell, skipped="the same cell runs in this sweep under another name")
+        return
     done = finished_runs(client, exp_id, cell.config_hash)
     if parent and any(r.data.tags.get("mlflow.parentRunId") == parent for r in done):
-        # A single-task cell under another strategy name: already in this sweep.
         yield CellRun(None, cell, skipped="already run in this sweep")
         return
     if done:
@@ -221,7 +243,7 @@ def cell_run(
         origin = src.data.tags.get("reused_from", src.info.run_id)  # always point at the run that trained
         run = client.create_run(exp_id, tags={**tags, "reused_from": origin})
         for key, value in src.data.metrics.items():
-            if key.startswith(("test/", "n_params")):
+            if key.startswith(("test/", "n_params", "prior/", "untrained/")):
                 client.log_metric(run.info.run_id, key, value)
         for key, value in src.data.params.items():
             client.log_param(run.info.run_id, key, value)

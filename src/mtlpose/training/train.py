@@ -23,6 +23,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from omegaconf import DictConfig, OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.data.format import describe
 from mtlpose.model.network import build_network
 from mtlpose.sweep.job import RUN_ID_FILE, run_cell
 from mtlpose.training.callbacks import EpochCurve
@@ -109,6 +110,7 @@ def _curated_params(cfg: DictConfig, tasks, strategy: str) -> dict:
         "image_size": cfg.image_size,
         "backbone": cfg.model.backbone.name,
         "pretrained": cfg.model.backbone.pretrained,
+        "freeze": cfg.model.backbone.get("freeze", 0),
         "bifpn_width": cfg.model.neck.width,
         "bifpn_depth": cfg.model.neck.depth,
         "epochs": cfg.trainer.max_epochs,
@@ -117,6 +119,7 @@ def _curated_params(cfg: DictConfig, tasks, strategy: str) -> dict:
         "weight_decay": cfg.model.optim.weight_decay,
         "grad_clip": cfg.model.optim.grad_clip,
         "data_root": str(cfg.data.root),
+        **describe(Path(cfg.data.root)),
         "precision": cfg.trainer.get("precision"),
     }
 
@@ -199,6 +202,9 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     if not resume:
         params = _curated_params(cfg, tasks, strategy)
         params.update({f"n_params/{k}": v for k, v in counts.items()})
+        params["backbone_weights"] = net.backbone.weights
+        if cfg.get("profile_note"):
+            params["profile_note"] = str(cfg.profile_note)
         params["n_params/inference"] = inference
         logger.log_hyperparams(params)
         logger.experiment.log_text(logger.run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
@@ -219,16 +225,18 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
             EpochCurve(out_dir / "epochs.csv"),
         ],
     )
-    if cfg.get("eval_untrained") and not resume:
-        # Reference points: the untrained network, and the label prior (the image ignored).
+    if not resume:
+        # Reference points on the same test set: the label prior (the image ignored; free, so every
+        # run logs it) and, when asked, the untrained network.
         dm.setup("fit")
         dm.setup("test")
-        base = module.evaluate(dm.test_dataloader())
-        logger.log_metrics({f"untrained/{k}": v for k, v in base.items()}, step=0)
-        (out_dir / "untrained.json").write_text(json.dumps(base, indent=1))
         prior = prior_metrics(dm.datasets["train"].records, dm.datasets["test"].records)
         logger.log_metrics({f"prior/{k}": v for k, v in prior.items()}, step=0)
         (out_dir / "prior.json").write_text(json.dumps(prior, indent=1))
+        if cfg.get("eval_untrained"):
+            base = module.evaluate(dm.test_dataloader())
+            logger.log_metrics({f"untrained/{k}": v for k, v in base.items()}, step=0)
+            (out_dir / "untrained.json").write_text(json.dumps(base, indent=1))
     t_setup = time.perf_counter() - clock
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if resume else None)
     t_fit = time.perf_counter() - clock - t_setup
@@ -238,6 +246,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     t_test = time.perf_counter() - clock - t_setup - t_fit
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+    logger.log_metrics({"train/steps": float(trainer.global_step)})
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
     client, rid = logger.experiment, logger.run_id
     dm.setup("test")  # under ddp_spawn only the workers set it up

@@ -1,0 +1,104 @@
+"""What the quick profile's cheaper training step is made of: memory format and frozen stages.
+
+    python bench/step_levers.py                   # 96 px, batch 8, PHBS, 1 thread (about a minute)
+    python bench/step_levers.py --size 128 --threads 2
+
+Times one training step (forward, the four task losses, backward, clipping, AdamW) of the quick
+profile's network (EfficientNet-Lite0 with ImageNet weights + BiFPN width 32) for every variant of
+``channels_last`` x ``freeze``, the variants interleaved round by round so that drift on a shared
+CPU hits all alike, and prints each variant's median step time and its ratio to the NCHW,
+nothing-frozen step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.data.toy import write_toy_dataset
+from mtlpose.model.network import build_network
+from mtlpose.training.module import load_tasks
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=96)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=8)
+    ap.add_argument("--freeze", type=int, nargs="+", default=[0, 4])
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = write_toy_dataset(
+            Path(tmp) / "ds", {"train": args.batch, "validation": 1, "test": 1}, resolution=128
+        )
+        dm = SpacecraftDataModule(
+            root=root,
+            image_size=args.size,
+            batch_size=args.batch,
+            num_workers=0,
+            pin_memory=False,
+            augment=None,
+        )
+        info = dm.info()
+        tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"])
+        for t in tasks:
+            t.setup(info)
+            dm.request_targets(t.targets)
+        dm.setup("fit")
+        batch = next(iter(dm.train_dataloader()))
+
+    def variant(channels_last: bool, freeze: int):
+        net = build_network(
+            tasks,
+            backbone={"name": "tf_efficientnet_lite0", "pretrained": "lite0", "freeze": freeze},
+            neck={"width": 32, "depth": 3},
+            channels_last=channels_last,
+        )
+        opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-3)
+
+        def step() -> float:
+            t0 = time.perf_counter()
+            out = net(batch["image"])
+            loss = sum(t.loss(out[t.name], batch) for t in tasks)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            return time.perf_counter() - t0
+
+        step()  # warm-up
+        return step
+
+    names = list(itertools.product((False, True), args.freeze))
+    steps = {n: variant(*n) for n in names}
+    times = {n: [] for n in names}
+    for _ in range(args.rounds):
+        for n in names:
+            times[n].append(steps[n]())
+    ref = statistics.median(times[(False, args.freeze[0])])
+    rows = []
+    for (cl, fr), ts in times.items():
+        med = statistics.median(ts)
+        rows.append(
+            {"channels_last": cl, "freeze": fr, "step_s": round(med, 4), "x_ref": round(med / ref, 3)}
+        )
+    print(f"{args.size} px, batch {args.batch}, PHBS, {args.threads} thread(s), {args.rounds} rounds")
+    print(f"{'layout':<8} {'freeze':>6} {'step s':>8} {'x NCHW/0':>9}")
+    for r in rows:
+        layout = "NHWC" if r["channels_last"] else "NCHW"
+        print(f"{layout:<8} {r['freeze']:>6} {r['step_s']:>8.3f} {r['x_ref']:>9.3f}")
+    print(json.dumps(rows))
+
+
+if __name__ == "__main__":
+    main()
