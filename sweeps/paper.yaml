@@ -4,6 +4,8 @@
 #   MLFLOW_TRACKING_URI=http://mlflow.internal:5000 mtlpose-train sweep=paper hydra/launcher=slurm \
 #       trainer=gpu data.root=/shared/tango40k
 defaults:
+  - override /hydra/job_logging: cells     # cells log to their own files; the console gets one line each
+  - override /hydra/hydra_logging: quiet
   - override /experiment: paper
 
 tracking:

@@ -5,6 +5,8 @@
 #   mtlpose-train sweep=quick                          (or: make sweep)
 #   mtlpose-train sweep=quick tasks=p,ph weighting=ew,dwa   (narrowed; the report still works)
 defaults:
+  - override /hydra/job_logging: cells     # cells log to their own files; the console gets one line each
+  - override /hydra/hydra_logging: quiet
   - override /experiment: quick
   - override /hydra/launcher: local_parallel   # 2 cells side by side, one torch thread each
 

@@ -63,8 +63,21 @@ def sweep_runs(client, sweep_id):
 
 def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
     client = tracking.client_for(mlflow_server)
-    launch(tmp_path / "s1", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}")
+    log = launch(
+        tmp_path / "s1", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}"
+    )
     parent, kids = sweep_runs(client, "s1")
+    # The console: a header, one line per cell with its score and interval, a summary; no chatter
+    assert "4 jobs" in log and mlflow_server in log
+    for name in ("ph-ew-s0", "ph-dwa-s0", "hb-ew-s0", "hb-dwa-s0"):
+        line = next(x for x in log.splitlines() if f"/4] {name}" in x)
+        h = kids[name[:-3]].data.metrics["test/H/speed_median"]
+        assert f"H {h:.3f} [" in line
+    assert "sweep done in" in log and "0 failed" in log and "report.md" in log and "mlflow ui" not in log
+    for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
+        assert chatter not in log, chatter
+    job_log = next((tmp_path / "s1").glob("*-ph-ew/train.log")).read_text()
+    assert "GPU available" in job_log  # kept in the cell's own log
     assert parent.info.status == "FINISHED" and parent.data.tags["grid"] == "quick"
     assert sorted(kids) == ["hb-dwa", "hb-ew", "ph-dwa", "ph-ew"]
     for name, r in kids.items():

@@ -15,7 +15,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from mtlpose.sweep import report, tracking
+from mtlpose.sweep import console, report, tracking
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,11 @@ class SweepCallback(Callback):
     def __init__(self) -> None:
         self.parent_id: str | None = None
         self.t0 = 0.0
+        self.progress: console.Progress | None = None
+
+    def __getstate__(self) -> dict:
+        # Launchers pickle the callbacks for their workers; the console belongs to this process.
+        return {**self.__dict__, "progress": None}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
@@ -74,12 +79,15 @@ class SweepCallback(Callback):
         self.t0 = time.time()
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
-        log.info(
-            "sweep %s: parent run %s in experiment %s",
-            sweep_id,
-            self.parent_id,
-            config.tracking.experiment_name,
+        jobs = console.count_jobs(config.hydra.sweeper.get("params"), list(config.hydra.overrides.task))
+        parallel = int(config.hydra.launcher.get("n_jobs") or 1)
+        print(
+            f"sweep {grid} ({sweep_id}): {jobs} jobs, {parallel} at a time; single-task cells train once\n"
+            f"  tracking  {uri}  experiment {config.tracking.experiment_name}, parent run {self.parent_id}\n"
+            f"  outputs   {config.hydra.sweep.dir}  (each job's log: <job folder>/train.log)",
+            flush=True,
         )
+        self.progress = console.Progress(config.hydra.sweep.dir, jobs).start()
 
     def _close_interrupted(self, uri: str, exp_name: str) -> None:
         if self.parent_id is None:
@@ -97,6 +105,7 @@ class SweepCallback(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if self.parent_id is None:
             return
+        counts = self.progress.stop() if self.progress else {}
         client = tracking.client_for(config.tracking.uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         out = Path(config.hydra.sweep.dir) / "report"
@@ -105,6 +114,19 @@ class SweepCallback(Callback):
         client.log_metric(self.parent_id, "sweep/wall_s", wall)
         n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
         client.set_terminated(self.parent_id, "FINISHED")
-        self.parent_id = None
-        print((out / "report.md").read_text())
-        print(f"sweep wall time {wall:.1f} s; {len(rep.cells)} cells, {n_bad} failed; report in {out}")
+        parent, self.parent_id = self.parent_id, None
+        extra = ", ".join(f"{n} {s.lower()}" for s, n in sorted(counts.items()) if s not in ("FINISHED",))
+        print(
+            f"sweep done in {console.duration(wall)}: {len(rep.cells)} cells, {n_bad} failed"
+            + (f" ({extra})" if extra else "")
+            + f"\n  report    {out / 'report.md'}  (also on the parent run {parent}, folder report/)"
+            + f"\n  MLflow UI {ui_command(config.tracking.uri)}",
+            flush=True,
+        )
+
+
+def ui_command(uri: str) -> str:
+    """How to open the runs of a store in the MLflow UI."""
+    if uri.startswith(("http://", "https://")):
+        return f"open {uri}"
+    return f"mlflow ui --backend-store-uri {uri} --port 5000, then http://127.0.0.1:5000 (or: make ui)"

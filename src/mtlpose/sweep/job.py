@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
+import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +17,7 @@ from omegaconf import DictConfig
 
 from mtlpose.sweep import tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
+from mtlpose.sweep.console import CELLS_DIR
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +47,9 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     resume = out / RUN_ID_FILE if (out / "checkpoints" / "last.ckpt").is_file() else None
     resume_run_id = resume.read_text().strip() if resume and resume.is_file() else None
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    if multirun:
+        quiet_console()
+    t0, status = time.time(), {"job": int(hc.job.num), "status": "FAILED"}
     try:
         with tracking.cell_run(
             cfg,
@@ -52,13 +59,72 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             resume_run_id=resume_run_id,
             claim_dir=hc.sweep.dir if multirun else None,
         ) as cell:
+            status.update(name=cell.cell.name, run_id=cell.run_id)
             if cell.skipped:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
+                status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
             metrics = train_fn(cfg, cell.run_id)
+            status.update(status="FINISHED", heads=_head_summaries(out, metrics))
             for key in ("test/P/speed_median", "test/H/speed_median"):
                 if key in metrics:
                     return float(metrics[key])
             return None
     finally:
         signal.signal(signal.SIGTERM, old)
+        if multirun:
+            status["wall_s"] = round(time.time() - t0, 1)
+            if status["status"] == "FAILED":
+                status["note"] = cell_error(status.get("run_id"), cfg)
+            folder = Path(hc.sweep.dir) / CELLS_DIR
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / f"{hc.job.num}.json").write_text(json.dumps(status))
+
+
+_CHATTY = {"lightning", "pytorch_lightning", "lightning_fabric", "torchmetrics", "huggingface_hub"}
+
+
+def quiet_console() -> None:
+    """Send libraries' notices and Python warnings through the job's logging config (Hydra's
+    ``job_logging``: in a sweep, the cell's log file), not straight to the console.
+
+    Lightning attaches its own console handler, with propagation off, when it is imported before
+    logging is configured (as it is here); undo that so its lines reach the job's handlers.
+    """
+    for name, lg in list(logging.root.manager.loggerDict.items()):
+        if isinstance(lg, logging.Logger) and name.split(".")[0] in _CHATTY:
+            for h in list(lg.handlers):
+                lg.removeHandler(h)
+            lg.propagate = True
+    logging.captureWarnings(True)
+    warnings.simplefilter("default")
+
+
+def _head_summaries(out: Path, metrics: dict[str, float]) -> dict[str, list[float]]:
+    """{head: [median, lo, hi]} of each pose head: the median SPEED and its bootstrap interval."""
+    from mtlpose.sweep.stats import bootstrap_median
+
+    rows = out / "test_per_image.csv"
+    scores = {}
+    if rows.is_file():
+        import pandas as pd
+
+        scores = pd.read_csv(rows)
+    heads = {}
+    for head in ("P", "H"):
+        key = f"test/{head}/speed_median"
+        if key in metrics:
+            col = f"{head}/speed"
+            ci = bootstrap_median(scores[col].to_numpy()) if col in scores else (metrics[key],) * 3
+            heads[head] = [round(float(v), 4) for v in ci]
+    return heads
+
+
+def cell_error(run_id: str | None, cfg: DictConfig) -> str:
+    """The error tag of a cell's run (what the console prints for a FAILED cell)."""
+    if not run_id:
+        return ""
+    try:
+        return tracking.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get("error", "")[:200]
+    except Exception:  # noqa: BLE001 - the status line must not fail the job
+        return ""

@@ -488,11 +488,40 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
             f"{int((cells.reused_from == '').sum())} trained cells.\n",
         ]
     (out / "report.md").write_text("\n".join(parts))
-    files.insert(0, out / "report.md")
+    write_html(out / "report.md", out / "report.html")
+    files[:0] = [out / "report.md", out / "report.html"]
     if log_to_parent:
         for f in files:
             client.log_artifact(parent_id, str(f), "report")
     return Report(cells, t3, ch, files, profile)
+
+
+_CSS = """
+body { font: 14px/1.45 system-ui, sans-serif; max-width: 1100px; margin: 2em auto; padding: 0 1em; }
+table { border-collapse: collapse; font-size: 12.5px; margin: 0.5em 0 1.2em; }
+th, td { border: 1px solid #ccc; padding: 2px 6px; text-align: right; white-space: nowrap; }
+th:first-child, td:first-child { text-align: left; }
+blockquote { background: #fff4e0; border-left: 4px solid #e0a040; margin: 0.5em 0; padding: 0.3em 1em; }
+img { max-width: 100%; }
+"""
+
+
+def write_html(md_path: Path, html_path: Path) -> Path:
+    """``report.md`` as one self-contained page: tables as HTML, figures inlined (data URIs), so the
+    MLflow artifact viewer shows the whole report."""
+    import base64
+
+    import markdown
+
+    body = markdown.markdown(md_path.read_text(), extensions=["tables"])
+    for png in sorted(md_path.parent.glob("*.png")):
+        uri = "data:image/png;base64," + base64.b64encode(png.read_bytes()).decode()
+        body = body.replace(f'src="{png.name}"', f'src="{uri}"')
+    html_path.write_text(
+        f'<!doctype html><html><head><meta charset="utf-8"><title>Sweep report</title>'
+        f"<style>{_CSS}</style></head><body>{body}</body></html>"
+    )
+    return html_path
 
 
 @hydra.main(

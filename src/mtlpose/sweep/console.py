@@ -1,0 +1,110 @@
+"""What a sweep prints: a header, one line per cell as it finishes, a bar with the ETA, a summary.
+
+The launching process reads how each job ended from ``<sweep dir>/.cells/<job>.json`` (written by
+:func:`mtlpose.sweep.job.run_cell`), so it works the same for every launcher: the jobs may run in
+this process, in joblib workers or on SLURM nodes that share the sweep folder.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration"]
+
+CELLS_DIR = ".cells"  # <sweep dir>/.cells/<job number>.json: how each job ended
+
+
+def duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds} s"
+    m, s = divmod(seconds, 60)
+    return f"{m} min {s:02d} s" if m < 60 else f"{m // 60} h {m % 60:02d} min"
+
+
+def count_jobs(sweeper_params: dict, cli_overrides: list[str]) -> int:
+    """The number of jobs Hydra's basic sweeper makes of the grid's params and the command line."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    args = [f"{k}={v}" for k, v in (sweeper_params or {}).items()] + list(cli_overrides)
+    parsed = OverridesParser.create().parse_overrides(args)
+    batches = BasicSweeper.split_arguments(parsed, None)
+    return len(batches[0]) if batches else 1
+
+
+def _line(done: int, total: int, cell: dict, eta: str) -> str:
+    name = cell.get("name", f"job {cell.get('job')}")
+    status = cell.get("status")
+    head = f"[{done:>{len(str(total))}}/{total}] {name:<22}"
+    if status == "FINISHED":
+        scores = "  ".join(
+            f"{h} {m:.3f} [{lo:.3f}, {hi:.3f}]" for h, (m, lo, hi) in sorted(cell.get("heads", {}).items())
+        )
+        body = f"{duration(cell.get('wall_s', 0)):>8}  {scores}"
+    elif status == "FAILED":
+        body = f"{'FAILED':>8}  after {duration(cell.get('wall_s', 0))}: {cell.get('note', '')}"
+    else:  # REUSED / SKIPPED
+        body = f"{status.lower():>8}  {cell.get('note', '')}"
+    return f"{head} {body}" + (f"  — ETA {eta}" if eta else "")
+
+
+class Progress:
+    """Polls the sweep folder for finished jobs and prints them (a daemon thread)."""
+
+    def __init__(self, sweep_dir: str | Path, total: int, interval_s: float = 2.0, out=None) -> None:
+        self.folder = Path(sweep_dir) / CELLS_DIR
+        self.total, self.interval_s = total, interval_s
+        self.out = out or sys.stdout
+        self.seen: dict[str, dict] = {}
+        self.t0 = time.time()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.bar = tqdm(total=total, unit="cell", leave=False, file=sys.stderr, dynamic_ncols=True)
+
+    def start(self) -> Progress:
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            self.poll()
+
+    def poll(self) -> None:
+        files = (
+            sorted(self.folder.glob("*.json"), key=lambda p: p.stat().st_mtime)
+            if self.folder.is_dir()
+            else []
+        )
+        for f in files:
+            if f.name in self.seen:
+                continue
+            try:
+                cell = json.loads(f.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue  # being written: the next poll reads it
+            self.seen[f.name] = cell
+            done = len(self.seen)
+            left = self.total - done
+            eta = duration((time.time() - self.t0) / done * left) if left > 0 else ""
+            self.bar.write(_line(done, self.total, cell, eta), file=self.out)
+            self.bar.update(1)
+
+    def stop(self) -> dict[str, int]:
+        """Last poll; returns the count of jobs per status."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self.poll()
+        self.bar.close()
+        counts: dict[str, int] = {}
+        for cell in self.seen.values():
+            counts[cell.get("status", "?")] = counts.get(cell.get("status", "?"), 0) + 1
+        return counts
