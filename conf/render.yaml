@@ -1,12 +1,13 @@
-# mtlpose-render: the Mitsuba dataset generator. Without a preset: the paper-like setup, 40,000
-# random poses rendered at 1024 px and written at 512 px (area filter), 70/20/10 splits, black space.
+# mtlpose-render: the Mitsuba dataset generator. Without a preset: the paper setup (preset=paper),
+# 40,000 random poses rendered at 1024 px and written at 512 px (area filter), 70/20/10 splits, the
+# realistic look with the Earth in about half of the images.
 #   mtlpose-render out_dir=PATH num_images=N seed=S
 #   mtlpose-render preset=quick          (480 images at 256 px into data/quick; preset=learn: 3000)
 #   mtlpose-render -m shard=0,1 num_shards=2 hydra/launcher=joblib     (shards side by side)
-# Presets live in conf/render/preset/ and override only what differs.
+# Presets live in conf/render/preset/ and override only what differs (preset=null: these values).
 defaults:
   - _self_
-  - optional preset: null
+  - optional preset: paper
 
 repo: ${oc.env:MTLPOSE_ROOT}
 name: paper                  # dataset folder name under data/
@@ -25,6 +26,8 @@ spp: 16
 max_depth: 4
 variant: auto                # auto (llvm_ad_rgb, else scalar_rgb) | llvm_ad_rgb | cuda_ad_rgb | scalar_rgb
 method: auto                 # window (only the target's pixels; black space) | full | auto
+look: simple                 # simple: flat-shaded boxes, no camera model (quick and learn; their images
+                             # stay byte for byte) | realistic: the `realistic` block below (paper, trajectory)
 background:
   earth: false               # a textured Earth at the right angular size for altitude_km
   earth_probability: 0.5
@@ -49,6 +52,18 @@ sun:
 sensor:
   exposure_stops: 0.0        # exposure jitter 2**U(-s, s)
   noise_std: [0.0, 0.0]      # Gaussian read noise std on [0, 1] values, drawn per image
+realistic:                   # read by look=realistic only
+  detail: true               # Tango detail: wrinkled MLI (seeded normal map, roughness map), cell-grid panel,
+                             # round antenna mounts (same dimensions and keypoints)
+  texture_seed: 0
+  exposure: 0.1              # camera gain on the radiance, times the jitter 2**U(-s, s) of sensor.exposure_stops
+  earthshine: true           # the Earth's reflected sunlight as a second light
+  earth_albedo: 0.3
+  full_well_e: 4000          # shot noise: electrons at full scale (0: off); read noise is sensor.noise_std
+  defocus_px: [0.3, 0.7]     # Gaussian blur sigma (written px), drawn per image
+  bloom: true                # halo around light above full scale
+  bloom_sigma_px: 3.0
+  bloom_strength: 0.3
 model:
   kind: tango                # tango | cad
   parts: []                  # cad: [{file: PATH.obj|ply, material: gold_mli}, ...], one per material

@@ -33,6 +33,7 @@ from mtlpose.data.format import (
     write_split,
 )
 from mtlpose.geometry import Camera, project_body_points
+from mtlpose.render.look import LOOKS, Realism, describe, draw_sensor, expose, exposure_stats, summarise
 from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
 from mtlpose.render.scene import Background, Scene
 from mtlpose.render.tango import Model, cad_model, tango_model
@@ -50,6 +51,8 @@ from mtlpose.render.writer import (
 log = logging.getLogger(__name__)
 
 METHODS = ("auto", "window", "full")
+SUMMARY_KEY = "exposure_summary"
+"""Key of render_settings.json that holds the measured exposure (not part of the settings)."""
 
 
 class RenderConfigError(ValueError):
@@ -81,6 +84,9 @@ class RenderSettings:
         png_compression: zlib level of the PNGs (0-9).
         contact_sheet: images on the contact sheet (0: none).
         progress: show a progress bar.
+        look: ``simple`` (flat-shaded boxes, images kept byte for byte) or ``realistic`` (detailed
+            Tango, analytic Earth, camera model; see :mod:`mtlpose.render.look`).
+        realism: settings of the realistic look.
     """
 
     out_dir: Path
@@ -103,6 +109,8 @@ class RenderSettings:
     png_compression: int = 1
     contact_sheet: int = 16
     progress: bool = True
+    look: str = "simple"
+    realism: Realism = field(default_factory=Realism)
 
     def __post_init__(self) -> None:
         self.out_dir = Path(self.out_dir)
@@ -130,7 +138,15 @@ class RenderSettings:
             )
         if self.method not in METHODS:
             raise RenderConfigError(f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}")
-        if self.method == "window" and not self.background.black:
+        if self.look not in LOOKS:
+            raise RenderConfigError(f"unknown look {self.look!r}; choose one of {', '.join(LOOKS)}")
+        if self.look == "realistic" and self.background.stars:
+            raise RenderConfigError(
+                "background.stars cannot be used with look=realistic: at an exposure that keeps a "
+                "sunlit target below full scale the brightest star is ~1e-4 of the target's level, "
+                "under one 8-bit step; use look=simple for a star field"
+            )
+        if self.method == "window" and self.look == "simple" and not self.background.black:
             raise RenderConfigError("method=window needs a black background (earth and stars off)")
         if set(self.splits) != set(SPLITS) or any(v < 0 for v in self.splits.values()):
             raise RenderConfigError(
@@ -152,12 +168,16 @@ class RenderSettings:
         d = asdict(self)
         for k in ("out_dir", "shard", "num_shards", "merge", "progress", "variant", "contact_sheet"):
             d.pop(k)
+        if self.look == "simple":
+            # The simple look's settings file stays what it was before the look existed.
+            d.pop("look")
+            d.pop("realism")
         return json.loads(json.dumps(d, default=str))
 
 
-def build_model(spec: dict) -> Model:
+def build_model(spec: dict, detail: bool = False) -> Model:
     if spec.get("kind", "tango") == "tango":
-        return tango_model()
+        return tango_model(detail=detail)
     try:
         return cad_model(
             list(spec.get("parts") or []), spec.get("keypoints") or "", float(spec.get("scale", 1.0))
@@ -206,15 +226,24 @@ class DatasetRenderer:
 
     def __init__(self, settings: RenderSettings) -> None:
         self.s = settings
-        self.model = build_model(settings.model)
+        self.realistic = settings.look == "realistic"
+        self.model = build_model(settings.model, detail=self.realistic and settings.realism.detail)
         rw, rh = settings.render_resolution
         ww, wh = settings.write_resolution
         self.render_camera = Camera(rw, rh, settings.fov_deg)
         self.camera = self.render_camera.scaled(ww, wh)
         centre = (self.model.keypoints_m.min(0) + self.model.keypoints_m.max(0)) / 2
-        self.sampler = PoseSampler(settings.poses, self.camera, centre, earth=settings.background.earth)
+        self.sampler = PoseSampler(
+            settings.poses,
+            self.camera,
+            centre,
+            earth=settings.background.earth,
+            realism=settings.realism if self.realistic else None,
+        )
         self._scene: Scene | None = None
+        self._earth = None
         self.root = settings.out_dir
+        self.stats: list[tuple[float, float] | None] = []
 
     @property
     def scene(self) -> Scene:
@@ -225,12 +254,28 @@ class DatasetRenderer:
                     self.render_camera,
                     spp=self.s.spp,
                     max_depth=self.s.max_depth,
-                    background=self.s.background,
+                    # The realistic look's Earth is analytic (mtlpose.render.earth), not in the scene.
+                    background=Background() if self.realistic else self.s.background,
                     variant=self.s.variant,
+                    earthshine=self.realistic and self.s.realism.earthshine,
+                    texture_seed=self.s.realism.texture_seed,
                 )
             except ValueError as e:
                 raise RenderConfigError(str(e)) from e
+            if self.realistic and not self._scene.jit:
+                raise RenderConfigError(
+                    "look=realistic needs a JIT variant (llvm_ad_rgb or cuda_ad_rgb), "
+                    f"got {self._scene.variant}"
+                )
         return self._scene
+
+    @property
+    def earth(self):
+        if self._earth is None:
+            from mtlpose.render.earth import EarthRenderer
+
+            self._earth = EarthRenderer(self.camera, self.s.background.altitude_km, seed=self.s.seed)
+        return self._earth
 
     @property
     def use_window(self) -> bool:
@@ -253,6 +298,7 @@ class DatasetRenderer:
         fp = self.s.fingerprint()
         if settings_file.is_file():
             old = json.loads(settings_file.read_text())
+            old.pop(SUMMARY_KEY, None)
             diff = sorted(k for k in set(old) | set(fp) if old.get(k) != fp.get(k))
             if diff:
                 raise RenderConfigError(
@@ -286,6 +332,8 @@ class DatasetRenderer:
         return (x0 * ww // rw, y0 * wh // rh, -(-x1 * ww // rw), -(-y1 * wh // rh))
 
     def _render(self, index: int) -> tuple[np.ndarray, np.ndarray, Shot]:
+        if self.realistic:
+            return self._render_realistic(index)
         shot = self.sampler.shot(self.s.seed, index)
         scene = self.scene
         scene.set_pose(shot.R, shot.t, shot.light)
@@ -307,7 +355,45 @@ class DatasetRenderer:
         image = add_noise(image, shot.noise_std, np.random.default_rng([self.s.seed, index, 2]))
         return image, mask, shot
 
-    def _record(self, index: int, mask: np.ndarray, shot: Shot) -> Record:
+    def _render_realistic(self, index: int) -> tuple[dict, np.ndarray, Shot]:
+        """The linear image of the realistic look: the target in its window at full spp with its
+        coverage, composited over the analytic Earth; the camera model runs in :meth:`_develop`."""
+        shot = self.sampler.shot(self.s.seed, index)
+        scene = self.scene
+        scene.set_pose(shot.R, shot.t, shot.light)
+        (rw, rh), (ww, wh) = self.s.render_resolution, self.s.write_resolution
+        window = scene.window(shot.R, shot.t)
+        wwin = None if window is None else self._written_window(window)
+        mask = scene.mask(ww, wh, wwin)
+        f = rw // ww
+        if self.s.method == "full" or wwin is None or rw != f * ww or rh != f * wh:
+            lin, alpha = scene.render_window(shot.seed, (0, 0, rw, rh), alpha=True)
+            lin, alpha = downsample_area(lin, ww, wh), downsample_area(alpha, ww, wh)
+        else:
+            x0, y0, x1, y1 = wwin
+            crop, cover = scene.render_window(shot.seed, (x0 * f, y0 * f, x1 * f, y1 * f), alpha=True)
+            lin, alpha = np.zeros((wh, ww, 3), np.float32), np.zeros((wh, ww), np.float32)
+            lin[y0:y1, x0:x1] = downsample_area(crop, x1 - x0, y1 - y0)
+            alpha[y0:y1, x0:x1] = downsample_area(cover, x1 - x0, y1 - y0)
+        light = shot.light
+        if light.earth_in_view:
+            earth = self.earth.render(
+                light.earth_dir_cam, light.earth_spin, -light.direction_cam, light.irradiance
+            )
+            lin += (1.0 - alpha)[..., None] * earth
+        draw = draw_sensor(
+            self.s.realism, shot.exposure, shot.noise_std, np.random.default_rng([self.s.seed, index, 4])
+        )
+        return {"linear": lin, "sensor": draw}, mask, shot
+
+    def _develop(self, payload, mask: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Final uint8 image and the label's extra fields (realistic look: the camera model)."""
+        if not self.realistic:
+            return payload, {}
+        image = expose(payload["linear"], self.s.realism, payload["sensor"])
+        return image, {"sensor": payload["sensor"].to_json()}
+
+    def _record(self, index: int, mask: np.ndarray, shot: Shot, extra_fields: dict | None = None) -> Record:
         kp, vis = self.labels_of(shot)
         name = image_name(index)
         bbox = mask_bbox(mask)
@@ -316,6 +402,7 @@ class DatasetRenderer:
         extra = {"index": index}
         if self.s.poses.mode == "trajectory":
             extra.update(sequence=shot.sequence, frame=shot.frame)
+        extra.update(extra_fields or {})
         return Record(
             filename=name,
             q_vbs2tango_true=shot.q.tolist(),
@@ -333,8 +420,19 @@ class DatasetRenderer:
         Returns:
             (H, W, 3) uint8 RGB and (H, W) bool mask at the written resolution, and its record.
         """
-        image, mask, shot = self._render(index)
-        return image, mask, self._record(index, mask, shot)
+        payload, mask, shot = self._render(index)
+        image, extra = self._develop(payload, mask)
+        if self.realistic:
+            extra.update(self._exposure_fields(image, mask, shot))
+        return image, mask, self._record(index, mask, shot, extra)
+
+    def _exposure_fields(self, image: np.ndarray, mask: np.ndarray, shot: Shot) -> dict:
+        st = exposure_stats(image, mask)
+        self.stats.append(st)
+        out = {"earth_in_view": bool(shot.light.earth_in_view)}
+        if st is not None:
+            out.update(clipped_share=round(st[0], 5), target_mean=round(st[1], 2))
+        return out
 
     def write(self, index: int, image: np.ndarray, mask: np.ndarray, rec: Record) -> None:
         """Write image, mask, then the label (its presence marks the image done)."""
@@ -343,8 +441,14 @@ class DatasetRenderer:
         write_png(self.root / "masks" / name, mask.astype(np.uint8) * 255, self.s.png_compression)
         write_label(self.label_path(index), rec)
 
-    def _finish(self, index: int, image: np.ndarray, mask: np.ndarray, shot: Shot) -> None:
-        self.write(index, image, mask, self._record(index, mask, shot))
+    def _finish(self, index: int, payload, mask: np.ndarray, shot: Shot) -> None:
+        # Runs on the writer thread: the realistic look's camera model overlaps the next render.
+        image, extra = self._develop(payload, mask)
+        if self.realistic:
+            extra.update(self._exposure_fields(image, mask, shot))
+        else:
+            self.stats.append(exposure_stats(image, mask))
+        self.write(index, image, mask, self._record(index, mask, shot, extra))
 
     def run(self, limit: int | None = None) -> int:
         """Render this shard's missing images (at most ``limit``). Returns the number rendered."""
@@ -368,6 +472,7 @@ class DatasetRenderer:
         self.render_indices(todo, progress=self.s.progress)
         dt = time.perf_counter() - t0
         log.info("rendered %d images in %.1f s (%.1f images/min)", len(todo), dt, 60 * len(todo) / dt)
+        log.info("%s", describe(summarise(self.stats[-len(todo) :])))
         return len(todo)
 
     def render_indices(self, indices, progress: bool = False) -> None:
@@ -408,10 +513,33 @@ class DatasetRenderer:
             write_split(self.root, split, records)
             counts[split] = len(records)
             every += records
+        if self.realistic:
+            summary = summarise(
+                [
+                    None
+                    if r.extra.get("clipped_share") is None
+                    else (r.extra["clipped_share"], r.extra["target_mean"])
+                    for r in every
+                ]
+            )
+            summary["images_with_earth"] = sum(bool(r.extra.get("earth_in_view")) for r in every)
+            settings = json.loads((self.root / "render_settings.json").read_text())
+            settings[SUMMARY_KEY] = summary
+            atomic_write(self.root / "render_settings.json", json.dumps(settings, indent=2))
+            log.info(
+                "%s; the Earth in view in %d of %d",
+                describe(summary),
+                summary["images_with_earth"],
+                len(every),
+            )
         if self.s.contact_sheet > 0:
             every.sort(key=lambda r: r.filename)
             pick = np.linspace(0, len(every) - 1, min(self.s.contact_sheet, len(every))).round().astype(int)
-            write_png(self.root / "contact_sheet.png", contact_sheet(self.root, [every[k] for k in pick]), 6)
+            write_png(
+                self.root / "contact_sheet.png",
+                contact_sheet(self.root, [every[k] for k in pick], raw_beside=self.realistic),
+                6,
+            )
         log.info("merged %s: %s", self.root, counts)
         return counts
 
@@ -483,6 +611,21 @@ def settings_from_config(cfg: dict) -> RenderSettings:
             star_count=bg["star_count"],
             star_brightness=bg["star_brightness"],
         )
+        look = str(cfg.get("look", "simple"))
+        rl = dict(cfg.get("realistic") or {})
+        realism = Realism(
+            **{
+                k: tuple(v) if isinstance(v, list) else v
+                for k, v in rl.items()
+                if k in Realism.__dataclass_fields__
+            }
+        )
+        unknown = sorted(set(rl) - set(Realism.__dataclass_fields__))
+        if unknown:
+            raise RenderConfigError(
+                f"unknown realistic option(s) {', '.join(unknown)}; "
+                f"valid: {', '.join(Realism.__dataclass_fields__)}"
+            )
         res = cfg["resolution"]
         cam = cfg["camera"]
         if cam.get("focal_mm") is not None or cam.get("pixel_pitch_um") is not None:
@@ -511,6 +654,8 @@ def settings_from_config(cfg: dict) -> RenderSettings:
             png_compression=int(cfg["png_compression"]),
             contact_sheet=int(cfg["contact_sheet"]),
             progress=bool(cfg["progress"]),
+            look=look,
+            realism=realism,
         )
     except RenderConfigError:
         raise

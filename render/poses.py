@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mtlpose.geometry import Camera
+from mtlpose.render.look import Realism
 from mtlpose.render.scene import EARTH_RADIUS_KM, Lighting
 
 MODES = ("random", "trajectory")
@@ -211,10 +212,21 @@ class PoseSampler:
         camera: the camera (the frame the target centre must project into).
         centre_body: (3,) the target point placed in the frame, body frame, metres.
         earth: whether the scene draws the Earth.
+        realism: the realistic look's settings, or None for the simple look. With them every image
+            also gets an Earth direction out of view (when the Earth is not in view), no image puts
+            the target in the Earth's shadow, and the Earth's reflected light is set; these draws
+            come from a stream of their own, so poses are those of the simple look.
     """
 
-    def __init__(self, cfg: PoseConfig, camera: Camera, centre_body: np.ndarray, earth: bool = False) -> None:
-        self.cfg, self.camera, self.earth = cfg, camera, earth
+    def __init__(
+        self,
+        cfg: PoseConfig,
+        camera: Camera,
+        centre_body: np.ndarray,
+        earth: bool = False,
+        realism: Realism | None = None,
+    ) -> None:
+        self.cfg, self.camera, self.earth, self.realism = cfg, camera, earth, realism
         self.centre = np.asarray(centre_body, float)
         self.Kinv = np.linalg.inv(camera.K)
 
@@ -232,17 +244,48 @@ class PoseSampler:
         irr = rng.uniform(*cfg.irradiance)
         earth_dir = spin = None
         if self.earth and rng.uniform() < cfg.earth_probability:
-            rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + cfg.altitude_km))
-            half = math.radians(self.camera.fov_deg) / 2
-            # Angle from the optical axis to the Earth's centre: from the axis inside the disc to
-            # the limb just crossing the frame.
-            theta = rng.uniform(max(0.0, rho - half), rho + 0.9 * half)
-            phi = rng.uniform(0, 2 * math.pi)
-            earth_dir = np.array(
-                [math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)]
-            )
+            earth_dir = self._earth_in_view(rng)
             spin = quat_to_matrix(random_quaternion(rng))
         return Lighting(-to_sun, irr, earth_dir, spin)
+
+    def _earth_in_view(self, rng: np.random.Generator) -> np.ndarray:
+        rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + self.cfg.altitude_km))
+        half = math.radians(self.camera.fov_deg) / 2
+        # Angle from the optical axis to the Earth's centre: from the axis inside the disc to
+        # the limb just crossing the frame.
+        theta = rng.uniform(max(0.0, rho - half), rho + 0.9 * half)
+        phi = rng.uniform(0, 2 * math.pi)
+        return np.array([math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)])
+
+    def _realistic_light(self, light: Lighting, key: list[int]) -> Lighting:
+        """The Earth of the realistic look: in view or out of view, never eclipsing the sun, and its
+        reflected sunlight on the target (Bond albedo x view factor sin^2(rho) x lit share)."""
+        rng = np.random.default_rng([*key, 3])
+        rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + self.cfg.altitude_km))
+        to_sun = -np.asarray(light.direction_cam, float)
+        clear = math.cos(rho + math.radians(3.0))  # the sun stays 3 deg outside the Earth's disc
+        e, in_view = light.earth_dir_cam, light.earth_dir_cam is not None
+        for _ in range(64):
+            if not in_view or float(e @ to_sun) < clear:
+                break
+            e = self._earth_in_view(rng)
+        else:
+            in_view = False
+        if not in_view:
+            W, H = self.camera.width, self.camera.height
+            corner = math.atan(math.hypot(W / 2, H / 2) / self.camera.fx)
+            # Out of view: the whole disc (and its glow) outside the frame's corner cone.
+            far = math.cos(rho + corner + math.radians(2.0))
+            while True:
+                e = _unit(rng)
+                if e[2] < far and float(e @ to_sun) < clear:
+                    break
+        spin = light.earth_spin if light.earth_spin is not None else quat_to_matrix(random_quaternion(rng))
+        shine = 0.0
+        if self.realism.earthshine:
+            lit = (1.0 - float(e @ to_sun)) / 2.0  # share of the Earth's visible disc in daylight
+            shine = light.irradiance * self.realism.earth_albedo * math.sin(rho) ** 2 * lit
+        return Lighting(light.direction_cam, light.irradiance, e, spin, in_view, shine)
 
     def _finish(self, rng, q, R, t, light, sequence, frame) -> Shot:
         cfg = self.cfg
@@ -271,7 +314,10 @@ class PoseSampler:
         m = cfg.center_margin
         u, v = rng.uniform(m * W, (1 - m) * W), rng.uniform(m * H, (1 - m) * H)
         R, t = self._place(q, self._ray(u, v), rng.uniform(*cfg.range_m))
-        return self._finish(rng, q, R, t, self._light(rng), index, 0)
+        light = self._light(rng)
+        if self.realism is not None:
+            light = self._realistic_light(light, [seed, index])
+        return self._finish(rng, q, R, t, light, index, 0)
 
     def _trajectory(self, seed: int, index: int) -> Shot:
         cfg, W, H = self.cfg, self.camera.width, self.camera.height
@@ -287,6 +333,8 @@ class PoseSampler:
         amp = np.array([W, H]) * srng.uniform(0, 0.5 - m, 2) * 0.5
         ph = srng.uniform(0, 2 * math.pi, 2)
         light = self._light(srng)
+        if self.realism is not None:
+            light = self._realistic_light(light, [seed, seq, 1])
         tau = k / (L - 1) if L > 1 else 0.0
         range_m = cfg.start_range_m * (cfg.end_range_m / cfg.start_range_m) ** tau
         uv = np.array([W, H]) / 2 + amp * np.sin(2 * math.pi * tau + ph)

@@ -63,16 +63,21 @@ class Lighting:
         irradiance: sun irradiance (Mitsuba units; about 3 gives a mid-grey gold bus).
         earth_dir_cam: (3,) unit vector to the Earth's centre, or None for no Earth in this image.
         earth_spin: (3, 3) rotation of the Earth texture (varies the continents seen).
+        earth_in_view: realistic look: whether the Earth is in the frame (``earth_dir_cam`` is then
+            set in every image, in view or not, for its light on the target); None in the simple look.
+        earthshine: irradiance of the Earth's reflected sunlight on the target (realistic look).
     """
 
     direction_cam: np.ndarray
     irradiance: float
     earth_dir_cam: np.ndarray | None = None
     earth_spin: np.ndarray | None = None
+    earth_in_view: bool | None = None
+    earthshine: float = 0.0
 
 
-def _mesh(mi, part, scale: float):
-    bsdf = mi.load_dict(MATERIALS[part.material])
+def _mesh(mi, part, scale: float, materials: dict[str, dict]):
+    bsdf = mi.load_dict(materials[part.material])
     if part.file is not None:
         kind = "obj" if part.file.suffix.lower() == ".obj" else "ply"
         try:
@@ -91,13 +96,16 @@ def _mesh(mi, part, scale: float):
     props["bsdf"] = bsdf
     if part.material == "emitter":
         props["emitter"] = mi.load_dict({"type": "area", "radiance": 1.0})
-    mesh = mi.Mesh(part.name, len(part.vertices), len(part.faces), props=props)
+    textured = part.uv is not None
+    mesh = mi.Mesh(part.name, len(part.vertices), len(part.faces), props=props, has_vertex_texcoords=textured)
     p = mi.traverse(mesh)
     # The buffer types differ per variant (JIT Float vs scalar ArrayXf): reuse the mesh's own.
     p["vertex_positions"] = type(p["vertex_positions"])(
         np.ascontiguousarray(part.vertices * scale, np.float32).ravel()
     )
     p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
+    if textured:
+        p["vertex_texcoords"] = type(p["vertex_texcoords"])(np.ascontiguousarray(part.uv, np.float32).ravel())
     p.update()
     return mesh
 
@@ -172,6 +180,8 @@ class Scene:
         max_depth: path length of the path tracer.
         background: background switches.
         variant: Mitsuba variant or ``auto`` (see :func:`mtlpose.render.variant.select_variant`).
+        earthshine: add a second directional light, the Earth's reflected sunlight (realistic look).
+        texture_seed: seed of the textured materials of a detailed model.
     """
 
     def __init__(
@@ -183,6 +193,8 @@ class Scene:
         max_depth: int = 4,
         background: Background = Background(),
         variant: str = "auto",
+        earthshine: bool = False,
+        texture_seed: int = 0,
     ) -> None:
         if spp <= 0:
             raise ValueError(f"spp must be a positive integer, got {spp}")
@@ -214,8 +226,16 @@ class Scene:
             },
             "sun": {"type": "directional", "direction": [0.0, 0.0, 1.0], "irradiance": 1.0},
         }
+        if earthshine:
+            d["earthshine"] = {"type": "directional", "direction": [0.0, 0.0, 1.0], "irradiance": 0.0}
+        self.earthshine = earthshine
+        materials = dict(MATERIALS)
+        if model.info.get("detail"):
+            from mtlpose.render.materials import realistic_materials
+
+            materials.update(realistic_materials(mi, texture_seed))
         for part in model.parts:
-            d[part.name] = _mesh(mi, part, model.scale)
+            d[part.name] = _mesh(mi, part, model.scale, materials)
         if background.earth:
             d["earth"] = {
                 "type": "sphere",
@@ -263,6 +283,13 @@ class Scene:
         sun = look_at_matrix(R.T @ np.asarray(light.direction_cam, float))
         self.params["sun.to_world"] = mi.ScalarTransform4f(sun.tolist())
         self.params["sun.irradiance.value"] = float(light.irradiance)
+        if self.earthshine:
+            e = light.earth_dir_cam if light.earth_dir_cam is not None else np.array([0.0, 0.0, -1.0])
+            # The Earth's light travels from the Earth's centre towards the target.
+            self.params["earthshine.to_world"] = mi.ScalarTransform4f(
+                look_at_matrix(R.T @ -np.asarray(e, float)).tolist()
+            )
+            self.params["earthshine.irradiance.value"] = float(light.earthshine)
         if not self.background.earth:
             self.params.update()
             return
@@ -325,16 +352,53 @@ class Scene:
         img[y0:y1, x0:x1] = self.render_window(seed, window)
         return img
 
-    def render_window(self, seed: int, window: tuple[int, int, int, int]) -> np.ndarray:
+    def render_window(self, seed: int, window: tuple[int, int, int, int], alpha: bool = False):
         """Render only ``window`` ``(x0, y0, x1, y1)`` (JIT variants, black background).
 
+        Args:
+            seed: sampler seed.
+            window: the pixels to render.
+            alpha: also return the target's coverage (share of each pixel's samples that hit it).
+
         Returns:
-            (y1 - y0, x1 - x0, 3) float32 linear RGB, the same estimator as a full render's pixels.
+            (y1 - y0, x1 - x0, 3) float32 linear RGB, the same estimator as a full render's pixels;
+            with ``alpha`` also (y1 - y0, x1 - x0) float32 coverage in [0, 1].
         """
         x0, y0, x1, y1 = window
         if x1 <= x0 or y1 <= y0:
-            return np.zeros((max(0, y1 - y0), max(0, x1 - x0), 3), np.float32)
+            empty = np.zeros((max(0, y1 - y0), max(0, x1 - x0), 3), np.float32)
+            return (empty, empty[..., 0]) if alpha else empty
+        if alpha:
+            return self._render_window_alpha(seed, x0, y0, x1 - x0, y1 - y0)
         return self._render_window(seed, x0, y0, x1 - x0, y1 - y0)
+
+    def _render_window_alpha(self, seed: int, x0: int, y0: int, w: int, h: int):
+        # The same rays and samples as _render_window; its kernel is left as it is so that images of
+        # the simple look stay byte for byte what they were.
+        mi, dr = self.mi, self.dr
+        spp, n = self.spp, w * h * self.spp
+        sampler = self.sensor.sampler().clone()
+        sampler.set_sample_count(spp)
+        sampler.seed(dr.opaque(mi.UInt32, seed), n)
+        idx = dr.arange(mi.UInt32, n) // dr.opaque(mi.UInt32, spp)
+        wo = dr.opaque(mi.UInt32, w)
+        px = mi.Float(idx % wo + dr.opaque(mi.UInt32, x0))
+        py = mi.Float(idx // wo + dr.opaque(mi.UInt32, y0))
+        res = mi.ScalarVector2f(self.camera.width, self.camera.height)
+        ray, weight = self.sensor.sample_ray(
+            0.0, sampler.next_1d(), (mi.Point2f(px, py) + sampler.next_2d()) / res, sampler.next_2d()
+        )
+        L, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
+        L = mi.Color3f(L) * weight
+        # Coverage from the camera ray itself (the integrator's own validity flag also counts rays
+        # that only miss after a bounce); the scene holds only the target.
+        hit = mi.Float(self.scene.ray_test(ray))
+        dr.eval(L, hit)
+        sums = [dr.block_sum(L[c], spp) for c in range(3)] + [dr.block_sum(hit, spp)]
+        dr.eval(*sums)
+        out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
+        out = out.reshape(h, w, 4).astype(np.float32)
+        return out[..., :3], out[..., 3]
 
     def _render_window(self, seed: int, x0: int, y0: int, w: int, h: int) -> np.ndarray:
         # mi.render with a film crop recompiles for every new crop size; calling the integrator on

@@ -116,6 +116,7 @@ class Part:
         vertices: (V, 3) body-frame vertices, metres (procedural parts), or None for a file.
         faces: (F, 3) vertex indices, counter-clockwise seen from outside.
         file: OBJ or PLY path (CAD parts), vertices in ``scale`` units.
+        uv: (V, 2) texture coordinates of the vertices (textured parts of the detailed Tango), or None.
     """
 
     name: str
@@ -123,6 +124,7 @@ class Part:
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
     file: Path | None = None
+    uv: np.ndarray | None = None
 
 
 @dataclass
@@ -190,8 +192,87 @@ def _merge(meshes) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(vs), np.concatenate(fs)
 
 
-def tango_model() -> Model:
-    """The procedural Tango: gold MLI bus with a silver MLI base, solar panel, three whip antennas."""
+def textured_box(lo, hi, faces: tuple[str, ...], uv_size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Axis-aligned box faces with their own 4 vertices each and texture coordinates.
+
+    Args:
+        lo, hi: (3,) corners.
+        faces: which faces (``-x`` ... ``+z``).
+        uv_size: (3,) metres per texture unit along x, y, z; (u, v) of a face are its two in-plane
+            coordinates, measured from ``lo``, divided by these.
+
+    Returns:
+        (4F, 3) vertices, (2F, 3) outward triangles, (4F, 2) texture coordinates.
+    """
+    lo, hi, size = np.asarray(lo, float), np.asarray(hi, float), np.asarray(uv_size, float)
+    vs, uvs, fs = [], [], []
+    for name in faces:
+        a = "xyz".index(name[1])
+        b, c = [k for k in range(3) if k != a]
+        quad = []
+        for sb, sc in ((0, 0), (1, 0), (1, 1), (0, 1)):
+            p = np.empty(3)
+            p[a] = hi[a] if name[0] == "+" else lo[a]
+            p[b], p[c] = (hi[b] if sb else lo[b]), (hi[c] if sc else lo[c])
+            quad.append(p)
+        n = len(vs)
+        vs += quad
+        uvs += [[(p[b] - lo[b]) / size[b], (p[c] - lo[c]) / size[c]] for p in quad]
+        fs += [(n, n + 1, n + 2), (n, n + 2, n + 3)]
+    v = np.array(vs)
+    return v, _orient_outward(v, np.array(fs), (lo + hi) / 2), np.array(uvs)
+
+
+def _detailed_parts() -> list[Part]:
+    """Parts of the detailed Tango: the same dimensions, textured MLI and panel, round antenna mounts."""
+    from mtlpose.render.materials import MLI_TILE_M
+
+    tile = (MLI_TILE_M,) * 3
+    v, f, uv = textured_box(BUS_LO, BUS_HI, ("-x", "+x", "-y", "+y", "+z"), tile)
+    parts = [Part("bus", "gold_mli", v, f, uv=uv)]
+    v, f, uv = textured_box(BUS_LO, BUS_HI, ("-z",), tile)
+    parts.append(Part("bus_base", "silver_mli", v, f, uv=uv))
+    v, f, uv = textured_box(PANEL_LO, PANEL_HI, ("+z",), PANEL_HI - PANEL_LO)
+    parts.append(Part("panel_cells", "solar_panel", v, f, uv=uv))
+    parts.append(
+        Part(
+            "panel_frame",
+            "aluminium",
+            *_merge(
+                [box_mesh(PANEL_LO, PANEL_HI, ("-x", "+x", "-y", "+y", "-z"))]
+                + [
+                    tube_mesh([x, y, BUS_HI[2]], [x, y, PANEL_LO[2]], 0.018, sides=12)
+                    for x in (-0.3, 0.3)
+                    for y in (-0.2, 0.24)
+                ]
+            ),
+        )
+    )
+    mounts, rods = [], []
+    for tip, base in ANTENNAS:
+        wall = np.array([base[0], BUS_HI[1] if base[1] > 0 else BUS_LO[1], base[2]])
+        out = (base - wall) / np.linalg.norm(base - wall)
+        # A flange on the wall, a standoff to the base, and a collar where the rod starts.
+        mounts.append(tube_mesh(wall, wall + 0.004 * out, 0.022, sides=16))
+        mounts.append(tube_mesh(wall, base, 0.009, sides=16))
+        axis = (tip - base) / np.linalg.norm(tip - base)
+        mounts.append(tube_mesh(base - 0.008 * axis, base + 0.02 * axis, 0.0085, sides=16))
+        rods.append(tube_mesh(base, tip, ANTENNA_RADIUS_M, sides=16))
+    parts.append(Part("antenna_mounts", "aluminium", *_merge(mounts)))
+    parts.append(Part("antennas", "aluminium", *_merge(rods)))
+    return parts
+
+
+def tango_model(detail: bool = False) -> Model:
+    """The procedural Tango: gold MLI bus with a silver MLI base, solar panel, three whip antennas.
+
+    Args:
+        detail: the detailed model of ``look: realistic`` (wrinkled MLI, cell-grid panel, round
+            antenna mounts); False gives the flat-shaded boxes of ``look: simple``, unchanged.
+    """
+    if detail:
+        names, pts = tango_keypoints()
+        return Model(_detailed_parts(), names, pts, 1.0, {"kind": "tango", "detail": True})
     sides = ("-x", "+x", "-y", "+y", "+z")
     parts = [
         Part("bus", "gold_mli", *box_mesh(BUS_LO, BUS_HI, sides)),

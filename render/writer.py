@@ -90,15 +90,21 @@ def read_label(path: Path) -> dict:
     return json.loads(Path(path).read_text())
 
 
-def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int = 256) -> np.ndarray:
+def contact_sheet(
+    root: Path, records: list[Record], columns: int = 4, tile: int = 256, raw_beside: bool = False
+) -> np.ndarray:
     """A grid of images with the mask outline (green), bbox (red) and in-frame keypoints (yellow;
     SPEED-11 subset not distinguished), each tile labelled with its file and range.
 
+    Args:
+        raw_beside: put each image as rendered left of its overlay (two tiles per image).
+
     Returns:
-        (rows * tile, columns * tile, 3) uint8 RGB.
+        (rows * tile, columns * tile, 3) uint8 RGB (twice as wide with ``raw_beside``).
     """
     rows = max(1, -(-len(records) // columns))
-    sheet = np.zeros((rows * tile, columns * tile, 3), np.uint8)
+    per = 2 if raw_beside else 1
+    sheet = np.zeros((rows * tile, columns * per * tile, 3), np.uint8)
     for n, rec in enumerate(records):
         img = read_png(Path(root) / "images" / rec.filename)
         if img.ndim == 2:
@@ -106,6 +112,7 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
         H, W = img.shape[:2]
         s = tile / max(H, W)
         out = cv2.resize(img, (round(W * s), round(H * s)), interpolation=cv2.INTER_AREA).copy()
+        raw = out.copy()
         if rec.mask:
             m = read_png(Path(root) / rec.mask)
             m = cv2.resize(m, (out.shape[1], out.shape[0]), interpolation=cv2.INTER_NEAREST)
@@ -131,5 +138,9 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
             cv2.LINE_AA,
         )
         r, c = divmod(n, columns)
+        c *= per
+        if raw_beside:
+            sheet[r * tile : r * tile + raw.shape[0], c * tile : c * tile + raw.shape[1]] = raw
+            c += 1
         sheet[r * tile : r * tile + out.shape[0], c * tile : c * tile + out.shape[1]] = out
     return sheet

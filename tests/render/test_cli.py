@@ -24,7 +24,8 @@ def test_default_is_paper_setup():
     s = settings_from_config(_compose())
     assert s.num_images == 40000 and s.render_resolution == (1024, 1024) and s.write_resolution == (512, 512)
     assert s.splits == {"train": 0.7, "validation": 0.2, "test": 0.1} and s.poses.range_m == (1.0, 25.0)
-    assert s.fov_deg == 35.0 and s.poses.mode == "random" and s.background.black
+    assert s.fov_deg == 35.0 and s.poses.mode == "random"
+    assert s.look == "realistic" and s.background.earth and not s.background.stars
 
 
 def test_presets():

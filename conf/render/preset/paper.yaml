@@ -1,3 +1,11 @@
 # @package _global_
-# The paper-like setup (same as no preset, named for sweeps over presets).
+# The paper setup, and the default without a preset: the realistic look (detailed Tango, analytic
+# Earth in about half of the images, the camera model of `realistic` in render.yaml).
 name: paper
+look: realistic
+background:
+  earth: true
+  earth_probability: 0.5
+sensor:
+  exposure_stops: 0.5
+  noise_std: [0.0005, 0.002]

@@ -1,0 +1,176 @@
+"""The two looks of a dataset, and the camera of the realistic one (exposure, optics, noise).
+
+``simple`` is the renderer as it was first written: flat-shaded boxes, the linear image scaled by
+the exposure jitter, clipped and quantised; its images are kept byte for byte (the CPU training
+presets ``quick`` and ``learn`` use it). ``realistic`` renders the detailed Tango and an analytic
+Earth, and passes the linear image through a camera model, in this order:
+
+1. exposure: a fixed gain per preset (``realistic.exposure``) times the jitter 2**U(-s, s) of
+   ``sensor.exposure_stops``;
+2. defocus: a Gaussian blur of ``realistic.defocus_px`` (sigma, written pixels), drawn per image;
+3. bloom (optional): the light above full scale spreads into a halo, as charge and lens glare do;
+4. noise: shot noise (Poisson statistics of ``realistic.full_well_e`` electrons at full scale, as a
+   Gaussian of variance x / full_well) and Gaussian read noise ``sensor.noise_std``, drawn per image;
+5. clip to full scale and encode as 8-bit sRGB.
+
+Stars are not drawn in the realistic look: an exposure that keeps a sunlit target below full scale
+puts even the brightest stars about 1e-4 below it (see :data:`STAR_TO_TARGET`), under one 8-bit level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mtlpose.render.writer import linear_to_srgb8
+
+LOOKS = ("simple", "realistic")
+
+# A magnitude -1.5 star (Sirius, the brightest) gives 1.1e-7 W/m^2 at the aperture; a sunlit
+# surface of albedo 0.3 has radiance 0.3 * 1361 / pi = 130 W/m^2/sr, i.e. 4.7e-5 W/m^2 over one
+# pixel (0.6 mrad square, 35 deg over 1024 px). The star, focused into one pixel, is that fraction
+# of the target's level; dimmer stars are less still.
+STAR_TO_TARGET = 1.1e-7 / (130.0 * (np.radians(35.0) / 1024) ** 2)
+
+
+@dataclass(frozen=True)
+class Realism:
+    """Settings of ``look: realistic`` (ignored by ``look: simple``).
+
+    Attributes:
+        detail: the detailed Tango (wrinkled MLI, cell-grid panel, antenna mounts); False keeps the
+            flat boxes under the realistic camera.
+        texture_seed: seed of the MLI wrinkles and panel cells.
+        exposure: camera gain on the linear radiance, before the exposure jitter.
+        earthshine: Earth albedo as a second, directional light, with the Earth in view or not.
+        earth_albedo: Bond albedo of the Earth (its light on the target).
+        full_well_e: electrons at full scale (shot noise; 0: none).
+        defocus_px: (min, max) Gaussian blur sigma in written pixels, uniform per image.
+        bloom: spread light above full scale into a halo.
+        bloom_sigma_px: width of the halo (written pixels).
+        bloom_strength: share of the excess light that goes into the halo.
+    """
+
+    detail: bool = True
+    texture_seed: int = 0
+    exposure: float = 0.1
+    earthshine: bool = True
+    earth_albedo: float = 0.3
+    full_well_e: float = 4000.0
+    defocus_px: tuple[float, float] = (0.3, 0.7)
+    bloom: bool = True
+    bloom_sigma_px: float = 3.0
+    bloom_strength: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not self.exposure > 0:
+            raise ValueError(f"realistic.exposure must be > 0, got {self.exposure}")
+        if not 0 <= self.earth_albedo <= 1:
+            raise ValueError(f"realistic.earth_albedo must lie in [0, 1], got {self.earth_albedo}")
+        if self.full_well_e < 0:
+            raise ValueError(f"realistic.full_well_e must be >= 0 (0: no shot noise), got {self.full_well_e}")
+        lo, hi = self.defocus_px
+        if not 0 <= lo <= hi:
+            raise ValueError(f"realistic.defocus_px must satisfy 0 <= min <= max, got {self.defocus_px}")
+        if self.bloom_sigma_px <= 0 or self.bloom_strength < 0:
+            raise ValueError("realistic.bloom_sigma_px must be > 0 and realistic.bloom_strength >= 0")
+
+
+@dataclass(frozen=True)
+class SensorDraw:
+    """The camera's per-image draws (written into the image's label).
+
+    Attributes:
+        seed: seed of the noise.
+        gain: exposure gain (base exposure times the jitter).
+        defocus_px: blur sigma, written pixels.
+        read_noise: read noise std on [0, 1] values.
+    """
+
+    seed: int
+    gain: float
+    defocus_px: float
+    read_noise: float
+
+    def to_json(self) -> dict:
+        return {
+            "seed": self.seed,
+            "gain": round(self.gain, 6),
+            "defocus_px": round(self.defocus_px, 4),
+            "read_noise": round(self.read_noise, 6),
+        }
+
+
+def draw_sensor(
+    realism: Realism, exposure_jitter: float, noise_std: float, rng: np.random.Generator
+) -> SensorDraw:
+    """The per-image camera draws from a stream of their own (the pose draws stay untouched)."""
+    return SensorDraw(
+        seed=int(rng.integers(0, 2**31 - 1)),
+        gain=realism.exposure * exposure_jitter,
+        defocus_px=float(rng.uniform(*realism.defocus_px)),
+        read_noise=noise_std,
+    )
+
+
+def expose(linear: np.ndarray, realism: Realism, draw: SensorDraw) -> np.ndarray:
+    """The camera of the realistic look on a linear (H, W, 3) float32 image at the written resolution.
+
+    Returns:
+        (H, W, 3) uint8 sRGB.
+    """
+    x = linear * np.float32(draw.gain)
+    if draw.defocus_px > 0:
+        x = cv2.GaussianBlur(x, (0, 0), draw.defocus_px, borderType=cv2.BORDER_REFLECT)
+    if realism.bloom:
+        excess = np.maximum(x - 1.0, 0.0)
+        if excess.any():
+            halo = cv2.GaussianBlur(excess, (0, 0), realism.bloom_sigma_px, borderType=cv2.BORDER_CONSTANT)
+            x = x + np.float32(realism.bloom_strength) * halo.mean(-1, keepdims=True)
+    rng = np.random.default_rng(draw.seed)
+    var = np.float32(draw.read_noise**2)
+    if realism.full_well_e > 0:
+        var = np.maximum(x, 0.0) * np.float32(1.0 / realism.full_well_e) + var
+    if np.any(var > 0):
+        x = x + np.sqrt(var) * rng.standard_normal(x.shape, dtype=np.float32)
+    return linear_to_srgb8(x)
+
+
+def exposure_stats(image8: np.ndarray, mask: np.ndarray) -> tuple[float, float] | None:
+    """Share of the target's pixels that are clipped (any channel at 255) and the target's mean
+    8-bit level, over the mask; None for an empty mask."""
+    if not mask.any():
+        return None
+    px = image8[mask]
+    return float((px == 255).any(-1).mean()), float(px.mean())
+
+
+def summarise(stats: list[tuple[float, float] | None]) -> dict:
+    """Dataset-level exposure summary from per-image :func:`exposure_stats`."""
+    s = np.array([x for x in stats if x is not None], float).reshape(-1, 2)
+    if len(s) == 0:
+        return {"images_with_target": 0}
+    clip, level = s[:, 0], s[:, 1]
+    return {
+        "images_with_target": len(s),
+        "clipped_share_median": round(float(np.median(clip)), 5),
+        "clipped_share_p90": round(float(np.quantile(clip, 0.9)), 5),
+        "images_clipped_le_5pct": round(float((clip <= 0.05).mean()), 4),
+        "target_mean_level_median": round(float(np.median(level)), 2),
+        "target_mean_level_p10_p90": [round(float(np.quantile(level, q)), 2) for q in (0.1, 0.9)],
+    }
+
+
+def describe(summary: dict) -> str:
+    if not summary.get("images_with_target"):
+        return "target exposure: no image shows the target"
+    lo, hi = summary["target_mean_level_p10_p90"]
+    return (
+        f"target exposure over {summary['images_with_target']} images: clipped share median "
+        f"{100 * summary['clipped_share_median']:.2f} % (90th percentile "
+        f"{100 * summary['clipped_share_p90']:.2f} %), {100 * summary['images_clipped_le_5pct']:.0f} % of "
+        f"images <= 5 % clipped; mean level median {summary['target_mean_level_median']:.0f}/255 "
+        f"(10-90 %: {lo:.0f}-{hi:.0f})"
+    )
