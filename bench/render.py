@@ -1,9 +1,11 @@
 """Render benchmark: pipeline overhead, throughput per resolution and method, one process vs two shards.
 
-    python bench/render.py [--n 60]
+    python bench/render.py [--n 60] [--realistic-only]
 
-Poses are the dataset's own (seed 0, random mode, 1-25 m), 16 spp, black space. Every timing is
-steady state: each configuration first renders two images so that no kernel compile is counted.
+Poses are the dataset's own (seed 0, random mode, 1-25 m), 16 spp. The simple look is measured in
+black space; the realistic look (the paper preset's) twice at 1024 -> 512: black-space frames (no
+Earth in view) and Earth frames (the Earth in view in every image). Every timing is steady state:
+each configuration first renders two images so that no kernel compile is counted.
 """
 
 from __future__ import annotations
@@ -33,10 +35,45 @@ def _pipeline(r: DatasetRenderer, indices) -> float:
     return time.perf_counter() - t0
 
 
+def _realistic(out: Path, earth: bool) -> RenderSettings:
+    """The paper preset (conf/render/preset/paper.yaml) at 1024 -> 512, 16 spp, with the Earth in view
+    in no image or in every image."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    import mtlpose.render.cli as cli
+    from mtlpose.render.dataset import settings_from_config
+
+    overrides = [
+        "preset=paper", f"out_dir={out}", "num_images=10000", "spp=16", "progress=false",
+        f"background.earth={str(earth).lower()}", "background.earth_probability=1.0",
+    ]  # fmt: skip
+    with initialize_config_dir(config_dir=str(cli.REPO / "conf"), version_base="1.3"):
+        cfg = compose("render", overrides=overrides)
+    s = settings_from_config(OmegaConf.to_container(cfg, resolve=True))
+    assert s.look == "realistic" and s.render_resolution == (1024, 1024) and s.write_resolution == (512, 512)
+    return s
+
+
 def _bare(r: DatasetRenderer, indices, window: bool) -> float:
-    """Seconds for only moving the scene and rendering (no mask, labels, conversion or files)."""
+    """Seconds for only moving the scene and rendering (no mask, labels, conversion or files).
+    Realistic look: the target's window with its coverage, and the Earth where it is in view."""
     shots = [r.sampler.shot(r.s.seed, i) for i in indices]
     scene = r.scene
+    if r.realistic:
+        earth = r.earth
+        (rw, rh), (ww, _) = r.s.render_resolution, r.s.write_resolution
+        f = rw // ww
+        t0 = time.perf_counter()
+        for s in shots:
+            scene.set_pose(s.R, s.t, s.light)
+            win = scene.window(s.R, s.t)
+            # The same pixels as the pipeline: the window widened to whole written pixels.
+            win = (0, 0, rw, rh) if win is None else tuple(f * c for c in r._written_window(win))
+            scene.render_window(s.seed, win, alpha=True)
+            if s.light.earth_in_view:
+                earth.render(s.light.earth_dir_cam, s.light.earth_spin, -s.light.direction_cam, 8.0)
+        return time.perf_counter() - t0
     t0 = time.perf_counter()
     for s in shots:
         scene.set_pose(s.R, s.t, s.light)
@@ -66,6 +103,7 @@ def shard_worker(out: str, shard: int, n: int, start_at: float) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=60, help="images per 512 px measurement")
+    ap.add_argument("--realistic-only", action="store_true", help="only the realistic look's two rows")
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
@@ -76,6 +114,20 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        ratios = {}
+        for label, earth in (("black space", False), ("Earth frames", True)):
+            r = DatasetRenderer(_realistic(tmp / f"real_{earth}", earth))
+            _warm(r)
+            # (A drawn Earth that would eclipse the sun moves out of view: skip those few.)
+            idx = [i for i in range(3 * n) if r.sampler.shot(0, i).light.earth_in_view == earth][:n]
+            pipe_r, bare_r = _pipeline(r, idx), _bare(r, idx, window=True)
+            rows.append((f"1024 -> 512, realistic, {label}: pipeline", pipe_r, n))
+            rows.append((f"1024 -> 512, realistic, {label}: bare render", bare_r, n))
+            ratios[label] = pipe_r / bare_r
+        variant = r.scene.variant
+        if a.realistic_only:
+            _report(rows, variant, ratios)
+            return
         r512 = DatasetRenderer(_settings(tmp / "w512", 512, 512))
         _warm(r512)
         idx = list(range(n))
@@ -109,16 +161,22 @@ def main() -> None:
         ends = [json.loads(p.communicate()[0].strip().splitlines()[-1])["end"] for p in procs]
         two = max(ends) - start_at
 
-    print(f"\nrender benchmark ({variant}, 16 spp, dataset poses 1-25 m, black space)\n")
-    print(f"{'configuration':45s} {'images':>6s} {'s/image':>8s} {'images/min':>10s}")
-    for name, sec, k in rows:
-        print(f"{name:45s} {k:6d} {sec / k:8.4f} {60 * k / sec:10.0f}")
-    print(f"{'512 -> 512, window: pipeline, 2 shards':45s} {n:6d} {two / n:8.4f} {60 * n / two:10.0f}")
-    print()
-    print(f"pipeline / bare render, window, 512       : {pipe / bare_w:.3f}  (goal <= 1.10)")
+    rows.append(("512 -> 512, window: pipeline, 2 shards", two, n))
+    _report(rows, variant, ratios)
+    print(f"pipeline / bare render, window, 512       : {pipe / bare_w:.3f}")
     print(f"pipeline / bare render, window, 1024->512 : {pipe_1k / bare_1k:.3f}")
     print(f"pipeline (window) / bare mi.render (full) : {pipe / bare_f:.3f}")
     print(f"two shards / one process, images/min      : {pipe / two:.2f}x")
+
+
+def _report(rows, variant: str, ratios: dict) -> None:
+    print(f"\nrender benchmark ({variant}, 16 spp, dataset poses 1-25 m)\n")
+    print(f"{'configuration':55s} {'images':>6s} {'s/image':>8s} {'images/min':>10s}")
+    for name, sec, k in rows:
+        print(f"{name:55s} {k:6d} {sec / k:8.4f} {60 * k / sec:10.0f}")
+    print()
+    for label, ratio in ratios.items():
+        print(f"pipeline / bare render, realistic, {label:13s}: {ratio:.3f}")
 
 
 if __name__ == "__main__":

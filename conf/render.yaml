@@ -56,7 +56,7 @@ realistic:                   # read by look=realistic only
   detail: true               # Tango detail: wrinkled MLI (seeded normal map, roughness map), cell-grid panel,
                              # round antenna mounts (same dimensions and keypoints)
   texture_seed: 0
-  exposure: 0.1              # camera gain on the radiance, times the jitter 2**U(-s, s) of sensor.exposure_stops
+  exposure: 0.14             # camera gain on the radiance, times the jitter 2**U(-s, s) of sensor.exposure_stops
   earthshine: true           # the Earth's reflected sunlight as a second light
   earth_albedo: 0.3
   full_well_e: 4000          # shot noise: electrons at full scale (0: off); read noise is sensor.noise_std

@@ -465,7 +465,8 @@ class DatasetRenderer:
         log.info(
             "rendering %d images (shard %d/%d) with %s, %s, %d spp, %dx%d -> %dx%d",
             len(todo), self.s.shard, self.s.num_shards, self.scene.variant,
-            "window" if self.use_window else "full frame", self.s.spp,
+            "window + analytic Earth" if self.realistic else "window" if self.use_window else "full frame",
+            self.s.spp,
             *self.s.render_resolution, *self.s.write_resolution,
         )  # fmt: skip
         t0 = time.perf_counter()

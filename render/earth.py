@@ -195,4 +195,5 @@ class EarthRenderer:
         d = np.stack([np.array(c) for c in self._d], -1).astype(float)
         e = np.asarray(earth_dir, float)
         tca = d @ e * self.distance
-        return ((self.distance**2 - tca**2) < 1.0) & (tca > 0)
+        hit = ((self.distance**2 - tca**2) < 1.0) & (tca > 0)
+        return hit.reshape(self.camera.height, self.camera.width)

@@ -55,7 +55,7 @@ class Realism:
 
     detail: bool = True
     texture_seed: int = 0
-    exposure: float = 0.1
+    exposure: float = 0.14
     earthshine: bool = True
     earth_albedo: float = 0.3
     full_well_e: float = 4000.0

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-MLI_TILE_M = 0.25
+MLI_TILE_M = 0.4
 """Edge of one MLI texture tile, metres (the wrinkle pattern repeats at this period)."""
 
 PANEL_CELLS = (8, 12)
@@ -43,19 +43,20 @@ def mli_textures(seed: int, size: int = 512) -> tuple[np.ndarray, np.ndarray]:
 
     Returns:
         (size, size, 3) float32 tangent-space normal map encoded as n / 2 + 1/2 (Mitsuba's
-        ``normalmap``) and (size, size, 1) float32 GGX roughness alpha in [0.08, 0.45].
+        ``normalmap``) and (size, size, 1) float32 GGX roughness alpha in [0.15, 0.45].
     """
     rng = np.random.default_rng([seed, 0x4D4C49])
-    creases = -np.abs(periodic_field(size, rng, 2.0, 3, 40))
-    billows = periodic_field(size, rng, 3.0, 1, 6)
+    # Creases 5-20 cm apart on a 40 cm tile, billows of a tile: a blanket, not a sandpaper.
+    creases = -np.abs(periodic_field(size, rng, 2.5, 2, 8))
+    billows = periodic_field(size, rng, 3.0, 1, 4)
     h = 0.6 * creases + 0.4 * billows
-    # Slope in height units per texel; the factor sets how far the normals tilt (max ~35 deg).
+    # Slope in height units per texel; the factor sets how far the normals tilt (median ~15 deg).
     gy, gx = np.gradient(h)
-    tilt = 6.0
+    tilt = 8.0
     n = np.stack([-gx * tilt, -gy * tilt, np.ones_like(h)], -1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     rough = periodic_field(size, rng, 2.5, 1, 12)
-    alpha = np.clip(0.25 + 0.09 * rough + 0.08 * creases, 0.08, 0.45)
+    alpha = np.clip(0.3 + 0.08 * rough + 0.05 * creases, 0.15, 0.45)
     return (n * 0.5 + 0.5).astype(np.float32), alpha[..., None].astype(np.float32)
 
 

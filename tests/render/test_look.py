@@ -12,9 +12,8 @@ from mtlpose.geometry import Camera
 from mtlpose.render.dataset import DatasetRenderer, RenderConfigError, render_dataset, settings_from_config
 from mtlpose.render.look import Realism, SensorDraw, expose
 from mtlpose.render.poses import PoseConfig, PoseSampler
-from mtlpose.render.scene import EARTH_RADIUS_KM, Background
+from mtlpose.render.scene import EARTH_RADIUS_KM
 
-from .conftest import small_settings
 from .test_cli import _compose
 
 pytestmark = pytest.mark.render
@@ -82,24 +81,21 @@ def test_simple_look_is_byte_identical_to_the_old_renderer(tmp_path, preset):
     assert got == want
 
 
-def _realistic(out_dir, **kw):
-    base = dict(
-        look="realistic",
-        render_resolution=(256, 256),
-        write_resolution=(128, 128),
-        spp=8,
-        background=Background(earth=True, earth_probability=0.5),
-        poses=PoseConfig(exposure_stops=0.5, noise_std=(0.0005, 0.002)),
-    )
-    base.update(kw)
-    return small_settings(out_dir, **base)
+def _realistic(out_dir, *overrides, num_images=6, seed=3):
+    """The paper preset, small: 256 px rendered, 128 px written, 8 spp."""
+    cfg = _compose(
+        "preset=paper", f"out_dir={out_dir}", f"num_images={num_images}", f"seed={seed}",
+        "resolution.render=256", "resolution.write=128", "spp=8", "progress=false", "contact_sheet=4",
+        *overrides,
+    )  # fmt: skip
+    return settings_from_config(cfg)
 
 
 def test_paper_exposure_keeps_highlights_and_shadows(tmp_path):
     """Issue criteria on a small render of the paper settings: median clipped share of the target
     <= 1 %, >= 90 % of images <= 5 % clipped, and shadow sides stay dark (no fill light)."""
     root = tmp_path / "exp"
-    render_dataset(_realistic(root, num_images=24, seed=5, contact_sheet=0))
+    render_dataset(_realistic(root, "contact_sheet=0", num_images=32, seed=5))
     summary = json.loads((root / "render_settings.json").read_text())["exposure_summary"]
     assert summary["images_with_target"] >= 20
     assert summary["clipped_share_median"] <= 0.01
@@ -131,10 +127,8 @@ def test_same_seed_same_realistic_image(tmp_path):
 def test_mask_never_includes_earth(tmp_path):
     """With the Earth in view the mask is the mask of the same pose in black space, and the Earth
     lights pixels outside it."""
-    earth = DatasetRenderer(
-        _realistic(tmp_path / "e", background=Background(earth=True, earth_probability=1.0))
-    )
-    black = DatasetRenderer(_realistic(tmp_path / "b", background=Background(earth=False)))
+    earth = DatasetRenderer(_realistic(tmp_path / "e", "background.earth_probability=1.0"))
+    black = DatasetRenderer(_realistic(tmp_path / "b", "background.earth=false"))
     seen = 0
     for i in range(6):
         img, m1, rec = earth.render_image(i)
@@ -180,9 +174,9 @@ def test_earth_angular_radius_in_pixels(altitude_km, theta_deg):
 
 
 def test_earth_is_in_view_in_about_half_and_never_eclipses_the_sun():
-    cfg = PoseConfig(exposure_stops=0.5)
-    cam = Camera(512, 512, 35.0)
-    s = PoseSampler(cfg, cam, np.zeros(3), earth=True, realism=Realism())
+    paper = settings_from_config(_compose("preset=paper"))
+    cfg, cam = paper.poses, Camera(512, 512, 35.0)
+    s = PoseSampler(cfg, cam, np.zeros(3), earth=True, realism=paper.realism)
     rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + cfg.altitude_km))
     shots = [s.shot(0, i) for i in range(400)]
     in_view = np.mean([x.light.earth_in_view for x in shots])
@@ -219,8 +213,8 @@ def test_sensor_noise_follows_shot_and_read_statistics():
     assert abs(out.std() / math.sqrt(0.25 / 1000.0) - 1) < 0.15
     dark = np.zeros((256, 256, 3), np.float32)
     out = _srgb_to_linear(expose(dark, r, SensorDraw(seed=1, gain=1.0, defocus_px=0.0, read_noise=0.01)))
-    # Half-normal after clipping at 0: mean sigma sqrt(2 / pi).
-    assert abs(out.mean() / (0.01 * math.sqrt(2 / math.pi)) - 1) < 0.15
+    # A normal clipped at 0 from below: mean sigma / sqrt(2 pi).
+    assert abs(out.mean() / (0.01 / math.sqrt(2 * math.pi)) - 1) < 0.1
     a = expose(flat, r, SensorDraw(seed=1, gain=1.0, defocus_px=0.0, read_noise=0.0))
     b = expose(flat, r, SensorDraw(seed=1, gain=1.0, defocus_px=0.0, read_noise=0.0))
     np.testing.assert_array_equal(a, b)

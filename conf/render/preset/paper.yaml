@@ -6,6 +6,8 @@ look: realistic
 background:
   earth: true
   earth_probability: 0.5
+sun:
+  irradiance: [7.5, 8.5]     # nearly constant in orbit (+-3.4 % over a year); exposure_stops varies the image
 sensor:
   exposure_stops: 0.5
   noise_std: [0.0005, 0.002]

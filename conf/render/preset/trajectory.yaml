@@ -8,6 +8,8 @@ look: realistic
 background:
   earth: true
   earth_probability: 0.5
+sun:
+  irradiance: [7.5, 8.5]
 sensor:
   exposure_stops: 0.5
   noise_std: [0.0005, 0.002]
