@@ -1,7 +1,8 @@
 """Mitsuba 3 renderer of the Tango dataset (``mtlpose-render``).
 
 Modules, in data-flow order: ``variant`` (Mitsuba variant), ``tango`` (procedural model, keypoints,
-CAD loading), ``scene`` (the scene, moved per image; exact masks; window rendering), ``poses``
-(random and trajectory sampling), ``writer`` (files, contact sheet), ``dataset`` (settings,
-shards, resume, merge) and ``cli`` (the Hydra app).
+CAD loading), ``materials`` (textures of the detailed Tango), ``scene`` (the scene, moved per image;
+exact masks; window rendering), ``earth`` (the realistic look's analytic Earth), ``poses`` (random
+and trajectory sampling), ``look`` (the simple and realistic looks; the camera model), ``writer``
+(files, contact sheet), ``dataset`` (settings, shards, resume, merge) and ``cli`` (the Hydra app).
 """

@@ -366,6 +366,7 @@ class DatasetRenderer:
         wwin = None if window is None else self._written_window(window)
         mask = scene.mask(ww, wh, wwin)
         f = rw // ww
+        region = None
         if self.s.method == "full" or wwin is None or rw != f * ww or rh != f * wh:
             lin, alpha = scene.render_window(shot.seed, (0, 0, rw, rh), alpha=True)
             lin, alpha = downsample_area(lin, ww, wh), downsample_area(alpha, ww, wh)
@@ -375,8 +376,10 @@ class DatasetRenderer:
             lin, alpha = np.zeros((wh, ww, 3), np.float32), np.zeros((wh, ww), np.float32)
             lin[y0:y1, x0:x1] = downsample_area(crop, x1 - x0, y1 - y0)
             alpha[y0:y1, x0:x1] = downsample_area(cover, x1 - x0, y1 - y0)
+            region = wwin
         light = shot.light
         if light.earth_in_view:
+            region = None
             earth = self.earth.render(
                 light.earth_dir_cam, light.earth_spin, -light.direction_cam, light.irradiance
             )
@@ -384,13 +387,13 @@ class DatasetRenderer:
         draw = draw_sensor(
             self.s.realism, shot.exposure, shot.noise_std, np.random.default_rng([self.s.seed, index, 4])
         )
-        return {"linear": lin, "sensor": draw}, mask, shot
+        return {"linear": lin, "sensor": draw, "region": region}, mask, shot
 
     def _develop(self, payload, mask: np.ndarray) -> tuple[np.ndarray, dict]:
         """Final uint8 image and the label's extra fields (realistic look: the camera model)."""
         if not self.realistic:
             return payload, {}
-        image = expose(payload["linear"], self.s.realism, payload["sensor"])
+        image = expose(payload["linear"], self.s.realism, payload["sensor"], payload["region"])
         return image, {"sensor": payload["sensor"].to_json()}
 
     def _record(self, index: int, mask: np.ndarray, shot: Shot, extra_fields: dict | None = None) -> Record:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from mtlpose.render.writer import linear_to_srgb8
+from mtlpose.render.writer import _SRGB
 
 LOOKS = ("simple", "realistic")
 
@@ -115,27 +115,62 @@ def draw_sensor(
     )
 
 
-def expose(linear: np.ndarray, realism: Realism, draw: SensorDraw) -> np.ndarray:
+def expose(
+    linear: np.ndarray, realism: Realism, draw: SensorDraw, region: tuple[int, int, int, int] | None = None
+) -> np.ndarray:
     """The camera of the realistic look on a linear (H, W, 3) float32 image at the written resolution.
+
+    Args:
+        linear: radiance; must be 0 outside ``region``.
+        realism: camera settings.
+        draw: this image's draws.
+        region: ``(x0, y0, x1, y1)`` holding every non-zero pixel (the target's window in black
+            space), or None for the whole frame. Outside it (widened by the blur and bloom radii)
+            the image is read noise alone, so only the region is filtered: the same image, faster.
 
     Returns:
         (H, W, 3) uint8 sRGB.
     """
-    x = linear * np.float32(draw.gain)
-    if draw.defocus_px > 0:
-        x = cv2.GaussianBlur(x, (0, 0), draw.defocus_px, borderType=cv2.BORDER_REFLECT)
-    if realism.bloom:
-        excess = np.maximum(x - 1.0, 0.0)
-        if excess.any():
-            halo = cv2.GaussianBlur(excess, (0, 0), realism.bloom_sigma_px, borderType=cv2.BORDER_CONSTANT)
-            x = x + np.float32(realism.bloom_strength) * halo.mean(-1, keepdims=True)
-    rng = np.random.default_rng(draw.seed)
-    var = np.float32(draw.read_noise**2)
-    if realism.full_well_e > 0:
-        var = np.maximum(x, 0.0) * np.float32(1.0 / realism.full_well_e) + var
-    if np.any(var > 0):
-        x = x + np.sqrt(var) * rng.standard_normal(x.shape, dtype=np.float32)
-    return linear_to_srgb8(x)
+    H, W = linear.shape[:2]
+    reach = int(np.ceil(3 * max(draw.defocus_px, realism.bloom_sigma_px if realism.bloom else 0.0))) + 1
+    if region is None:
+        x0, y0, x1, y1 = 0, 0, W, H
+    else:
+        x0, y0 = max(0, region[0] - reach), max(0, region[1] - reach)
+        x1, y1 = min(W, region[2] + reach), min(H, region[3] + reach)
+    # One Gaussian draw per pixel and channel, seeded per image (OpenCV's generator is per thread).
+    noise = np.empty((H, W, 3), np.float32)
+    cv2.setRNGSeed(draw.seed)
+    cv2.randn(noise, 0.0, 1.0)
+    out = noise
+    region_out = None
+    if x1 > x0 and y1 > y0:
+        x = linear[y0:y1, x0:x1] * np.float32(draw.gain)
+        if draw.defocus_px > 0:
+            x = cv2.GaussianBlur(x, (0, 0), draw.defocus_px, borderType=cv2.BORDER_REFLECT)
+        if realism.bloom:
+            excess = np.maximum(x - 1.0, 0.0)
+            if excess.any():
+                halo = cv2.GaussianBlur(
+                    excess, (0, 0), realism.bloom_sigma_px, borderType=cv2.BORDER_CONSTANT
+                )
+                x = x + np.float32(realism.bloom_strength) * halo.mean(-1, keepdims=True)
+        # Shot noise (variance x / full well) and read noise from the same unit draw.
+        var = np.float32(draw.read_noise**2)
+        if realism.full_well_e > 0:
+            var = np.maximum(x, 0.0) * np.float32(1.0 / realism.full_well_e) + var
+        region_out = x + np.sqrt(var) * noise[y0:y1, x0:x1]
+    out *= np.float32(draw.read_noise)
+    if region_out is not None:
+        out[y0:y1, x0:x1] = region_out
+    return _to_srgb8_inplace(out)
+
+
+def _to_srgb8_inplace(x: np.ndarray) -> np.ndarray:
+    """:func:`mtlpose.render.writer.linear_to_srgb8`, overwriting its float input (no temporaries)."""
+    np.clip(x, 0.0, 1.0, out=x)
+    x *= 65535.0
+    return _SRGB[x.astype(np.uint16)]
 
 
 def exposure_stats(image8: np.ndarray, mask: np.ndarray) -> tuple[float, float] | None:
