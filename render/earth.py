@@ -161,14 +161,16 @@ class EarthRenderer:
         # Cloud systems (fronts, a few 1000 km) carry cloud fields down to a few km.
         systems = self._fbm((p[0] + 3.1, p[1], p[2]), 2.5, 3, 40)
         cells = self._fbm((p[0] - 1.7, p[1], p[2]), 20.0, 8, 50, gain=0.6)
-        cloud = dr.clip((systems - 0.5) * 3.0 + (cells - 0.5) * 3.5 + 0.1, 0.0, 1.0)
+        cloud = dr.clip((systems - 0.5) * 2.5 + (cells - 0.5) * 4.0 - 0.05, 0.0, 1.0)
+        # Thick cloud is not one flat white: its tops keep the texture of the cloud field.
+        cloud_albedo = 0.55 + 0.45 * cells
         ocean = (0.015, 0.04, 0.11)
         green, desert = (0.07, 0.10, 0.05), (0.30, 0.23, 0.14)
         alb = []
         for k in range(3):
             ground = dr.lerp(ocean[k], dr.lerp(green[k], desert[k], dry), land)
             ground = dr.lerp(ground, 0.75, ice)
-            alb.append(dr.lerp(ground, 0.8, cloud))
+            alb.append(dr.lerp(ground, cloud_albedo, cloud))
         cos_sun = nx * s[0] + ny * s[1] + nz * s[2]
         mu = dr.maximum(-(dx * nx + dy * ny + dz * nz), 0.02)  # cosine of the view angle
         airmass = dr.minimum(1.0 / mu, 40.0)

@@ -141,7 +141,8 @@ def expose(
     # One Gaussian draw per pixel and channel, seeded per image (OpenCV's generator is per thread).
     noise = np.empty((H, W, 3), np.float32)
     cv2.setRNGSeed(draw.seed)
-    cv2.randn(noise, 0.0, 1.0)
+    # As one channel: with three, OpenCV reads the scalar std as (1, 0, 0) and leaves two noiseless.
+    cv2.randn(noise.reshape(H, W * 3), 0.0, 1.0)
     out = noise
     region_out = None
     if x1 > x0 and y1 > y0:

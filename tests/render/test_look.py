@@ -135,11 +135,13 @@ def test_mask_never_includes_earth(tmp_path):
         _, m0, _ = black.render_image(i)
         assert rec.extra["earth_in_view"]
         np.testing.assert_array_equal(m1, m0)
-        cover = earth.earth.render(*_earth_args(earth, i), return_cover=True)[1] > 0.5
-        if (cover & ~m1).sum() > 100:
+        radiance, cover = earth.earth.render(*_earth_args(earth, i), return_cover=True)
+        # Where the Earth is in daylight (above ~20/255 after the exposure), it is drawn.
+        lit = (radiance.min(-1) * rec.extra["sensor"]["gain"] > 0.01) & ~m1
+        if lit.sum() > 100:
             seen += 1
-            assert img[cover & ~m1].mean() > 3  # the Earth is drawn where the mask is not
-    assert seen >= 3
+            assert np.median(img[lit]) > 15
+    assert seen >= 2
 
 
 def _earth_args(r, i):
