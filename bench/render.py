@@ -2,10 +2,11 @@
 
     python bench/render.py [--n 60] [--realistic-only]
 
-Poses are the dataset's own (seed 0, random mode, 1-25 m), 16 spp. The simple look is measured in
-black space; the realistic look (the paper preset's) twice at 1024 -> 512: black-space frames (no
-Earth in view) and Earth frames (the Earth in view in every image). Every timing is steady state:
-each configuration first renders two images so that no kernel compile is counted.
+Poses are the dataset's own (seed 0, random mode, 1-25 m). The simple look is measured in black
+space at 16 spp; the realistic look as the paper preset has it (its spp), twice at 1024 -> 512:
+black-space frames (no Earth in view) and Earth frames (the Earth in view in every image). Every
+timing is steady state: each configuration first renders two images so that no kernel compile is
+counted.
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ def _pipeline(r: DatasetRenderer, indices) -> float:
 
 
 def _realistic(out: Path, earth: bool) -> RenderSettings:
-    """The paper preset (conf/render/preset/paper.yaml) at 1024 -> 512, 16 spp, with the Earth in view
-    in no image or in every image."""
+    """The paper preset (conf/render/preset/paper.yaml, its spp) at 1024 -> 512, with the Earth in
+    view in no image or in every image."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -45,7 +46,7 @@ def _realistic(out: Path, earth: bool) -> RenderSettings:
     from mtlpose.render.dataset import settings_from_config
 
     overrides = [
-        "preset=paper", f"out_dir={out}", "num_images=10000", "spp=16", "progress=false",
+        "preset=paper", f"out_dir={out}", "num_images=10000", "progress=false",
         f"background.earth={str(earth).lower()}", "background.earth_probability=1.0",
     ]  # fmt: skip
     with initialize_config_dir(config_dir=str(cli.REPO / "conf"), version_base="1.3"):
@@ -170,7 +171,10 @@ def main() -> None:
 
 
 def _report(rows, variant: str, ratios: dict) -> None:
-    print(f"\nrender benchmark ({variant}, 16 spp, dataset poses 1-25 m)\n")
+    print(
+        f"\nrender benchmark ({variant}, dataset poses 1-25 m; simple look at 16 spp, "
+        "realistic look as the paper preset)\n"
+    )
     print(f"{'configuration':55s} {'images':>6s} {'s/image':>8s} {'images/min':>10s}")
     for name, sec, k in rows:
         print(f"{name:55s} {k:6d} {sec / k:8.4f} {60 * k / sec:10.0f}")

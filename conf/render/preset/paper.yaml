@@ -3,6 +3,8 @@
 # Earth in about half of the images, the camera model of `realistic` in render.yaml).
 name: paper
 look: realistic
+spp: 8                       # 32 samples per written pixel after the 2 x 2 area filter; the detailed
+                             # materials cost ~1.5x the simple look's at equal spp
 background:
   earth: true
   earth_probability: 0.5
