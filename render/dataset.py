@@ -143,8 +143,8 @@ class RenderSettings:
         if self.look == "realistic" and self.background.stars:
             raise RenderConfigError(
                 "background.stars cannot be used with look=realistic: at an exposure that keeps a "
-                "sunlit target below full scale the brightest star is ~1e-4 of the target's level, "
-                "under one 8-bit step; use look=simple for a star field"
+                "sunlit target below full scale the brightest star reaches ~2e-3 of the target's "
+                "level (1-2 steps of 8 bits, inside the read noise); use look=simple for a star field"
             )
         if self.method == "window" and self.look == "simple" and not self.background.black:
             raise RenderConfigError("method=window needs a black background (earth and stars off)")

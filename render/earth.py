@@ -157,7 +157,9 @@ class EarthRenderer:
         land = dr.clip((continent - 0.52) * 60.0, 0.0, 1.0)
         lat = dr.abs(p[2])
         dry = dr.clip((self._fbm(p, 6.0, 5, 20) - 0.45) * 6.0 + (0.35 - dr.abs(lat - 0.35)) * 2.0, 0.0, 1.0)
-        ice = dr.clip((lat + 0.08 * (continent - 0.5) - 0.9) * 25.0, 0.0, 1.0)
+        # Polar caps beyond ~73 deg of latitude, with ragged edges and a textured surface.
+        ice = dr.clip((lat + 0.3 * (continent - 0.5) - 0.955) * 25.0, 0.0, 1.0)
+        ice_albedo = 0.45 + 0.35 * self._fbm(p, 12.0, 5, 30)
         # Cloud systems (fronts, a few 1000 km) carry cloud fields down to a few km.
         systems = self._fbm((p[0] + 3.1, p[1], p[2]), 2.5, 3, 40)
         cells = self._fbm((p[0] - 1.7, p[1], p[2]), 20.0, 8, 50, gain=0.6)
@@ -169,7 +171,7 @@ class EarthRenderer:
         alb = []
         for k in range(3):
             ground = dr.lerp(ocean[k], dr.lerp(green[k], desert[k], dry), land)
-            ground = dr.lerp(ground, 0.75, ice)
+            ground = dr.lerp(ground, ice_albedo, ice)
             alb.append(dr.lerp(ground, cloud_albedo, cloud))
         cos_sun = nx * s[0] + ny * s[1] + nz * s[2]
         mu = dr.maximum(-(dx * nx + dy * ny + dz * nz), 0.02)  # cosine of the view angle

@@ -13,8 +13,10 @@ Earth, and passes the linear image through a camera model, in this order:
    Gaussian of variance x / full_well) and Gaussian read noise ``sensor.noise_std``, drawn per image;
 5. clip to full scale and encode as 8-bit sRGB.
 
-Stars are not drawn in the realistic look: an exposure that keeps a sunlit target below full scale
-puts even the brightest stars about 1e-4 below it (see :data:`STAR_TO_TARGET`), under one 8-bit level.
+Stars are not drawn in the realistic look: at an exposure that keeps a sunlit target below full
+scale, the brightest star (Sirius) reaches about 2e-3 of a sunlit surface's level (see
+:data:`STAR_TO_TARGET`), one or two 8-bit steps, inside the read noise; every other star is 3 to 1000
+times fainter still. A camera exposed for the target does not see the sky.
 """
 
 from __future__ import annotations
@@ -29,9 +31,9 @@ from mtlpose.render.writer import _SRGB
 LOOKS = ("simple", "realistic")
 
 # A magnitude -1.5 star (Sirius, the brightest) gives 1.1e-7 W/m^2 at the aperture; a sunlit
-# surface of albedo 0.3 has radiance 0.3 * 1361 / pi = 130 W/m^2/sr, i.e. 4.7e-5 W/m^2 over one
+# surface of albedo 0.3 has radiance 0.3 * 1361 / pi = 130 W/m^2/sr, i.e. 4.6e-5 W/m^2 over one
 # pixel (0.6 mrad square, 35 deg over 1024 px). The star, focused into one pixel, is that fraction
-# of the target's level; dimmer stars are less still.
+# (2.4e-3) of the surface's level; dimmer stars are less still.
 STAR_TO_TARGET = 1.1e-7 / (130.0 * (np.radians(35.0) / 1024) ** 2)
 
 
