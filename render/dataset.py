@@ -440,7 +440,7 @@ class DatasetRenderer:
     def write(self, index: int, image: np.ndarray, mask: np.ndarray, rec: Record) -> None:
         """Write image, mask, then the label (its presence marks the image done)."""
         name = image_name(index)
-        write_png(self.root / "images" / name, image, self.s.png_compression)
+        write_png(self.root / "images" / name, image, self.s.png_compression, noisy=self.realistic)
         write_png(self.root / "masks" / name, mask.astype(np.uint8) * 255, self.s.png_compression)
         write_label(self.label_path(index), rec)
 

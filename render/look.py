@@ -21,6 +21,7 @@ times fainter still. A camera exposed for the target does not see the sky.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -135,38 +136,57 @@ def expose(
     """
     H, W = linear.shape[:2]
     reach = int(np.ceil(3 * max(draw.defocus_px, realism.bloom_sigma_px if realism.bloom else 0.0))) + 1
+    cv2.setRNGSeed(draw.seed)  # OpenCV's generator is per thread: seeded here, drawn in this order
     if region is None:
         x0, y0, x1, y1 = 0, 0, W, H
+        out = None
     else:
         x0, y0 = max(0, region[0] - reach), max(0, region[1] - reach)
         x1, y1 = min(W, region[2] + reach), min(H, region[3] + reach)
-    # One Gaussian draw per pixel and channel, seeded per image (OpenCV's generator is per thread).
-    noise = np.empty((H, W, 3), np.float32)
-    cv2.setRNGSeed(draw.seed)
+        out = _read_noise8(H, W, draw.read_noise)
+    if x1 <= x0 or y1 <= y0:
+        return out
+    x = linear[y0:y1, x0:x1] * np.float32(draw.gain)
+    if draw.defocus_px > 0:
+        x = cv2.GaussianBlur(x, (0, 0), draw.defocus_px, borderType=cv2.BORDER_REFLECT)
+    if realism.bloom:
+        excess = np.maximum(x - 1.0, 0.0)
+        if excess.any():
+            halo = cv2.GaussianBlur(excess, (0, 0), realism.bloom_sigma_px, borderType=cv2.BORDER_CONSTANT)
+            x = x + np.float32(realism.bloom_strength) * halo.mean(-1, keepdims=True)
+    # Shot noise (variance x / full well) and read noise from one unit Gaussian draw per value.
+    var = np.float32(draw.read_noise**2)
+    if realism.full_well_e > 0:
+        var = np.maximum(x, 0.0) * np.float32(1.0 / realism.full_well_e) + var
+    noise = np.empty(x.shape, np.float32)
     # As one channel: with three, OpenCV reads the scalar std as (1, 0, 0) and leaves two noiseless.
-    cv2.randn(noise.reshape(H, W * 3), 0.0, 1.0)
-    out = noise
-    region_out = None
-    if x1 > x0 and y1 > y0:
-        x = linear[y0:y1, x0:x1] * np.float32(draw.gain)
-        if draw.defocus_px > 0:
-            x = cv2.GaussianBlur(x, (0, 0), draw.defocus_px, borderType=cv2.BORDER_REFLECT)
-        if realism.bloom:
-            excess = np.maximum(x - 1.0, 0.0)
-            if excess.any():
-                halo = cv2.GaussianBlur(
-                    excess, (0, 0), realism.bloom_sigma_px, borderType=cv2.BORDER_CONSTANT
-                )
-                x = x + np.float32(realism.bloom_strength) * halo.mean(-1, keepdims=True)
-        # Shot noise (variance x / full well) and read noise from the same unit draw.
-        var = np.float32(draw.read_noise**2)
-        if realism.full_well_e > 0:
-            var = np.maximum(x, 0.0) * np.float32(1.0 / realism.full_well_e) + var
-        region_out = x + np.sqrt(var) * noise[y0:y1, x0:x1]
-    out *= np.float32(draw.read_noise)
-    if region_out is not None:
-        out[y0:y1, x0:x1] = region_out
-    return _to_srgb8_inplace(out)
+    cv2.randn(noise.reshape(noise.shape[0], -1), 0.0, 1.0)
+    x = x + np.sqrt(var) * noise
+    if out is None:
+        return _to_srgb8_inplace(x)
+    out[y0:y1, x0:x1] = _to_srgb8_inplace(x)
+    return out
+
+
+# Index k of the sRGB table is the linear value k / 65535; _SRGB_STEP[c - 1] is the first index that
+# encodes to code c (1..255), so a linear value x gets code >= c exactly when x >= _SRGB_STEP[c - 1].
+_SRGB_STEP = np.searchsorted(_SRGB, np.arange(1, 256), side="left") / 65535.0
+
+
+def _read_noise8(H: int, W: int, std: float) -> np.ndarray:
+    """(H, W, 3) uint8 sRGB of pure read noise max(0, std * N(0, 1)) on black, drawn from its exact
+    distribution over 8-bit codes by inverting it (a 16-bit uniform per value; codes rarer than
+    1 / 65536, beyond ~4.3 std, are not drawn). Same law as noising, clipping and encoding a zero
+    frame, at a quarter of the cost."""
+    u = np.empty((H, W * 3), np.uint16)
+    cv2.randu(u, 0, 65536)
+    if std <= 0:
+        return np.zeros((H, W, 3), np.uint8)
+    # P(code >= c) for c = 1..255, decreasing; a uniform s gets the number of c with P > s.
+    p_ge = 0.5 * np.array([math.erfc(t / (std * math.sqrt(2.0))) for t in _SRGB_STEP])
+    s = (np.arange(65536) + 0.5) / 65536.0
+    table = np.searchsorted(-p_ge, -s, side="left").astype(np.uint8)
+    return table[u].reshape(H, W, 3)
 
 
 def _to_srgb8_inplace(x: np.ndarray) -> np.ndarray:

@@ -289,3 +289,25 @@ def test_realistic_labels_pass_the_dataset_checks(tmp_path):
     sheet = read_png(root / "contact_sheet.png")
     assert sheet.shape[1] == 2 * 4 * 256  # raw beside overlay
     assert Path(root / "render_settings.json").is_file()
+
+
+def test_black_space_noise_has_the_law_of_noised_black():
+    """The background outside the target's region is drawn from the code distribution directly; it
+    matches noising a zero frame, clipping and encoding it."""
+    from mtlpose.render.look import _read_noise8
+    from mtlpose.render.writer import linear_to_srgb8
+
+    rng = np.random.default_rng(0)
+    for std in (0.0005, 0.002):
+        direct = linear_to_srgb8(np.maximum(std * rng.standard_normal((256, 256, 3)), 0).astype(np.float32))
+        drawn = _read_noise8(256, 256, std)
+        p, q = (np.bincount(a.ravel(), minlength=64)[:64] / a.size for a in (direct, drawn))
+        assert np.abs(p - q).max() < 0.01
+    img = np.zeros((64, 64, 3), np.float32)
+    img[20:30, 20:30] = 0.5
+    draw = SensorDraw(seed=3, gain=1.0, defocus_px=0.5, read_noise=0.001)
+    r = Realism()
+    a, b = expose(img, r, draw, (20, 20, 30, 30)), expose(img, r, draw)
+    # Same signal either way; only the background's random numbers differ.
+    assert abs(a[20:30, 20:30].mean() - b[20:30, 20:30].mean()) < 3
+    assert abs(a[40:, 40:].mean() - b[40:, 40:].mean()) < 0.5
