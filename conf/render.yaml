@@ -4,7 +4,7 @@
 #   mtlpose-render out_dir=PATH num_images=N seed=S
 #   mtlpose-render preset=quick          (480 images at 256 px into data/quick; preset=learn: 3000)
 #   mtlpose-render -m shard=0,1 num_shards=2 hydra/launcher=joblib     (shards side by side)
-# Presets live in conf/render/preset/ and override only what differs (preset=null: these values).
+# Presets live in conf/render/preset/ and override only what differs (~preset: these values alone).
 defaults:
   - _self_
   - optional preset: paper
