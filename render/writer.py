@@ -16,12 +16,19 @@ import numpy as np
 from mtlpose.data.format import Record, atomic_write
 
 
-def write_png(path: Path, image: np.ndarray, compression: int = 1) -> None:
-    """Write an (H, W, 3) RGB or (H, W) uint8 array as PNG (level 1: fast, files ~10 % larger)."""
+def write_png(path: Path, image: np.ndarray, compression: int = 1, noisy: bool = False) -> None:
+    """Write an (H, W, 3) RGB or (H, W) uint8 array as PNG (level 1: fast, files ~10 % larger).
+
+    Args:
+        noisy: the image carries sensor noise everywhere: Huffman coding alone (no string matching,
+            which finds little in noise) encodes it ~1.6x faster into ~15 % smaller files.
+    """
     if image.ndim == 3:
         image = image[..., ::-1]  # OpenCV writes BGR
     # The SUB filter alone: 3x faster to encode than the adaptive choice, files a few % larger.
     params = [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    if noisy:
+        params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image), params)
     if not ok:
         raise OSError(f"PNG encoding failed for {path}")
@@ -90,15 +97,21 @@ def read_label(path: Path) -> dict:
     return json.loads(Path(path).read_text())
 
 
-def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int = 256) -> np.ndarray:
+def contact_sheet(
+    root: Path, records: list[Record], columns: int = 4, tile: int = 256, raw_beside: bool = False
+) -> np.ndarray:
     """A grid of images with the mask outline (green), bbox (red) and in-frame keypoints (yellow;
     SPEED-11 subset not distinguished), each tile labelled with its file and range.
 
+    Args:
+        raw_beside: put each image as rendered left of its overlay (two tiles per image).
+
     Returns:
-        (rows * tile, columns * tile, 3) uint8 RGB.
+        (rows * tile, columns * tile, 3) uint8 RGB (twice as wide with ``raw_beside``).
     """
     rows = max(1, -(-len(records) // columns))
-    sheet = np.zeros((rows * tile, columns * tile, 3), np.uint8)
+    per = 2 if raw_beside else 1
+    sheet = np.zeros((rows * tile, columns * per * tile, 3), np.uint8)
     for n, rec in enumerate(records):
         img = read_png(Path(root) / "images" / rec.filename)
         if img.ndim == 2:
@@ -106,6 +119,7 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
         H, W = img.shape[:2]
         s = tile / max(H, W)
         out = cv2.resize(img, (round(W * s), round(H * s)), interpolation=cv2.INTER_AREA).copy()
+        raw = out.copy()
         if rec.mask:
             m = read_png(Path(root) / rec.mask)
             m = cv2.resize(m, (out.shape[1], out.shape[0]), interpolation=cv2.INTER_NEAREST)
@@ -131,5 +145,9 @@ def contact_sheet(root: Path, records: list[Record], columns: int = 4, tile: int
             cv2.LINE_AA,
         )
         r, c = divmod(n, columns)
+        c *= per
+        if raw_beside:
+            sheet[r * tile : r * tile + raw.shape[0], c * tile : c * tile + raw.shape[1]] = raw
+            c += 1
         sheet[r * tile : r * tile + out.shape[0], c * tile : c * tile + out.shape[1]] = out
     return sheet
