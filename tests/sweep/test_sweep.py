@@ -88,6 +88,10 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
         assert ("test/P/speed_median" in r.data.metrics) == name.startswith("ph")
     cells = pd.read_csv(tmp_path / "s1" / "report" / "cells.csv")
     md = (tmp_path / "s1" / "report" / "report.md").read_text()
+    header = md.split("## What was trained")[1].split("##")[0]
+    assert "test_efficientnet, weights random" in header and "1 epochs, 2 steps, batch 4" in header
+    assert "**cannot show**" in header  # the quick profile's note
+    assert "<table>" in (tmp_path / "s1" / "report" / "report.html").read_text()
     for name, r in kids.items():
         row = cells[(cells.tasks + "-" + cells.weighting) == name].iloc[0]
         assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
@@ -127,6 +131,8 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
         expect = 100 * (base - mixed[f"{name}-ew"].data.metrics["test/H/speed_median"]) / base
         assert fig4.loc[name, "change_pct"] == pytest.approx(expect)
     assert (report_dir / "fig4_H_change.png").stat().st_size > 0
+    html = (report_dir / "report.html").read_text()  # one page: the figure inlined
+    assert "data:image/png;base64," in html and 'src="fig4_H_change.png"' not in html
 
 
 @pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])

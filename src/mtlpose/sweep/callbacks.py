@@ -87,7 +87,7 @@ class SweepCallback(Callback):
             f"  outputs   {config.hydra.sweep.dir}  (each job's log: <job folder>/train.log)",
             flush=True,
         )
-        self.progress = console.Progress(config.hydra.sweep.dir, jobs).start()
+        self.progress = console.Progress(config.hydra.sweep.dir, jobs, parallel).start()
 
     def _close_interrupted(self, uri: str, exp_name: str) -> None:
         if self.parent_id is None:

@@ -58,15 +58,20 @@ def _line(done: int, total: int, cell: dict, eta: str) -> str:
 class Progress:
     """Polls the sweep folder for finished jobs and prints them (a daemon thread)."""
 
-    def __init__(self, sweep_dir: str | Path, total: int, interval_s: float = 2.0, out=None) -> None:
+    def __init__(
+        self, sweep_dir: str | Path, total: int, parallel: int = 1, interval_s: float = 2.0, out=None
+    ) -> None:
         self.folder = Path(sweep_dir) / CELLS_DIR
-        self.total, self.interval_s = total, interval_s
+        self.total, self.parallel, self.interval_s = total, max(1, parallel), interval_s
         self.out = out or sys.stdout
         self.seen: dict[str, dict] = {}
         self.t0 = time.time()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.bar = tqdm(total=total, unit="cell", leave=False, file=sys.stderr, dynamic_ncols=True)
+        # a bar on a terminal only (disable=None); a log file gets the lines alone
+        self.bar = tqdm(
+            total=total, unit="job", leave=False, file=sys.stderr, dynamic_ncols=True, disable=None
+        )
 
     def start(self) -> Progress:
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -92,10 +97,17 @@ class Progress:
                 continue  # being written: the next poll reads it
             self.seen[f.name] = cell
             done = len(self.seen)
-            left = self.total - done
-            eta = duration((time.time() - self.t0) / done * left) if left > 0 else ""
-            self.bar.write(_line(done, self.total, cell, eta), file=self.out)
+            self.bar.write(_line(done, self.total, cell, self.eta()), file=self.out)
             self.bar.update(1)
+
+    def eta(self) -> str:
+        """Jobs left x the mean wall time of the cells that trained / cells at a time (skipped and
+        reused jobs take no time, but the single-task duplicates come first in a grid)."""
+        left = self.total - len(self.seen)
+        trained = [c["wall_s"] for c in self.seen.values() if c.get("status") in ("FINISHED", "FAILED")]
+        if left <= 0 or not trained:
+            return ""
+        return duration(left * sum(trained) / len(trained) / self.parallel)
 
     def stop(self) -> dict[str, int]:
         """Last poll; returns the count of jobs per status."""

@@ -111,6 +111,7 @@ def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
     out = {}
     if cells.empty:
         return out
+    os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = "false"  # one bar per file otherwise
     with tempfile.TemporaryDirectory() as tmp:
         for row in cells[cells.status == "FINISHED"].itertuples():
             source = row.reused_from or row.run_id
@@ -139,20 +140,20 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     row = done.iloc[0]
     run = client.get_run(row.reused_from or row.run_id)
     params = run.data.params
-    steps = row.get("train/steps")
+    steps = run.data.metrics.get("train/steps")
     out = {
         "profile": run.data.tags.get("profile", "?"),
-        "data": params.get("data/poses", "?")
-        + f"; {params.get('data/source', params.get('data_root', '?'))}",
+        "data": f"{params.get('data/poses', '?')}; {params.get('data/images', '?')} in "
+        f"{params.get('data_root', '?')}",
         "input": f"{params.get('image_size', '?')} px",
         "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
-        f"frozen stages {params.get('freeze', '0')}",
+        f"{params.get('freeze', '0')} leading stages frozen (the stem counts as one)",
         "training": f"{params.get('epochs', '?')} epochs, "
-        + (f"{int(steps)} steps, " if steps == steps and steps is not None else "")
+        + (f"{int(steps)} steps, " if steps is not None else "")
         + f"batch {params.get('batch_size', '?')}, lr {params.get('lr', '?')}",
     }
-    if params.get("profile_note"):
-        out["cannot show"] = params["profile_note"]
+    if run.data.tags.get("profile_note"):
+        out["cannot show"] = run.data.tags["profile_note"]
     return out
 
 

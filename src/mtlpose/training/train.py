@@ -203,10 +203,10 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
         params = _curated_params(cfg, tasks, strategy)
         params.update({f"n_params/{k}": v for k, v in counts.items()})
         params["backbone_weights"] = net.backbone.weights
-        if cfg.get("profile_note"):
-            params["profile_note"] = str(cfg.profile_note)
         params["n_params/inference"] = inference
         logger.log_hyperparams(params)
+        if cfg.get("profile_note"):  # a tag: params are cut at 250 characters
+            logger.experiment.set_tag(logger.run_id, "profile_note", str(cfg.profile_note))
         logger.experiment.log_text(logger.run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
     log.info("run %s (%s): parameters %s", name, logger.run_id, counts)
 
