@@ -8,7 +8,7 @@ ARGS ?=
 export MTLPOSE_ROOT := $(CURDIR)
 
 .DEFAULT_GOAL := help
-.PHONY: help install data sweep learn report ui test test-fast bench clean
+.PHONY: help install data sweep learn report ui test bench clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -21,6 +21,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
 	bash render/install_llvm.sh
+	@# Debian's Chromium for the browser test of the MLflow UI (skipped with a reason without it)
+	command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; } \
+		|| echo "chromium could not be installed: the browser test will be skipped"
 	touch $(STAMP)
 
 data: $(STAMP) ## render the quick dataset into data/quick (skips what is already rendered)
@@ -36,7 +39,8 @@ learn: $(STAMP) ## the evidence run: render data/learn, then one PH run (~15 CPU
 report: $(STAMP) ## rebuild the report of the latest sweep from MLflow
 	$(VENV)/bin/mtlpose-report $(ARGS)
 
-ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store
+ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store; prints the latest sweep's URL
+	@$(PY) -m mtlpose.sweep.ui sqlite:///$(CURDIR)/outputs/mlflow.db quick
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/outputs/mlflow.db --host 127.0.0.1 --port 5000
 
 test: $(STAMP) ## run the test suite

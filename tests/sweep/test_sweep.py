@@ -73,7 +73,8 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
         line = next(x for x in log.splitlines() if f"/4] {name}" in x)
         h = kids[name[:-3]].data.metrics["test/H/speed_median"]
         assert f"H {h:.3f} [" in line
-    assert "sweep done in" in log and "0 failed" in log and "report.md" in log and "mlflow ui" not in log
+    assert "sweep done in" in log and "0 failed" in log and "report.md" in log
+    assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
     for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
         assert chatter not in log, chatter
     job_log = next((tmp_path / "s1").glob("*-ph-ew/train.log")).read_text()
@@ -202,3 +203,62 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     parent, kids = sweep_runs(client, "s")
     assert kids["ph-ew"].info.status == "KILLED"
     assert parent.info.status == "KILLED"
+
+
+def _chromium(url: str, *, screenshot=None, size="1600,900") -> str:
+    """The DOM of ``url`` after headless Chromium rendered it (the app's scripts ran); optionally a PNG."""
+    import shutil
+    import tempfile
+
+    exe = shutil.which("chromium")
+    if exe is None:
+        pytest.skip("Debian's chromium is not installed (make install installs it where apt-get works)")
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--window-size={size}",
+        "--virtual-time-budget=20000",
+    ]
+    with tempfile.TemporaryDirectory() as profile:
+        flags.append(f"--user-data-dir={profile}")
+        if screenshot is not None:
+            subprocess.run([exe, *flags, f"--screenshot={screenshot}", url], capture_output=True, timeout=120)
+        out = subprocess.run([exe, *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120)
+    return out.stdout
+
+
+def test_the_printed_url_opens_the_sweep_in_a_real_browser(mlflow_server, toy, tmp_path):
+    """The URL the sweep prints opens MLflow's runs table on this sweep's cells with their SPEED
+    columns, in headless Chromium; the parent's report.html shows Table 3's numbers."""
+    import re
+
+    client = tracking.client_for(mlflow_server)
+    log = launch(tmp_path / "ui", mlflow_server, "tasks=h,ph", "weighting=ew", f"data.root={toy['masks']}")
+    url = re.search(r"(http://127\.0\.0\.1:\d+/#/experiments/\d+/runs\?viewStateShareKey=\S+)", log).group(1)
+    parent, kids = sweep_runs(client, "ui")
+    shots = REPO / "outputs" / "test-artifacts"
+    shots.mkdir(parents=True, exist_ok=True)
+    dom = _chromium(url, screenshot=shots / "mlflow_runs.png")
+    assert "test/H/speed_median" in dom and "test/P/speed_median" in dom  # the columns are shown
+    for name, run in kids.items():
+        assert f"{name}-s0" in dom
+        assert repr(run.data.metrics["test/H/speed_median"]) in dom  # the stored value, as displayed
+    assert parent.data.tags["mlflow.runName"] not in dom  # the cells alone, not the parent row
+
+    # The artifact as the server hands it out (a download, which a headless page load would not
+    # render), then rendered from disk.
+    import urllib.request
+
+    page = f"{mlflow_server}/get-artifact?path=report/report.html&run_uuid={parent.info.run_id}"
+    with urllib.request.urlopen(page, timeout=30) as r:
+        (tmp_path / "report.html").write_bytes(r.read())
+    html = _chromium((tmp_path / "report.html").as_uri(), screenshot=shots / "report_html.png")
+    h = kids["h-ew"].data.metrics["test/H/speed_median"]
+    table3 = html.split("Table 3")[1].split("Fig. 3")[0]
+    assert f"<td>{h:.3f} [" in table3

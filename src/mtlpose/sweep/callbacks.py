@@ -15,7 +15,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from mtlpose.sweep import console, report, tracking
+from mtlpose.sweep import console, report, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,7 @@ class SweepCallback(Callback):
         self.parent_id: str | None = None
         self.t0 = 0.0
         self.progress: console.Progress | None = None
+        self.url = ""
 
     def __getstate__(self) -> dict:
         # Launchers pickle the callbacks for their workers; the console belongs to this process.
@@ -81,10 +82,12 @@ class SweepCallback(Callback):
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
         jobs = console.count_jobs(config.hydra.sweeper.get("params"), list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
+        self.url = ui.view_url(ui.ui_base(uri), exp_id, ui.share_view(client, exp_id, sweep_id))
         print(
             f"sweep {grid} ({sweep_id}): {jobs} jobs, {parallel} at a time; single-task cells train once\n"
             f"  tracking  {uri}  experiment {config.tracking.experiment_name}, parent run {self.parent_id}\n"
-            f"  outputs   {config.hydra.sweep.dir}  (each job's log: <job folder>/train.log)",
+            f"  outputs   {config.hydra.sweep.dir}  (each job's log: <job folder>/train.log)\n"
+            f"  MLflow UI {self.url}",
             flush=True,
         )
         self.progress = console.Progress(config.hydra.sweep.dir, jobs, parallel).start()
@@ -120,13 +123,13 @@ class SweepCallback(Callback):
             f"sweep done in {console.duration(wall)}: {len(rep.cells)} cells, {n_bad} failed"
             + (f" ({extra})" if extra else "")
             + f"\n  report    {out / 'report.md'}  (also on the parent run {parent}, folder report/)"
-            + f"\n  MLflow UI {ui_command(config.tracking.uri)}",
+            + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,
         )
 
 
-def ui_command(uri: str) -> str:
-    """How to open the runs of a store in the MLflow UI."""
+def ui_command(uri: str, url: str) -> str:
+    """How to open this sweep's runs in the MLflow UI."""
     if uri.startswith(("http://", "https://")):
-        return f"open {uri}"
-    return f"mlflow ui --backend-store-uri {uri} --port 5000, then http://127.0.0.1:5000 (or: make ui)"
+        return url
+    return f"{url}  (serve it first: make ui, or mlflow ui --backend-store-uri {uri} --port 5000)"

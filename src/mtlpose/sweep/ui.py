@@ -1,0 +1,65 @@
+"""A URL that opens the MLflow UI on one sweep: its cells listed, the SPEED columns shown.
+
+MLflow 3 keeps the runs table's state (filter, sort, visible columns) in the browser; a *shared view*
+is that state stored as the experiment tag ``mlflow.sharedViewState.<key>`` and opened with
+``#/experiments/<id>/runs?viewStateShareKey=<key>``. Each sweep stores one, keyed by its sweep id:
+the filter lists the sweep's cells flat (the parent row is left out), sorted by the H median.
+
+    python -m mtlpose.sweep.ui [tracking uri] [experiment]     # the latest sweep's URL
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from mtlpose.sweep import tracking
+
+__all__ = ["COLUMNS", "share_view", "ui_base", "view_url"]
+
+SHARED_VIEW_TAG = "mlflow.sharedViewState."
+# The UI orders the columns itself (metrics alphabetically, then tags): four metrics fit on a laptop.
+COLUMNS = [
+    *(f"metrics.`test/{h}/{m}`" for h in ("P", "H") for m in ("speed_median", "speed_iqr")),
+    "tags.`tasks`",
+    "tags.`weighting`",
+]
+
+
+def ui_base(uri: str, port: int = 5000) -> str:
+    """Where the UI of a tracking URI is served: the server itself, or ``mlflow ui`` on localhost."""
+    return uri.rstrip("/") if uri.startswith(("http://", "https://")) else f"http://127.0.0.1:{port}"
+
+
+def share_view(client, exp_id: str, sweep_id: str) -> str:
+    """Store the sweep's view on the experiment; returns its share key."""
+    state = {
+        "searchFilter": f"tags.sweep_id = '{sweep_id}' and tags.tasks != ''",
+        "orderByKey": "metrics.`test/H/speed_median`",
+        "orderByAsc": True,
+        "selectedColumns": COLUMNS,
+    }
+    client.set_experiment_tag(exp_id, SHARED_VIEW_TAG + sweep_id, json.dumps(state))
+    return sweep_id
+
+
+def view_url(base: str, exp_id: str, key: str) -> str:
+    return f"{base}/#/experiments/{exp_id}/runs?viewStateShareKey={key}"
+
+
+def main() -> None:
+    uri = sys.argv[1] if len(sys.argv) > 1 else "sqlite:///outputs/mlflow.db"
+    name = sys.argv[2] if len(sys.argv) > 2 else "quick"
+    client = tracking.client_for(uri)
+    exp = client.get_experiment_by_name(name)
+    parent = tracking.latest_parent(client, exp.experiment_id) if exp else None
+    if parent is None:
+        print(f"no sweep in experiment {name!r} of {uri} yet: open {ui_base(uri)}")
+        return
+    sweep_id = client.get_run(parent).data.tags["sweep_id"]
+    key = share_view(client, exp.experiment_id, sweep_id)
+    print(f"sweep {sweep_id}: {view_url(ui_base(uri), exp.experiment_id, key)}")
+
+
+if __name__ == "__main__":
+    main()
