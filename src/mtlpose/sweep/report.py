@@ -1,15 +1,19 @@
 """The sweep report, built from MLflow (never from process memory): the paper's Table 3, Fig. 3-5.
 
 Reads the children of one sweep's parent run, so it works the same for every launcher, for a
-relaunched (partly reused) sweep and for a grid narrowed on the command line. Writes Markdown, CSV
-and PNG files to disk and logs them to the parent run.
+relaunched (partly reused) sweep and for a grid narrowed on the command line. Writes Markdown, HTML,
+CSV and PNG files to disk and logs them to the parent run.
 
-* Table 3: median and IQR of the SPEED score of the single-task P and H networks.
+* Header: what was trained (profile, pose distribution, input, backbone and weights, steps) and
+  every head's cells against the label prior (the score of ignoring the image).
+* Table 3: median [95 % interval], IQR and failures of the single-task P and H networks, beside the
+  label prior and, where scored, the untrained network.
 * Fig. 3 / Fig. 4: % change of the P (H) SPEED median of every configuration with P (H) relative to
-  the single-task baseline, grouped by strategy; positive = better (lower score), as in the paper.
+  the single-task baseline, grouped by strategy; positive = better (lower score), as in the paper;
+  ``*`` where the interval excludes zero.
 * Fig. 5: the qualitative figure of the PHBS-EW model (logged by that run).
-* With several seeds: mean and 95 % t-interval across seeds; changes whose interval contains zero
-  are marked "n.s." (not distinguishable from zero).
+* Intervals (:mod:`mtlpose.sweep.stats`): one seed, bootstrap over the test images (paired for the
+  changes), from each run's per-image CSV; several seeds, t-intervals across seeds.
 """
 
 from __future__ import annotations
