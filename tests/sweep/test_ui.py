@@ -1,0 +1,23 @@
+"""The sweep's shared MLflow view (the browser test in test_sweep.py opens it for real)."""
+
+import json
+
+from mtlpose.sweep import tracking, ui
+
+
+def test_a_sweep_stores_its_view_and_the_url_opens_it(store):
+    _, client = store
+    exp_id = tracking.experiment_id(client, "view")
+    key = ui.share_view(client, exp_id, "20260101-120000")
+    state = json.loads(client.get_experiment(exp_id).tags[f"mlflow.sharedViewState.{key}"])
+    assert state["searchFilter"] == "tags.sweep_id = '20260101-120000' and tags.tasks != ''"
+    assert "metrics.`test/H/speed_median`" in state["selectedColumns"]
+    # the filter MLflow will run lists the sweep's cells and not its parent
+    parent = client.create_run(exp_id, tags={"sweep_id": "20260101-120000", "kind": "sweep"}).info.run_id
+    cell = client.create_run(exp_id, tags={"sweep_id": "20260101-120000", "tasks": "ph"}).info.run_id
+    client.create_run(exp_id, tags={"sweep_id": "other", "tasks": "ph"})
+    found = {r.info.run_id for r in client.search_runs([exp_id], state["searchFilter"])}
+    assert found == {cell} and parent not in found
+    url = ui.view_url(ui.ui_base("sqlite:///x/mlflow.db"), exp_id, key)
+    assert url == f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs?viewStateShareKey=20260101-120000"
+    assert ui.ui_base("http://mlflow.internal:5000/") == "http://mlflow.internal:5000"
