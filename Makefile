@@ -4,6 +4,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 GRID ?= quick
+# the dataset a grid trains on: the paper grid renders the paper preset, every other grid the quick one
+DATA ?= $(if $(filter paper,$(GRID)),paper,quick)
 ARGS ?=
 export MTLPOSE_ROOT := $(CURDIR)
 
@@ -26,13 +28,13 @@ $(STAMP): pyproject.toml
 		|| echo "chromium could not be installed: the browser test will be skipped"
 	touch $(STAMP)
 
-data: $(STAMP) ## render the quick dataset into data/quick (skips what is already rendered)
-	$(VENV)/bin/mtlpose-render preset=quick
+data: $(STAMP) ## render the grid's dataset into data/$(DATA) (skips what is already rendered)
+	$(VENV)/bin/mtlpose-render preset=$(DATA)
 
 sweep: data ## the main job: the quick task x weighting grid, tracked in MLflow, then the report
 	$(VENV)/bin/mtlpose-train -m sweep=$(GRID) $(ARGS)
 
-learn: $(STAMP) ## the evidence run: render data/learn, then one PH run (~15 CPU minutes) vs untrained + prior
+learn: $(STAMP) ## the evidence run: render data/learn, then one PH run (~11 CPU minutes) vs untrained + prior
 	$(VENV)/bin/mtlpose-render preset=learn
 	$(VENV)/bin/mtlpose-train experiment=learn $(ARGS)
 
