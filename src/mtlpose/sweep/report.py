@@ -147,8 +147,10 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     steps = run.data.metrics.get("train/steps")
     out = {
         "profile": run.data.tags.get("profile", "?"),
-        "data": f"{params.get('data/poses', '?')}; {params.get('data/images', '?')} in "
-        f"{params.get('data_root', '?')}",
+        "data": (
+            f"{params['data/poses']}; {params.get('data/images', '?')} in " if "data/poses" in params else ""
+        )
+        + params.get("data_root", "?"),
         "input": f"{params.get('image_size', '?')} px",
         "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
         f"{params.get('freeze', '0')} leading stages frozen (the stem counts as one)",
