@@ -331,16 +331,22 @@ class DatasetRenderer:
         x0, y0, x1, y1 = window
         return (x0 * ww // rw, y0 * wh // rh, -(-x1 * ww // rw), -(-y1 * wh // rh))
 
+    def _pose(self, index: int):
+        """Image ``index``'s shot, posed in the scene: the target's window (render and written
+        pixels) and its exact mask."""
+        shot = self.sampler.shot(self.s.seed, index)
+        self.scene.set_pose(shot.R, shot.t, shot.light)
+        (ww, wh) = self.s.write_resolution
+        window = self.scene.window(shot.R, shot.t)
+        wwin = None if window is None else self._written_window(window)
+        return shot, window, wwin, self.scene.mask(ww, wh, wwin)
+
     def _render(self, index: int) -> tuple[np.ndarray, np.ndarray, Shot]:
         if self.realistic:
             return self._render_realistic(index)
-        shot = self.sampler.shot(self.s.seed, index)
+        shot, window, wwin, mask = self._pose(index)
         scene = self.scene
-        scene.set_pose(shot.R, shot.t, shot.light)
         (rw, rh), (ww, wh) = self.s.render_resolution, self.s.write_resolution
-        window = scene.window(shot.R, shot.t)
-        wwin = None if window is None else self._written_window(window)
-        mask = scene.mask(ww, wh, wwin)
         f = rw // ww
         if self.use_window and wwin is not None and rw == f * ww and rh == f * wh:
             # Only the window is rendered, filtered and tone-mapped; the rest of the frame is black.
@@ -358,13 +364,9 @@ class DatasetRenderer:
     def _render_realistic(self, index: int) -> tuple[dict, np.ndarray, Shot]:
         """The linear image of the realistic look: the target in its window at full spp with its
         coverage, composited over the analytic Earth; the camera model runs in :meth:`_develop`."""
-        shot = self.sampler.shot(self.s.seed, index)
+        shot, window, wwin, mask = self._pose(index)
         scene = self.scene
-        scene.set_pose(shot.R, shot.t, shot.light)
         (rw, rh), (ww, wh) = self.s.render_resolution, self.s.write_resolution
-        window = scene.window(shot.R, shot.t)
-        wwin = None if window is None else self._written_window(window)
-        mask = scene.mask(ww, wh, wwin)
         f = rw // ww
         region = None
         if self.s.method == "full" or wwin is None or rw != f * ww or rh != f * wh:

@@ -372,9 +372,9 @@ class Scene:
             return self._render_window_alpha(seed, x0, y0, x1 - x0, y1 - y0)
         return self._render_window(seed, x0, y0, x1 - x0, y1 - y0)
 
-    def _render_window_alpha(self, seed: int, x0: int, y0: int, w: int, h: int):
-        # The same rays and samples as _render_window; its kernel is left as it is so that images of
-        # the simple look stay byte for byte what they were.
+    def _window_radiance(self, seed: int, x0: int, y0: int, w: int, h: int):
+        """Radiance of ``spp`` camera rays per pixel of the window (and the rays), one kernel for
+        every window: opaque scalars, so a new window size does not recompile."""
         mi, dr = self.mi, self.dr
         spp, n = self.spp, w * h * self.spp
         sampler = self.sensor.sampler().clone()
@@ -390,6 +390,12 @@ class Scene:
         )
         L, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
         L = mi.Color3f(L) * weight
+        return L, ray
+
+    def _render_window_alpha(self, seed: int, x0: int, y0: int, w: int, h: int):
+        # The same rays and samples as _render_window, plus each ray's coverage.
+        mi, dr, spp = self.mi, self.dr, self.spp
+        L, ray = self._window_radiance(seed, x0, y0, w, h)
         # Coverage from the camera ray itself (the integrator's own validity flag also counts rays
         # that only miss after a bounce); the scene holds only the target.
         hit = mi.Float(self.scene.ray_test(ray))
@@ -403,21 +409,8 @@ class Scene:
     def _render_window(self, seed: int, x0: int, y0: int, w: int, h: int) -> np.ndarray:
         # mi.render with a film crop recompiles for every new crop size; calling the integrator on
         # the window's rays with opaque scalars compiles one kernel for all windows.
-        mi, dr = self.mi, self.dr
-        spp, n = self.spp, w * h * self.spp
-        sampler = self.sensor.sampler().clone()
-        sampler.set_sample_count(spp)
-        sampler.seed(dr.opaque(mi.UInt32, seed), n)
-        idx = dr.arange(mi.UInt32, n) // dr.opaque(mi.UInt32, spp)
-        wo = dr.opaque(mi.UInt32, w)
-        px = mi.Float(idx % wo + dr.opaque(mi.UInt32, x0))
-        py = mi.Float(idx // wo + dr.opaque(mi.UInt32, y0))
-        res = mi.ScalarVector2f(self.camera.width, self.camera.height)
-        ray, weight = self.sensor.sample_ray(
-            0.0, sampler.next_1d(), (mi.Point2f(px, py) + sampler.next_2d()) / res, sampler.next_2d()
-        )
-        L, _, _ = self.integrator.sample(self.scene, sampler, ray, None, True)
-        L = mi.Color3f(L) * weight
+        dr, spp = self.dr, self.spp
+        L, _ = self._window_radiance(seed, x0, y0, w, h)
         dr.eval(L)
         # One evaluation for the three channel sums (np.array per channel would launch three).
         sums = [dr.block_sum(L[c], spp) for c in range(3)]
