@@ -7,7 +7,6 @@ GRID ?= quick
 # the dataset a grid trains on: the paper grid renders the paper preset, every other grid the quick one
 DATA ?= $(if $(filter paper,$(GRID)),paper,quick)
 ARGS ?=
-export MTLPOSE_ROOT := $(CURDIR)
 
 .DEFAULT_GOAL := help
 .PHONY: help install data sweep learn report ui test bench clean

@@ -9,7 +9,7 @@ defaults:
   - _self_
   - optional preset: paper
 
-repo: ${oc.env:MTLPOSE_ROOT}
+repo: ${mtlpose.root:}
 name: paper                  # dataset folder name under data/
 out_dir: ${repo}/data/${name}
 num_images: 40000
@@ -83,7 +83,7 @@ progress: true
 
 hydra:
   searchpath:
-    - file://${oc.env:MTLPOSE_ROOT}/conf/render
+    - file://${mtlpose.root:}/conf/render
   job:
     chdir: false
   run:

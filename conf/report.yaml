@@ -11,7 +11,7 @@ log_to_parent: true
 tracking:
   experiment_name: quick
 paths:
-  root: ${oc.env:MTLPOSE_ROOT}
+  root: ${mtlpose.root:}
   output_root: ${paths.root}/outputs
 hydra:
   run:

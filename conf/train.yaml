@@ -1,7 +1,7 @@
 # mtlpose-train: one cell of the grid (a task configuration x a weighting strategy).
 #   mtlpose-train tasks=ph weighting=dwa experiment=quick data.root=PATH
 # Groups: tasks/ (the paper's 11 configurations + h), weighting/, experiment/ (quick|paper|learn),
-# data/, model/, trainer/, tracking/, sweep/ (named grids, see sweeps/), hydra/launcher/.
+# data/, model/, trainer/, tracking/, callbacks/, sweep/ (named grids, see sweeps/), hydra/launcher/.
 defaults:
   - _self_               # first, so experiment profiles and sweeps override the values below
   - data: default
@@ -10,19 +10,20 @@ defaults:
   - weighting: ew
   - trainer: default
   - tracking: default
+  - callbacks: default
   - experiment: quick
   - sweep: null
   - optional local: default
 
 seed: 0
-profile: ${hydra:runtime.choices.experiment}   # tag of the run (quick | paper | learn)
+run_name: ${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}-s${seed}   # the MLflow run name
 torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
 profile_note: null       # what the profile cannot show (the report's header), set by the profiles
 eval_untrained: false    # also test the untrained network first (untrained/...); the label prior is always scored
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile
 paths:
-  root: ${oc.env:MTLPOSE_ROOT}      # the repository; set by the entry point when unset
+  root: ${mtlpose.root:}           # the repository (mtlpose.paths)
   output_root: ${paths.root}/outputs
   output_dir: ${hydra:runtime.output_dir}
 
@@ -30,7 +31,7 @@ hydra:
   job:
     chdir: false
   run:
-    dir: ${paths.output_root}/runs/${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}/${now:%Y%m%d-%H%M%S}
+    dir: ${paths.output_root}/runs/${run_name}/${now:%Y%m%d-%H%M%S}
   sweep:
     dir: ${paths.output_root}/sweeps/${tracking.experiment_name}/${now:%Y%m%d-%H%M%S}
-    subdir: ${hydra.job.num}-${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}
+    subdir: ${hydra.job.num}-${run_name}

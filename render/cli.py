@@ -9,18 +9,16 @@ Examples::
 
 from __future__ import annotations
 
-import os
 import sys
-from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from mtlpose.paths import ROOT
 from mtlpose.render.dataset import RenderConfigError, render_dataset, settings_from_config
 from mtlpose.render.variant import VariantError
 
-REPO = Path(__file__).resolve().parents[1]
-os.environ.setdefault("MTLPOSE_ROOT", str(REPO))
+REPO = ROOT  # the repository (mtlpose.paths); configs read it as ${mtlpose.root:}
 
 
 def run(cfg: DictConfig) -> None:

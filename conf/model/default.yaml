@@ -1,4 +1,5 @@
 # SPNv2 at phi = 0: EfficientNet-B0 + BiFPN (P2-P7, width 64, depth 3); optimiser of the paper's Table 1.
+_target_: mtlpose.model.network.build_network   # with every key below but optim (the heads come from the tasks)
 backbone:
   name: efficientnet_b0      # any timm model with features_only taps at strides 4-32
   pretrained: false          # false | hub (timm's weights, needs the model hub) | lite0 (offline
@@ -11,7 +12,10 @@ bn_momentum:                 # null keeps SPNv2's (neck 0.01, heads 0.003); shor
   neck: null
   heads: null
 channels_last: true          # NHWC convolutions: same results, faster on CPU (and with AMP on GPU)
-optim:
+optim:                       # MTLModule's optimisation arguments
+  optimizer:
+    _target_: torch.optim.AdamW
+    _partial_: true          # called with the parameter groups and lr
   lr: 5.0e-4
   weight_decay: 1.0e-4
   milestones: [0.75, 0.9]    # fractions of the epochs where the LR is multiplied by gamma

@@ -2,3 +2,7 @@
 uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///${paths.output_root}/mlflow.db}
 experiment_name: mtlpose
 log_checkpoint: true
+logger:                      # Lightning's logger; the run itself is opened by mtlpose.sweep.tracking
+  _target_: lightning.pytorch.loggers.MLFlowLogger
+  experiment_name: ${tracking.experiment_name}
+  tracking_uri: ${tracking.uri}   # always explicit: Lightning's default is a file store, which MLflow 3 rejects

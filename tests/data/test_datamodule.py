@@ -1,6 +1,9 @@
 import pytest
+import torch
 
 from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.tasks.heatmap import HeatmapTask
+from mtlpose.training.module import load_tasks
 
 
 def make(root, **kw):
@@ -20,8 +23,10 @@ def test_shape_batches(toy_root):
             "noise_std": [0.01, 0.02],
         },
     )
-    dm.request_targets({"heatmaps": {"stride": 4, "sigma": 2.0}})
-    dm.request_targets({"box": {}})
+    tasks = load_tasks(["heatmap", "bbox"])
+    for t in tasks:
+        t.setup(dm.info())
+    dm.set_tasks(tasks)
     dm.setup("fit")
     b = next(iter(dm.train_dataloader()))
     assert (
@@ -33,13 +38,29 @@ def test_shape_batches(toy_root):
     assert dm.datasets["train"].transform is not None and dm.datasets["validation"].transform is None
 
 
-def test_error_conflicting_target_parameters(toy_root):
+class ListedHeatmaps(HeatmapTask):
+    def collate(self, key, values):
+        return list(values)  # e.g. a variable number of objects per image
+
+
+def test_value_a_task_collates_its_own_targets(toy_root):
+    """A task's ``collate`` batches its targets; the labels keep torch's default collation."""
+    (task,) = load_tasks(["heatmap"], {"heatmap": {"_target_": f"{__name__}.ListedHeatmaps"}})
     dm = make(toy_root)
-    dm.request_targets({"heatmaps": {"stride": 4, "sigma": 2.0}})
-    with pytest.raises(ValueError, match="conflicting"):
-        dm.request_targets({"heatmaps": {"stride": 4, "sigma": 3.0}})
+    task.setup(dm.info())
+    dm.set_tasks([task])
+    dm.setup("fit")
+    b = next(iter(dm.train_dataloader()))
+    assert isinstance(b["heatmaps"], list) and len(b["heatmaps"]) == 4
+    assert b["heatmaps"][0].shape == (18, 16, 16) and isinstance(b["q"], torch.Tensor)
+
+
+def test_error_two_tasks_build_one_target(toy_root):
+    dm = make(toy_root)
+    with pytest.raises(ValueError, match="same target key.*heatmaps"):
+        dm.set_tasks(load_tasks(["heatmap"]) + load_tasks(["heatmap"]))
 
 
 def test_info(toy_root):
     info = make(toy_root, limit={"train": 4}).info()
-    assert info.num_keypoints == 18 and info.image_size == (64, 64) and info.has_masks
+    assert info.num_keypoints == 18 and info.image_size == (64, 64) and info.labels == ("mask",)

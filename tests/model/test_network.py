@@ -7,7 +7,7 @@ from mtlpose.training.module import load_tasks
 
 
 def make_tasks(size=64):
-    info = DataInfo(18, TOY_KEYPOINTS, (size, size), True)
+    info = DataInfo(18, TOY_KEYPOINTS, (size, size), ("mask",))
     tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"], {"pose": {"depth_offset_m": 0.0}})
     for t in tasks:
         t.setup(info)

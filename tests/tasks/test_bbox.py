@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from mtlpose.data.dataset import DataInfo
@@ -8,7 +9,7 @@ from mtlpose.training.module import load_tasks
 
 def make_task():
     (t,) = load_tasks(["bbox"])
-    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
+    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), ("mask",)))
     return t
 
 
@@ -27,14 +28,14 @@ def test_value_decode_zero_is_anchor():
     assert torch.allclose(shifted, torch.tensor([[5.0, 0, 15, 20]]))
 
 
-def test_value_decode_uses_anchor_logits_when_present():
+def test_value_decode_averages_the_assigned_anchors():
+    """B reads no other head: a perfect regression at the assigned anchors decodes to the GT box."""
     task = make_task()
-    n = task.grid.boxes.shape[0]
-    pred = torch.zeros(1, n, 4)
-    batch = {"box": torch.tensor([[16.0, 16.0, 48.0, 48.0]])}
-    logits = torch.zeros(1, n)
-    logits[0, 40] = 1.0
-    box = task.decode(pred, batch, {"pose": {"anchor_logits": logits}})["box"]
-    assert torch.allclose(box, task.grid.boxes[40:41].clamp(0, 64))
-    oracle = task.decode(pred, batch)["box"]  # no classifier: anchors assigned to the GT box
-    assert task.metrics({"box": oracle}, batch)["iou"][0] > 0.5
+    gt = torch.tensor([[16.0, 16.0, 48.0, 48.0]])
+    anchors, state = task._state(torch.zeros(1, task.grid.boxes.shape[0], 4), {"box": gt})
+    assert (state == 1).sum() >= 1
+    pred = torch.zeros(1, anchors.shape[0], 4)
+    box = task.decode(pred, {"box": gt})["box"]  # zero offsets: the mean of the assigned anchors
+    pos = anchors[state[0] == 1]
+    torch.testing.assert_close(box[0], pos.clamp(0, 64).mean(0))
+    assert task.metrics({"box": gt}, {"box": gt})["iou"][0] == pytest.approx(1.0)

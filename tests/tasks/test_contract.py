@@ -20,11 +20,13 @@ def batch_and_info(toy_root):
     dm = SpacecraftDataModule(
         root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
     )
-    for f in TASK_FILES:
-        t = instantiate(OmegaConf.load(f))
-        dm.request_targets(t.targets)
+    info = dm.info()
+    tasks = [instantiate(OmegaConf.load(f)) for f in TASK_FILES]
+    for t in tasks:
+        t.setup(info)
+    dm.set_tasks(tasks)
     dm.setup("fit")
-    return next(iter(dm.train_dataloader())), dm.info()
+    return next(iter(dm.train_dataloader())), info
 
 
 @pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: p.stem)
@@ -46,7 +48,7 @@ def test_contract(path, batch_and_info):
     net.eval()
     with torch.no_grad():
         out = net(batch["image"])
-    dec = task.decode(out[task.name], batch, out)
+    dec = task.decode(out[task.name], batch)
     per_image = task.metrics(dec, batch)
     assert all(v.shape == (2,) for v in per_image.values())
     assert all(isinstance(v, float) for v in task.summarize(per_image).values())

@@ -5,16 +5,15 @@ from hydra.errors import InstantiationException
 from kornia.geometry.conversions import axis_angle_to_quaternion
 
 from mtlpose.data.dataset import DataInfo
-from mtlpose.data.targets import build_heatmaps
 from mtlpose.data.toy import TOY_KEYPOINTS
 from mtlpose.geometry import Camera, project_body_points, quaternion_to_rotation_matrix, speed_score
-from mtlpose.tasks.heatmap import decode_heatmaps, heatmap_loss, solve_pnp
+from mtlpose.tasks.heatmap import build_heatmaps, decode_heatmaps, heatmap_loss, solve_pnp
 from mtlpose.training.module import load_tasks
 
 
 def make_task(**kw):
     (t,) = load_tasks(["heatmap"], {"heatmap": kw})
-    t.setup(DataInfo(18, TOY_KEYPOINTS, (128, 128), True))
+    t.setup(DataInfo(18, TOY_KEYPOINTS, (128, 128), ("mask",)))
     return t
 
 
@@ -100,3 +99,19 @@ def test_value_implausible_solution_is_failure():
     batch = {"image": torch.zeros(1, 3, 128, 128), "K": K[None]}
     assert not task.decode(maps, batch)["ok"].item()
     assert make_task().decode(maps, batch)["ok"].item()
+
+
+def test_value_heatmap_hand_made():
+    # keypoint at input (10, 6), stride 4 -> map (2.5, 1.5): the centre of cell (col 2, row 1)
+    maps = build_heatmaps(np.array([[10.0, 6.0]]), np.array([True]), (5, 4), stride=4, sigma=2.0)
+    assert maps.shape == (1, 4, 5)
+    assert maps[0, 1, 2] == 1.0
+    assert np.isclose(maps[0, 1, 3], np.exp(-1 / 8))  # one cell right: d^2 = 1, 2 sigma^2 = 8
+    assert np.isclose(maps[0, 3, 0], np.exp(-(4 + 4) / 8))  # two cells down, two left
+    assert maps[0].argmax() == 1 * 5 + 2
+
+
+def test_value_heatmap_invisible_and_outside_are_zero():
+    kp = np.array([[10.0, 6.0], [10.0, 6.0], [-3.0, 5.0]])
+    maps = build_heatmaps(kp, np.array([True, False, True]), (5, 4), stride=4, sigma=2.0)
+    assert maps[0].max() == 1.0 and not maps[1].any() and not maps[2].any()

@@ -14,7 +14,7 @@ from mtlpose.training.module import load_tasks
 
 def make_task(**kw):
     (t,) = load_tasks(["pose"], {"pose": {"depth_offset_m": 0.0, **kw}})
-    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
+    t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), ("mask",)))
     return t
 
 

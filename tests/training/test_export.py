@@ -11,7 +11,7 @@ from mtlpose.training.module import load_tasks
 def test_export_drops_auxiliary_heads(tmp_path):
     tasks = load_tasks(["heatmap", "bbox", "segmentation"])
     for t in tasks:
-        t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), True))
+        t.setup(DataInfo(18, TOY_KEYPOINTS, (64, 64), ("mask",)))
     net = build_network(
         tasks, backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
     ).eval()

@@ -23,7 +23,7 @@ def test_smoke_figure_phbs(toy_root, make_cfg, tmp_path):
     tasks = build_tasks(cfg.tasks)
     for t in tasks:
         t.setup(info)
-        dm.request_targets(t.targets)
+    dm.set_tasks(tasks)
     from mtlpose.model.network import build_network
 
     net = build_network(

@@ -9,7 +9,7 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
-from mtlpose.training.module import MTLModule, build_tasks
+from mtlpose.training.module import MTLModule, build_tasks, load_tasks
 from mtlpose.weighting.base import Weighting
 from tests.overrides import TINY_MODEL
 
@@ -24,9 +24,13 @@ def data(toy_root):
     dm = SpacecraftDataModule(
         root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
     )
-    dm.request_targets({"heatmaps": {"stride": 4, "sigma": 2.0}, "box": {}, "mask": {"stride": 4}})
+    info = dm.info()
+    tasks = load_tasks(["heatmap", "segmentation"])  # the targets; P and B read the box label
+    for t in tasks:
+        t.setup(info)
+    dm.set_tasks(tasks)
     dm.setup("fit")
-    return next(iter(dm.train_dataloader())), dm.info()
+    return next(iter(dm.train_dataloader())), info
 
 
 def build(cfg, info):
@@ -87,8 +91,7 @@ def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     )
     info = dm.info()
     tasks, net = build(cfg, info)
-    for t in tasks:
-        dm.request_targets(t.targets)
+    dm.set_tasks(tasks)
     strategy = Recorder()
     module = MTLModule(
         net=net,

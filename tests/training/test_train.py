@@ -13,7 +13,8 @@ from mtlpose.model.layers import MapHead
 from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
 from mtlpose.training.prior import prior_metrics
-from mtlpose.training.train import TaskSetError, load_run, train
+from mtlpose.training.guards import TaskSetError
+from mtlpose.training.train import load_run, train
 from tests.overrides import TINY_MODEL
 
 TINY = TINY_MODEL
@@ -52,7 +53,7 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     run_id = (out / "mlflow_run_id.txt").read_text()
     client = mlflow.MlflowClient(f"sqlite:///{db}")
     run = client.get_run(run_id)
-    assert run.info.run_name == "phbs-ew"
+    assert run.info.run_name == "phbs-ew-s0"
     width = 16  # TINY's neck: the counts are those of heads built independently at that width
     assert run.data.params["n_params/P"] == str(n_params(PoseHead(width, 9, 3, 1)))
     assert run.data.params["n_params/H"] == str(n_params(MapHead(width, 18)))

@@ -13,7 +13,8 @@ import pytest
 from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
-from mtlpose.training.train import REPO, train
+from mtlpose.paths import ROOT as REPO
+from mtlpose.training.train import train
 
 CONF_DIR = REPO / "conf"
 
@@ -81,7 +82,7 @@ def test_value_new_strategy_trains(new_strategy, train_config):
 
     client = mlflow.MlflowClient(cfg.tracking.uri)
     (run,) = client.search_runs([client.get_experiment_by_name(cfg.tracking.experiment_name).experiment_id])
-    assert run.info.run_name == "ph-gls"
+    assert run.info.run_name == "ph-gls-s0"
     hist = {
         k: client.get_metric_history(run.info.run_id, k)
         for k in ("weight/P", "weight/H", "train/loss_P", "train/loss_H")

@@ -2,20 +2,36 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, default_collate
 
 from mtlpose.data.dataset import DataInfo, SpacecraftDataset
 from mtlpose.data.transforms import PhotometricAugment
 
-__all__ = ["SpacecraftDataModule"]
+__all__ = ["Collate", "SpacecraftDataModule"]
+
+
+class Collate:
+    """Batches samples: each task's targets by that task's ``collate``, the labels by torch's default.
+
+    A class, not a closure, so loader worker processes can pickle it.
+    """
+
+    def __init__(self, tasks: Sequence) -> None:
+        self.owner = {key: t for t in tasks for key in t.target_keys}
+
+    def __call__(self, samples: list[dict]) -> dict:
+        own = {k: t.collate(k, [s[k] for s in samples]) for k, t in self.owner.items() if k in samples[0]}
+        rest = default_collate([{k: v for k, v in s.items() if k not in own} for s in samples])
+        return {**rest, **own}
 
 
 class SpacecraftDataModule(L.LightningDataModule):
-    """Train / validation / test loaders; only the targets set by :meth:`request_targets` are built.
+    """Train / validation / test loaders; the samples carry the targets of the tasks set by
+    :meth:`set_tasks`.
 
     Args:
         root: dataset folder (``mtlpose.data.format``).
@@ -52,19 +68,16 @@ class SpacecraftDataModule(L.LightningDataModule):
         self.keypoints_path = keypoints_path
         self.cache_images = cache_images
         self.limit = dict(limit or {})
-        self.targets: dict[str, dict] = {}
+        self.tasks: list = []
         self.datasets: dict[str, SpacecraftDataset] = {}
 
-    def request_targets(self, targets: Mapping[str, Mapping]) -> None:
-        """Merge the targets (and builder parameters) a task needs; call before :meth:`setup`."""
-        for key, params in targets.items():
-            params = dict(params)
-            if key in self.targets and params != self.targets[key]:
-                raise ValueError(
-                    f"tasks ask for target {key!r} with conflicting parameters: "
-                    f"{self.targets[key]} vs {params}"
-                )
-            self.targets[key] = params
+    def set_tasks(self, tasks: Sequence) -> None:
+        """The tasks (set up with :meth:`info`) whose targets the samples carry; before :meth:`setup`."""
+        keys = [k for t in tasks for k in t.target_keys]
+        clash = sorted({k for k in keys if keys.count(k) > 1})
+        if clash:
+            raise ValueError(f"two tasks build the same target key(s) {clash}: rename one task's target")
+        self.tasks = list(tasks)
         self.datasets.clear()
 
     def _dataset(self, split: str) -> SpacecraftDataset:
@@ -74,7 +87,7 @@ class SpacecraftDataModule(L.LightningDataModule):
                 self.root,
                 split,
                 image_size=self.image_size,
-                targets=self.targets,
+                tasks=self.tasks,
                 keypoints_path=self.keypoints_path,
                 transform=transform,
                 cache=self.cache_images,
@@ -107,6 +120,7 @@ class SpacecraftDataModule(L.LightningDataModule):
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             persistent_workers=self.num_workers > 0,
+            collate_fn=Collate(self.tasks),
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -2,19 +2,19 @@
 
 A sample is a dict of tensors, labels at the network input resolution:
 
-* always: ``image`` (3, H, W) float in [0, 1]; ``q`` (4,) (w, x, y, z) body to camera; ``t`` (3,)
-  metres; ``K`` (3, 3) intrinsics at the input resolution; ``keypoints`` (K, 2) input pixels;
-  ``visible`` (K,) bool; ``index`` () position in the split;
-* on request (the active tasks' ``targets``): ``heatmaps`` (K, H/s, W/s); ``box`` (4,) xyxy input
-  pixels; ``mask`` (1, H/s, W/s) binary.
+* always (the labels): ``image`` (3, H, W) float in [0, 1]; ``q`` (4,) (w, x, y, z) body to camera;
+  ``t`` (3,) metres; ``K`` (3, 3) intrinsics at the input resolution; ``keypoints`` (K, 2) input
+  pixels; ``visible`` (K,) bool; ``box`` (4,) xyxy input pixels; ``index`` () position in the split;
+* the active tasks' targets: each task builds its own from the image's :class:`Labels`
+  (``Task.build_targets``), e.g. H its heatmaps and S its mask map. The dataset knows no task.
 
 A record without the extras (SPEED+) gets keypoints projected from its pose and a box from those
-keypoints; it has no mask, so a ``mask`` request fails when the dataset is opened.
+keypoints; it has no mask, so a task that needs the ``mask`` label fails when the dataset is opened.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,9 +27,9 @@ from mtlpose.data import format as fmt
 from mtlpose.data import targets as tg
 from mtlpose.geometry import project_body_points
 
-__all__ = ["DataInfo", "SpacecraftDataset", "TARGET_KEYS"]
+__all__ = ["DataInfo", "Labels", "SpacecraftDataset", "OPTIONAL_LABELS"]
 
-TARGET_KEYS = ("heatmaps", "box", "mask")
+OPTIONAL_LABELS = ("mask",)  # labels some datasets lack; a task lists those it needs in ``Task.labels``
 
 
 @dataclass(frozen=True)
@@ -40,18 +40,32 @@ class DataInfo:
         num_keypoints: K.
         points_body_m: (K, 3) keypoints in the body frame, metres.
         image_size: (W, H) network input size in pixels.
-        has_masks: every record of the dataset has a mask.
+        labels: the optional labels every record has (of :data:`OPTIONAL_LABELS`).
     """
 
     num_keypoints: int
     points_body_m: np.ndarray
     image_size: tuple[int, int]
-    has_masks: bool
+    labels: tuple[str, ...]
 
-    @property
-    def available_targets(self) -> tuple[str, ...]:
-        """The targets this dataset can build (a mask only where every record has one)."""
-        return tuple(k for k in TARGET_KEYS if k != "mask" or self.has_masks)
+
+@dataclass(frozen=True)
+class Labels:
+    """One image's labels at the input resolution, what a task builds its targets from.
+
+    Attributes:
+        keypoints: (K, 2) input pixels; visible: (K,) bool (in the frame and not occluded).
+        box: (4,) xyxy input pixels.
+        size: (W, H) input size.
+        mask: ``mask((w, h))`` -> the binary mask area-resized to (w, h), uint8 (H, W); only for a
+            dataset with the ``mask`` label.
+    """
+
+    keypoints: np.ndarray
+    visible: np.ndarray
+    box: np.ndarray
+    size: tuple[int, int]
+    mask: Callable[[tuple[int, int]], np.ndarray] | None = None
 
 
 def _size(image_size) -> tuple[int, int]:
@@ -68,8 +82,8 @@ class SpacecraftDataset(Dataset):
         root: dataset folder (``camera.json`` there or one level up).
         split: ``train``, ``validation`` or ``test``.
         image_size: input size, an int (square) or (W, H). Labels are rescaled per axis with it.
-        targets: requested targets and their builder parameters, e.g.
-            ``{"heatmaps": {"stride": 4, "sigma": 2.0}, "box": {}, "mask": {"stride": 4}}``.
+        tasks: the active tasks; each adds its targets to every sample (``build_targets``) and
+            lists the optional labels it needs (``labels``).
         keypoints_path: keypoints file when ``root`` has no ``keypoints.json`` (SPEED+).
         transform: callable on the (3, H, W) image (augmentation); labels are not touched.
         cache: keep decoded, resized images (uint8) in memory after first use.
@@ -82,7 +96,7 @@ class SpacecraftDataset(Dataset):
         split: str,
         *,
         image_size,
-        targets: Mapping[str, Mapping] | None = None,
+        tasks: Sequence = (),
         keypoints_path: str | Path | None = None,
         transform=None,
         cache: bool = False,
@@ -91,10 +105,7 @@ class SpacecraftDataset(Dataset):
         self.root = Path(root)
         self.split = split
         self.size = _size(image_size)
-        self.targets = {k: dict(v or {}) for k, v in (targets or {}).items()}
-        unknown = sorted(set(self.targets) - set(TARGET_KEYS))
-        if unknown:
-            raise ValueError(f"unknown targets {unknown}; the dataset builds {list(TARGET_KEYS)}")
+        self.tasks = list(tasks)
         self.camera = fmt.read_camera(self.root)
         names, self.points_body = fmt.read_keypoints(self.root, keypoints_path)
         self.keypoint_names = names
@@ -103,15 +114,19 @@ class SpacecraftDataset(Dataset):
             self.records = self.records[:limit]
         if not self.records:
             raise fmt.DatasetError(f"{self.root / (split + '.json')}: no records")
-        self.has_masks = all(fmt.mask_path(self.root, r) is not None for r in self.records)
-        if "mask" in self.targets and not self.has_masks:
-            raise fmt.DatasetError(
-                f"{self.root}: split {split} has records without a mask, but a mask target was requested"
-            )
+        has_masks = all(fmt.mask_path(self.root, r) is not None for r in self.records)
+        self.labels = ("mask",) if has_masks else ()
+        for t in self.tasks:
+            lacking = sorted(set(t.labels) - set(self.labels))
+            if lacking:
+                raise fmt.DatasetError(
+                    f"{self.root}: split {split} has records without the label(s) {', '.join(lacking)} "
+                    f"that task {t.code} needs"
+                )
         self.transform = transform
         self.cache = cache
         self._images: dict[int, np.ndarray] = {}
-        self._masks: dict[int, np.ndarray] = {}
+        self._masks: dict[tuple[int, tuple[int, int]], np.ndarray] = {}
         w, h = self.size
         self.scale = np.array([w / self.camera.width, h / self.camera.height])
         K = self.camera.K.copy()
@@ -121,7 +136,7 @@ class SpacecraftDataset(Dataset):
 
     @property
     def info(self) -> DataInfo:
-        return DataInfo(len(self.keypoint_names), self.points_body.copy(), self.size, self.has_masks)
+        return DataInfo(len(self.keypoint_names), self.points_body.copy(), self.size, self.labels)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -144,15 +159,16 @@ class SpacecraftDataset(Dataset):
         return img
 
     def _mask(self, i: int, size: tuple[int, int]) -> np.ndarray:
-        if i in self._masks:
-            return self._masks[i]
+        """Record ``i``'s mask area-resized to ``size`` (w, h), uint8 (foreground > 127)."""
+        if (i, size) in self._masks:
+            return self._masks[i, size]
         path = fmt.mask_path(self.root, self.records[i])
         m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if m is None:
             raise fmt.DatasetError(f"{path}: cannot decode mask")
-        out = tg.build_mask(m, size)
+        out = cv2.resize(m, tuple(size), interpolation=cv2.INTER_AREA)
         if self.cache:
-            self._masks[i] = out
+            self._masks[i, size] = out
         return out
 
     def keypoints(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -186,19 +202,13 @@ class SpacecraftDataset(Dataset):
             "visible": torch.from_numpy(vis),
             "index": torch.tensor(i),
         }
-        if "heatmaps" in self.targets:
-            p = self.targets["heatmaps"]
-            stride = p.get("stride", 4)
-            sample["heatmaps"] = torch.from_numpy(
-                tg.build_heatmaps(kp, vis, tg.map_size(w, h, stride), stride, p.get("sigma", 2.0))
-            )
-        if "box" in self.targets:
-            if rec.bbox_xyxy is not None:
-                box = np.asarray(rec.bbox_xyxy) * np.tile(self.scale, 2)
-            else:
-                box = tg.bbox_from_keypoints(kp, w, h)
-            sample["box"] = torch.tensor(box, dtype=torch.float32)
-        if "mask" in self.targets:
-            stride = self.targets["mask"].get("stride", 4)
-            sample["mask"] = torch.from_numpy(self._mask(i, tg.map_size(w, h, stride)))
+        if rec.bbox_xyxy is not None:
+            box = np.asarray(rec.bbox_xyxy) * np.tile(self.scale, 2)
+        else:
+            box = tg.bbox_from_keypoints(kp, w, h)
+        sample["box"] = torch.tensor(box, dtype=torch.float32)
+        if self.tasks:
+            labels = Labels(kp, vis, box, (w, h), (lambda size: self._mask(i, size)) if self.labels else None)
+            for t in self.tasks:
+                sample.update({k: torch.as_tensor(v) for k, v in t.build_targets(labels).items()})
         return sample

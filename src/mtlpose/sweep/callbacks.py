@@ -74,6 +74,8 @@ class SweepCallback(Callback):
                 "mlflow.runName": f"sweep-{grid}-{sweep_id}",
                 "git_sha": tracking.git_sha(config.paths.root),
                 "sweep_dir": str(config.hydra.sweep.dir),
+                # the grid's order (the report keeps it), command-line values first
+                **{f"grid/{k}": grid_values(config, k) for k in ("tasks", "weighting")},
             },
         )
         self.parent_id = run.info.run_id
@@ -126,6 +128,16 @@ class SweepCallback(Callback):
             + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,
         )
+
+
+def grid_values(config: DictConfig, key: str) -> str:
+    """The values a multirun sweeps ``key`` over, as written (``ew,rlw``): the command line's, else
+    the sweeper's params; "" when it is not swept."""
+    for o in config.hydra.overrides.task:
+        if o.startswith(f"{key}="):
+            return o.split("=", 1)[1]
+    params = config.hydra.sweeper.get("params") or {}
+    return str(params.get(key, ""))
 
 
 def ui_command(uri: str, url: str) -> str:

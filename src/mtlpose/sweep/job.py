@@ -22,7 +22,6 @@ from mtlpose.sweep.console import CELLS_DIR
 log = logging.getLogger(__name__)
 
 TrainFn = Callable[[DictConfig, str], dict[str, float]]
-RUN_ID_FILE = "mlflow_run_id.txt"  # written by training next to its checkpoints
 
 
 def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`: record KILLED like Ctrl-C
@@ -44,8 +43,7 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
         sweep_id = os.environ.get(SWEEP_ENV, sweep_id)
     choices = dict(hc.runtime.choices)
     out = Path(cfg.paths.output_dir)
-    resume = out / RUN_ID_FILE if (out / "checkpoints" / "last.ckpt").is_file() else None
-    resume_run_id = resume.read_text().strip() if resume and resume.is_file() else None
+    resume_run_id = tracking.saved_run_id(cfg)
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     if multirun:
         quiet_console()
@@ -65,11 +63,10 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
                 status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
             metrics = train_fn(cfg, cell.run_id)
-            status.update(status="FINISHED", heads=_head_summaries(out, metrics))
-            for key in ("test/P/speed_median", "test/H/speed_median"):
-                if key in metrics:
-                    return float(metrics[key])
-            return None
+            poses = [c for c, m in json.loads(cell.cell.task_meta).items() if m["pose"]]
+            status.update(status="FINISHED", heads=_head_summaries(out, metrics, poses))
+            # the sweepers' objective: the first pose head's median SPEED
+            return next((float(metrics[f"test/{c}/speed_median"]) for c in poses), None)
     finally:
         signal.signal(signal.SIGTERM, old)
         if multirun:
@@ -100,7 +97,7 @@ def quiet_console() -> None:
     warnings.simplefilter("default")
 
 
-def _head_summaries(out: Path, metrics: dict[str, float]) -> dict[str, list[float]]:
+def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> dict[str, list[float]]:
     """{head: [median, lo, hi]} of each pose head: the median SPEED and its bootstrap interval."""
     from mtlpose.sweep.stats import bootstrap_median
 
@@ -110,14 +107,14 @@ def _head_summaries(out: Path, metrics: dict[str, float]) -> dict[str, list[floa
         import pandas as pd
 
         scores = pd.read_csv(rows)
-    heads = {}
-    for head in ("P", "H"):
+    out = {}
+    for head in heads:
         key = f"test/{head}/speed_median"
         if key in metrics:
             col = f"{head}/speed"
             ci = bootstrap_median(scores[col].to_numpy()) if col in scores else (metrics[key],) * 3
-            heads[head] = [round(float(v), 4) for v in ci]
-    return heads
+            out[head] = [round(float(v), 4) for v in ci]
+    return out
 
 
 def cell_error(run_id: str | None, cfg: DictConfig) -> str:

@@ -4,20 +4,28 @@ Reads the children of one sweep's parent run, so it works the same for every lau
 relaunched (partly reused) sweep and for a grid narrowed on the command line. Writes Markdown, HTML,
 CSV and PNG files to disk and logs them to the parent run.
 
+Which heads are compared comes from the runs themselves: each run's ``task_meta`` tag (written from
+the task objects, :func:`mtlpose.sweep.tracking.task_meta`) says which of its tasks produce a pose
+and each task's headline metric; the strategies keep the order of the sweep's grid (the parent's
+``grid/weighting`` tag). In the paper's grid the pose heads are P and H:
+
 * Header: what was trained (profile, pose distribution, input, backbone and weights, steps) and
   every head's cells against the label prior (the score of ignoring the image).
-* Table 3: median [95 % interval], IQR and failures of the single-task P and H networks, beside the
+* Table 3: median [95 % interval], IQR and failures of each single-task pose network, beside the
   label prior and, where scored, the untrained network.
-* Fig. 3 / Fig. 4: % change of the P (H) SPEED median of every configuration with P (H) relative to
-  the single-task baseline, grouped by strategy; positive = better (lower score), as in the paper;
-  ``*`` where the interval excludes zero.
-* Fig. 5: the qualitative figure of the PHBS-EW model (logged by that run).
+* Fig. 3, 4, ...: % change of each pose head's SPEED median in every configuration with it relative
+  to its single-task baseline, grouped by strategy; positive = better (lower score), as in the
+  paper; ``*`` where the interval excludes zero.
+* The qualitative figure of the cell with the most tasks under the grid's first strategy (the
+  paper's Fig. 5: PHBS-EW), logged by that run.
+* Every cell: each pose head's median, its failures, and every other task's headline metric.
 * Intervals (:mod:`mtlpose.sweep.stats`): one seed, bootstrap over the test images (paired for the
   changes), from each run's per-image CSV; several seeds, t-intervals across seeds.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import tempfile
@@ -29,21 +37,28 @@ import numpy as np
 import pandas as pd
 from omegaconf import DictConfig
 
+from mtlpose.paths import CONF
 from mtlpose.sweep import stats, tracking
 
 log = logging.getLogger(__name__)
 
 nan = float("nan")
 
-HEADS = ("P", "H")
-QUALITATIVE_CELL = ("phbs", "ew")
 QUALITATIVE_DIR = "figures"
-PAPER_ORDER = ("ew", "rlw", "dwa", "gradnorm")
-SUMMARY_METRICS = [
-    f"test/{h}/{m}"
-    for h in HEADS
-    for m in ("speed_median", "speed_iqr", "rot_deg_median", "trans_m_median", "failures")
-]
+
+
+def task_meta(cells: pd.DataFrame) -> dict[str, dict]:
+    """{code: {pose, headline, higher_is_better}} over every cell, in the order the tasks appear."""
+    meta: dict[str, dict] = {}
+    for text in cells.get("task_meta", pd.Series(dtype=str)).dropna():
+        for code, m in json.loads(text or "{}").items():
+            meta.setdefault(code, m)
+    return meta
+
+
+def pose_heads(cells: pd.DataFrame) -> list[str]:
+    """The codes of the tasks that produce a pose (the paper's grid: P, H)."""
+    return [c for c, m in task_meta(cells).items() if m.get("pose")]
 
 
 # SPEED of a failed image (rotation error pi, zero translation: relative error 1); a median equal to
@@ -54,7 +69,7 @@ FAILURE_SPEED = float(np.pi) + 1.0
 def failure_medians(cells: pd.DataFrame) -> dict[str, tuple[int, int]]:
     """{head: (cells whose median SPEED is the failure value, cells with that head)}, heads with any."""
     out = {}
-    for head in HEADS:
+    for head in pose_heads(cells):
         col = f"test/{head}/speed_median"
         if col in cells:
             v = cells[col].dropna()
@@ -92,6 +107,7 @@ def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
                 "status": r.info.status,
                 "reused_from": t.get("reused_from", ""),
                 "error": t.get("error", ""),
+                "task_meta": t.get("task_meta", "{}"),
                 "wall_s": 0.0 if t.get("reused_from") else (end - r.info.start_time) / 1000.0,
                 **{
                     k: v
@@ -164,7 +180,7 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
 
 
 def table3(cells: pd.DataFrame, images: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
-    """Single-task P and H: median SPEED with its interval, IQR, failures and the references.
+    """Each single-task pose head: median SPEED with its interval, IQR, failures and the references.
 
     One seed: the interval is the bootstrap over test images; several: the t-interval of the
     per-seed medians across seeds.
@@ -174,7 +190,7 @@ def table3(cells: pd.DataFrame, images: dict[str, pd.DataFrame] | None = None) -
     if cells.empty:
         return pd.DataFrame(rows)
     ok = cells[(cells.status == "FINISHED") & cells.single_task]
-    for head in HEADS:
+    for head in pose_heads(cells):
         col = f"test/{head}/speed_median"
         if col not in ok:
             continue
@@ -255,12 +271,16 @@ def changes(cells: pd.DataFrame, head: str, images: dict[str, pd.DataFrame] | No
     return pd.DataFrame(rows)
 
 
-def _strategy_order(name: str) -> tuple[int, str]:
-    """The paper's strategies first, in its order; others alphabetically after them."""
-    return (PAPER_ORDER.index(name) if name in PAPER_ORDER else len(PAPER_ORDER), name)
+def strategy_order(grid: list[str]):
+    """Sort key: the strategies in the grid's order, others alphabetically after them."""
+
+    def key(name: str) -> tuple[int, str]:
+        return (grid.index(name) if name in grid else len(grid), name)
+
+    return key
 
 
-def _plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: float) -> None:
+def _plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: float, order) -> None:
     """Top: % change with its interval (hatched: the interval contains 0). Bottom: each cell's median
     SPEED with its interval against the single-task baseline and the label prior."""
     import matplotlib
@@ -269,7 +289,7 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: f
     import matplotlib.pyplot as plt
 
     configs = sorted(df.tasks.unique(), key=lambda s: (-len(s), s))
-    strategies = sorted(df.weighting.unique(), key=_strategy_order)
+    strategies = sorted(df.weighting.unique(), key=order)
     width = 0.8 / max(len(strategies), 1)
     fig, (ax, ax2) = plt.subplots(
         2, 1, figsize=(max(5.0, 1.5 + 0.9 * len(configs)), 6.4), sharex=True, height_ratios=(3, 2)
@@ -322,7 +342,7 @@ def _with_interval(v: float, lo: float, hi: float, fmt: str = ".3f") -> str:
     return format(v, fmt) + (f" [{lo:{fmt}}, {hi:{fmt}}]" if lo == lo and hi == hi else "")
 
 
-def _change_table(df: pd.DataFrame) -> pd.DataFrame:
+def _change_table(df: pd.DataFrame, order) -> pd.DataFrame:
     """Pivot: configurations x strategies, '+12.3 [+5.1, +19.0] *' (* = the interval excludes 0)."""
     if df.empty:
         return df
@@ -332,7 +352,7 @@ def _change_table(df: pd.DataFrame) -> pd.DataFrame:
 
     out = df.assign(cell=df.apply(fmt, axis=1)).pivot(index="tasks", columns="weighting", values="cell")
     out = out.reindex(sorted(out.index, key=lambda s: (-len(s), s)))
-    out = out[sorted(out.columns, key=_strategy_order)]
+    out = out[sorted(out.columns, key=order)]
     out.index = [i.upper() for i in out.index]
     return out.reset_index(names="config").fillna("")
 
@@ -355,22 +375,30 @@ def _table3_md(t3: pd.DataFrame) -> pd.DataFrame:
 
 
 def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFrame:
-    """Every cell: status, P/H median [CI], H failures, medians / label prior, last epoch's mean weights."""
+    """Every cell: status, each pose head's median [CI], / label prior and failures, the other tasks'
+    headline metrics, the last epoch's mean weights."""
+    meta = task_meta(cells)
+    heads = [c for c, m in meta.items() if m.get("pose")]
     rows = []
     for r in cells.itertuples():
         # a single-task cell is the same under every strategy: it trained under whichever came first
         weighting = "(any)" if r.single_task else r.weighting
         row = {"tasks": r.tasks, "weighting": weighting, "seed": r.seed, "status": r.status}
         prior = cells.at[r.Index, "prior/speed_median"] if "prior/speed_median" in cells else nan
-        for head in HEADS:
+        for head in heads:
             col = f"test/{head}/speed_median"
             v = cells.at[r.Index, col] if col in cells else nan
             sc = _scores(images, r.run_id, head)
             ci = stats.bootstrap_median(sc.to_numpy()) if sc is not None and v == v else (v, nan, nan)
             row[head] = _with_interval(float(v), ci[1], ci[2]) if v == v else ""
             row[f"{head} / prior"] = f"{v / prior:.2f}" if v == v and prior == prior else ""
-        fail = cells.at[r.Index, "test/H/failures"] if "test/H/failures" in cells else nan
-        row["H failures"] = "" if fail != fail else f"{fail:.0f}"
+            fail = cells.at[r.Index, f"test/{head}/failures"] if f"test/{head}/failures" in cells else nan
+            row[f"{head} failures"] = "" if fail != fail else f"{fail:.0f}"
+        for code, m in meta.items():
+            col = f"test/{code}/{m['headline']}"
+            if not m.get("pose") and col in cells:
+                v = cells.at[r.Index, col]
+                row[f"{code} {m['headline']}"] = "" if v != v else f"{v:.3f}"
         weights = [
             f"{code} {cells.at[r.Index, f'weight/{code}_epoch']:.2f}"
             for code in r.tasks.upper()
@@ -388,7 +416,7 @@ def _signal(cells: pd.DataFrame) -> list[str]:
     if cells.empty or "prior/speed_median" not in cells:
         return lines
     ok = cells[cells.status == "FINISHED"]
-    for head in HEADS:
+    for head in pose_heads(cells):
         col = f"test/{head}/speed_median"
         if col not in ok or ok[col].notna().sum() == 0:
             continue
@@ -404,17 +432,19 @@ def _signal(cells: pd.DataFrame) -> list[str]:
     return lines
 
 
-def _fetch_qualitative(client, cells: pd.DataFrame, out: Path) -> Path | None:
-    if cells.empty:
+def qualitative_cell(cells: pd.DataFrame, order) -> pd.Series | None:
+    """The finished cell with the most tasks under the first strategy of the grid (PHBS-EW)."""
+    done = cells[cells.status == "FINISHED"] if not cells.empty else cells
+    if done.empty:
         return None
-    hit = cells[
-        (cells.tasks == QUALITATIVE_CELL[0])
-        & (cells.weighting == QUALITATIVE_CELL[1])
-        & (cells.status == "FINISHED")
-    ]
-    if hit.empty:
+    key = done.apply(lambda r: (-len(r.tasks), order(r.weighting), r.tasks, r.seed), axis=1)
+    return done.loc[key.sort_values().index[0]]
+
+
+def _fetch_qualitative(client, cells: pd.DataFrame, out: Path, order) -> Path | None:
+    row = qualitative_cell(cells, order)
+    if row is None:
         return None
-    row = hit.iloc[0]
     run_id = row.reused_from or row.run_id
     try:
         arts = [a.path for a in client.list_artifacts(run_id, QUALITATIVE_DIR) if a.path.endswith(".png")]
@@ -425,7 +455,7 @@ def _fetch_qualitative(client, cells: pd.DataFrame, out: Path) -> Path | None:
         return None
     with tempfile.TemporaryDirectory() as tmp:
         local = Path(client.download_artifacts(run_id, arts[0], tmp))
-        dest = out / "fig5_qualitative_phbs_ew.png"
+        dest = out / f"qualitative_{row.tasks}_{row.weighting}.png"
         dest.write_bytes(local.read_bytes())
     return dest
 
@@ -437,8 +467,11 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     cells = cells_frame(client, exp_id, parent_id)
     images = per_image_scores(client, cells)
     profile = profile_of(client, cells)
+    grid = client.get_run(parent_id).data.tags.get("grid/weighting", "")
+    order = strategy_order([w for w in grid.split(",") if w])
+    heads = pose_heads(cells)
     t3 = table3(cells, images)
-    ch = {head: changes(cells, head, images) for head in HEADS}
+    ch = {head: changes(cells, head, images) for head in heads}
     files = []
     cells.to_csv(out / "cells.csv", index=False)
     t3.to_csv(out / "table3.csv", index=False)
@@ -462,7 +495,7 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
         _md(_table3_md(t3)),
     ]
     t3i = t3.set_index("model") if not t3.empty else t3
-    for head, fig_no in zip(HEADS, (3, 4), strict=True):
+    for fig_no, head in enumerate(heads, start=3):
         df = ch[head]
         df.to_csv(out / f"fig{fig_no}_{head}_change.csv", index=False)
         files.append(out / f"fig{fig_no}_{head}_change.csv")
@@ -471,19 +504,20 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
             "(positive = better)\n",
             "95 % intervals: paired bootstrap over the same test images (one seed) or t across seeds; "
             "`*`: the interval excludes 0.\n",
-            _md(_change_table(df), ".1f"),
+            _md(_change_table(df, order), ".1f"),
         ]
         if not df.empty and head in t3i.index:
             base, prior = t3i.loc[head, "median"], t3i.loc[head, "prior"]
-            _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png", base, prior)
+            _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png", base, prior, order)
             files.append(out / f"fig{fig_no}_{head}_change.png")
             parts.append(f"\n![Fig. {fig_no}](fig{fig_no}_{head}_change.png)\n")
     if not cells.empty:
         parts += ["\n## All cells (test median SPEED [95 % CI])\n", _md(_cells_md(cells, images))]
-    q = _fetch_qualitative(client, cells, out)
+    q = _fetch_qualitative(client, cells, out, order)
     if q:
         files.append(q)
-        parts += ["\n## Fig. 5: PHBS-EW on a test image\n", f"![Fig. 5]({q.name})\n"]
+        cell = q.stem.removeprefix("qualitative_").replace("_", "-", 1).upper()
+        parts += [f"\n## Qualitative: {cell} on a test image\n", f"![{cell}]({q.name})\n"]
     if not cells.empty:
         bad = cells[cells.status != "FINISHED"][["tasks", "weighting", "seed", "status", "error"]]
         parts += ["\n## Failed or unfinished cells\n", _md(bad)]
@@ -531,9 +565,7 @@ def write_html(md_path: Path, html_path: Path) -> Path:
     return html_path
 
 
-@hydra.main(
-    config_path=str(Path(__file__).resolve().parents[3] / "conf"), config_name="report", version_base="1.3"
-)
+@hydra.main(config_path=str(CONF), config_name="report", version_base="1.3")
 def _app(cfg: DictConfig) -> None:
     client = tracking.client_for(cfg.tracking.uri)
     exp = client.get_experiment_by_name(cfg.tracking.experiment_name)
@@ -553,5 +585,4 @@ def _app(cfg: DictConfig) -> None:
 
 
 def main() -> None:
-    os.environ.setdefault("MTLPOSE_ROOT", str(Path(__file__).resolve().parents[3]))
     _app()

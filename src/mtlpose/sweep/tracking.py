@@ -6,7 +6,10 @@ single-task configuration the weighting is dropped too, since every strategy red
 so P and H train once per grid however many strategies the grid lists.
 
 Runs: one parent per sweep launch (tag ``kind=sweep``, ``sweep_id``), one child per cell
-(tags ``tasks``, ``weighting``, ``seed``, ``profile``, ``git_sha``, ``config_hash``). A relaunch
+(tags ``tasks``, ``weighting``, ``seed``, ``profile``, ``git_sha``, ``config_hash``, and
+``task_meta``: each task's code, whether it produces a pose and its headline metric, from the task
+objects, which is what the report reads). This module is the one source of run names and tags: the
+sweep job and a standalone :func:`mtlpose.training.train.train` both open runs here. A relaunch
 finds FINISHED runs by ``config_hash`` and records them in the new sweep as *reused* children
 (``reused_from`` tag, final metrics copied) instead of training again.
 """
@@ -29,7 +32,8 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
-VOLATILE_KEYS = ("paths", "tracking", "sweep")
+VOLATILE_KEYS = ("paths", "tracking", "sweep", "run_name", "profile_note")
+RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
 SWEEP_KIND = "sweep"
 
 
@@ -78,30 +82,57 @@ def git_sha(root: str | Path) -> str:
 class Cell:
     """The identity of one grid cell."""
 
+    name: str
     tasks: str
     weighting: str
     seed: int
     profile: str
     single_task: bool
     config_hash: str
-
-    @property
-    def name(self) -> str:
-        return f"{self.tasks}-{self.weighting}-s{self.seed}"
+    task_meta: str = "{}"
+    note: str = ""
 
     def tags(self) -> dict[str, str]:
-        return {
+        tags = {
+            "mlflow.runName": self.name,
             "tasks": self.tasks,
             "weighting": self.weighting,
             "seed": str(self.seed),
             "profile": self.profile,
             "single_task": str(self.single_task).lower(),
             "config_hash": self.config_hash,
+            "task_meta": self.task_meta,
         }
+        if self.note:  # a tag, not a param: params are cut at 250 characters
+            tags["profile_note"] = self.note
+        return tags
 
 
-def cell_of(cfg: DictConfig, choices: dict[str, str]) -> Cell:
+def task_meta(tasks_cfg) -> dict[str, dict]:
+    """{code: {name, pose, headline, higher_is_better}} of a ``cfg.tasks``, from the task objects."""
+    from mtlpose.training.module import build_tasks
+
+    return {
+        t.code: {
+            "name": t.name,
+            "pose": t.produces_pose,
+            "headline": t.headline,
+            "higher_is_better": t.higher_is_better,
+        }
+        for t in build_tasks(tasks_cfg or {})
+    }
+
+
+def hydra_choices() -> dict[str, str]:
+    """Hydra's runtime choices of the current app ({} outside one)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return dict(HydraConfig.get().runtime.choices) if HydraConfig.initialized() else {}
+
+
+def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> Cell:
     """The cell a resolved job config describes (``choices``: Hydra's runtime choices)."""
+    choices = hydra_choices() if choices is None else choices
     data = OmegaConf.to_container(cfg, resolve=True)
     for k in VOLATILE_KEYS:
         data.pop(k, None)
@@ -110,12 +141,15 @@ def cell_of(cfg: DictConfig, choices: dict[str, str]) -> Cell:
         data.pop("weighting", None)
     digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
     return Cell(
+        name=str(cfg.get("run_name") or "run"),
         tasks=choices.get("tasks", "custom"),
         weighting=choices.get("weighting", "custom"),
         seed=int(cfg.get("seed", 0)),
         profile=choices.get("experiment", "custom"),
         single_task=single,
         config_hash=digest,
+        task_meta=json.dumps(task_meta(cfg.get("tasks"))),
+        note=str(cfg.get("profile_note") or ""),
     )
 
 
@@ -185,6 +219,38 @@ def claim(folder: Path, parent_id: str, config_hash: str) -> bool:
     return True
 
 
+def start_run(client, exp_id: str, cfg: DictConfig, tags: dict[str, str]) -> str:
+    """Create a run, save its id in the output folder (for resume) and log the resolved config."""
+    run_id = client.create_run(exp_id, tags=tags).info.run_id
+    out = Path(cfg.paths.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_ID_FILE).write_text(run_id)
+    client.log_text(run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
+    return run_id
+
+
+def saved_run_id(cfg: DictConfig) -> str | None:
+    """The run of an interrupted training that resumes (a checkpoint and a run-id file), else None."""
+    out = Path(cfg.paths.output_dir)
+    file = out / RUN_ID_FILE
+    if (out / "checkpoints" / "last.ckpt").is_file() and file.is_file():
+        return file.read_text().strip() or None
+    return None
+
+
+def open_run(cfg: DictConfig) -> str:
+    """The run of a training started outside a sweep job: the saved one when it resumes, else a new
+    run with the cell's name and tags."""
+    check_reachable(cfg.tracking.uri)
+    client = client_for(cfg.tracking.uri)
+    saved = saved_run_id(cfg)
+    if saved:
+        client.update_run(saved, status="RUNNING")
+        return saved
+    exp_id = experiment_id(client, cfg.tracking.experiment_name)
+    return start_run(client, exp_id, cfg, {**cell_of(cfg).tags(), "git_sha": git_sha(cfg.paths.root)})
+
+
 @dataclass
 class CellRun:
     """What :func:`cell_run` hands the job: the run to log into, or why nothing needs training."""
@@ -226,7 +292,7 @@ def cell_run(
         log.warning(
             "no parent run for sweep %s (launched without a sweep= grid?): a standalone run", sweep_id
         )
-    tags = {**cell.tags(), "git_sha": git_sha(cfg.paths.root), "mlflow.runName": cell.name}
+    tags = {**cell.tags(), "git_sha": git_sha(cfg.paths.root)}
     if parent:
         tags.update({"mlflow.parentRunId": parent, "sweep_id": sweep_id})
 
@@ -258,7 +324,7 @@ def cell_run(
             client.delete_tag(resume_run_id, "error")
         run_id = resume_run_id
     else:
-        run_id = client.create_run(exp_id, tags=tags).info.run_id
+        run_id = start_run(client, exp_id, cfg, tags)
     try:
         yield CellRun(run_id, cell)
     except (KeyboardInterrupt, SystemExit):

@@ -3,7 +3,8 @@
 MLflow 3 keeps the runs table's state (filter, sort, visible columns) in the browser; a *shared view*
 is that state stored as the experiment tag ``mlflow.sharedViewState.<key>`` and opened with
 ``#/experiments/<id>/runs?viewStateShareKey=<key>``. Each sweep stores one, keyed by its sweep id:
-the filter lists the sweep's cells flat (the parent row is left out), sorted by the H median.
+the filter lists the sweep's cells flat (the parent row is left out), with the median SPEED and IQR
+of every pose head (the tasks of ``conf/task/`` that produce a pose: P and H), sorted by the last.
 
     python -m mtlpose.sweep.ui [tracking uri] [experiment]     # the latest sweep's URL
 """
@@ -15,15 +16,29 @@ import sys
 
 from mtlpose.sweep import tracking
 
-__all__ = ["COLUMNS", "share_view", "ui_base", "view_url"]
+__all__ = ["columns", "pose_heads", "share_view", "ui_base", "view_url"]
 
 SHARED_VIEW_TAG = "mlflow.sharedViewState."
-# The UI orders the columns itself (metrics alphabetically, then tags): four metrics fit on a laptop.
-COLUMNS = [
-    *(f"metrics.`test/{h}/{m}`" for h in ("P", "H") for m in ("speed_median", "speed_iqr")),
-    "tags.`tasks`",
-    "tags.`weighting`",
-]
+
+
+def pose_heads() -> list[str]:
+    """Codes of the tasks in ``conf/task/`` that produce a pose, from the task objects."""
+    from omegaconf import OmegaConf
+
+    from mtlpose.paths import CONF
+
+    tasks = {p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))}
+    return [c for c, m in tracking.task_meta(tasks).items() if m["pose"]]
+
+
+def columns(heads: list[str]) -> list[str]:
+    """The runs table's columns: each head's median and IQR, then the cell's tags (the UI orders
+    metrics alphabetically itself; two heads' four metrics fit on a laptop)."""
+    return [
+        *(f"metrics.`test/{h}/{m}`" for h in heads for m in ("speed_median", "speed_iqr")),
+        "tags.`tasks`",
+        "tags.`weighting`",
+    ]
 
 
 def ui_base(uri: str, port: int = 5000) -> str:
@@ -31,13 +46,14 @@ def ui_base(uri: str, port: int = 5000) -> str:
     return uri.rstrip("/") if uri.startswith(("http://", "https://")) else f"http://127.0.0.1:{port}"
 
 
-def share_view(client, exp_id: str, sweep_id: str) -> str:
+def share_view(client, exp_id: str, sweep_id: str, heads: list[str] | None = None) -> str:
     """Store the sweep's view on the experiment; returns its share key."""
+    heads = pose_heads() if heads is None else heads
     state = {
         "searchFilter": f"tags.sweep_id = '{sweep_id}' and tags.tasks != ''",
-        "orderByKey": "metrics.`test/H/speed_median`",
+        "orderByKey": f"metrics.`test/{heads[-1]}/speed_median`" if heads else "attributes.start_time",
         "orderByAsc": True,
-        "selectedColumns": COLUMNS,
+        "selectedColumns": columns(heads),
     }
     client.set_experiment_tag(exp_id, SHARED_VIEW_TAG + sweep_id, json.dumps(state))
     return sweep_id

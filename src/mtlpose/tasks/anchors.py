@@ -9,7 +9,7 @@ Convention:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import torch
 from torch import Tensor
@@ -162,10 +162,6 @@ class AnchoredTask(Task):
         super().setup(info)
         scales, ratios, anchor_scale = self.anchor_args
         self.grid = AnchorGrid(info.image_size, self.anchor_strides, scales, ratios, anchor_scale)
-
-    @property
-    def targets(self) -> Mapping[str, Mapping]:
-        return {"box": {}}  # assignment uses the ground-truth box, whether or not B is active
 
     def anchors(self, n: int, device: torch.device) -> tuple[Tensor, Tensor]:
         """(boxes (N, 4), strides (N,)) for a head output with ``n`` anchors (checked against the grid)."""

@@ -1,7 +1,8 @@
 """The Task interface: one task = one head + its targets, loss, decoder and metrics.
 
-A task is one file here plus one ``conf/task/<name>.yaml``. The network, the training module and
-the logging loop only iterate over task objects; nothing outside a task's file names a task.
+A task is one file here plus one ``conf/task/<name>.yaml``. The data layer, the network, the
+training module, the sweep and the report only iterate over task objects (and the tags a run
+records from them); nothing outside a task's file names a task.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mtlpose.data.dataset import DataInfo
+from mtlpose.data.dataset import DataInfo, Labels
 from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score
 
 __all__ = ["Task", "pose_metrics", "summarize_pose"]
@@ -29,7 +30,14 @@ class Task(abc.ABC):
     Class attributes:
         code: one letter (the paper's P, H, B, S) used in configuration names, run names, metric keys.
         produces_pose: the decoder returns a pose (``R``, ``t``, ``ok``); such tasks get the SPEED
-            metrics and stay in the deployed model, the others are auxiliary.
+            metrics (:func:`summarize_pose`: ``speed_median``, ``speed_iqr``, ``failures``, ...), stay
+            in the deployed model, and are the heads the sweep and the report compare; the others
+            are auxiliary.
+        labels: optional labels (:data:`mtlpose.data.dataset.OPTIONAL_LABELS`, e.g. ``mask``) the
+            targets need; a dataset without them is refused before training.
+        target_keys: the sample keys :meth:`build_targets` adds.
+        headline: the summary metric that stands for the task in tables (``<code>/<headline>``).
+        higher_is_better: the headline's direction.
 
     Attributes:
         name: the task's key in ``cfg.tasks`` (set by :func:`mtlpose.training.module.build_tasks`).
@@ -38,6 +46,10 @@ class Task(abc.ABC):
 
     code: ClassVar[str]
     produces_pose: ClassVar[bool] = False
+    labels: ClassVar[tuple[str, ...]] = ()
+    target_keys: ClassVar[tuple[str, ...]] = ()
+    headline: ClassVar[str] = "speed_median"
+    higher_is_better: ClassVar[bool] = False
 
     def __init__(self) -> None:
         self.name = type(self).__name__
@@ -47,10 +59,17 @@ class Task(abc.ABC):
         """Receive what only the data knows (keypoint count, body keypoints, input size)."""
         self.info = info
 
-    @property
-    @abc.abstractmethod
-    def targets(self) -> Mapping[str, Mapping]:
-        """Sample keys this task needs beyond the always-present labels, with builder parameters."""
+    def build_targets(self, labels: Labels) -> dict[str, np.ndarray]:
+        """This task's training targets of one image (keys :attr:`target_keys`), from its labels.
+
+        Runs in the data loader's workers, so it must not touch the network. The labels every
+        sample carries (pose, ``keypoints``, ``visible``, ``box``, ``K``) need no target.
+        """
+        return {}
+
+    def collate(self, key: str, values: Sequence[Tensor]) -> Tensor:
+        """A batch of one of this task's targets (default: stacked along a new first axis)."""
+        return torch.stack(list(values))
 
     @abc.abstractmethod
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
@@ -61,8 +80,8 @@ class Task(abc.ABC):
         """Scalar training loss (attached to the graph; finite even without positive anchors)."""
 
     @abc.abstractmethod
-    def decode(self, pred, batch: Mapping[str, Tensor], outputs: Mapping | None = None) -> dict[str, Tensor]:
-        """Predictions in label units. ``outputs`` holds every head's ``pred`` by task name."""
+    def decode(self, pred, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Predictions in label units, from this head's ``pred`` alone."""
 
     @abc.abstractmethod
     def metrics(self, decoded: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, np.ndarray]:

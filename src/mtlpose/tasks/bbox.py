@@ -5,17 +5,17 @@ levels with a BN per level, then a separable conv to 4 values per anchor (18,852
 64 with 9 anchors), decoded RetinaNet-style; loss: Complete IoU (Zheng et al. 2020) on positive
 anchors, summed and divided by max(#positives, 1).
 
-Deviations: SPNv2's box net shares its anchor classifier with the pose net; here B has none. At
-inference B takes the anchor chosen by another head's ``anchor_logits`` when one is active (P), and
-otherwise averages the boxes of the anchors assigned to the ground-truth box (an oracle choice of
-anchors, so B's IoU without P measures regression only). Assignment is as in
-:mod:`mtlpose.tasks.pose` (``match_best``).
+Deviations: SPNv2's box net shares its anchor classifier with the pose net; here B has none and
+reads no other head (a task is self-contained), so its decoded box averages the boxes of the anchors
+assigned to the ground-truth box: an oracle choice of anchors, so B's IoU measures the regression,
+not detection. B is auxiliary (no pose, not deployed). Assignment is as in :mod:`mtlpose.tasks.pose`
+(``match_best``).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -122,6 +122,8 @@ class BBoxTask(AnchoredTask):
     """
 
     code = "B"
+    headline = "iou_median"
+    higher_is_better = True
 
     def __init__(self, *, depth: int, **anchor_args) -> None:
         super().__init__(**anchor_args)
@@ -140,25 +142,12 @@ class BBoxTask(AnchoredTask):
         boxes = decode_boxes(pred[idx_b, idx_n].float(), anchors[idx_n])
         return ciou_loss(boxes, batch["box"].float()[idx_b]).sum() / max(idx_b.numel(), 1)
 
-    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
-        """``box`` (B, 4) xyxy input pixels (see the module docstring for the anchor choice)."""
+    def decode(self, pred, batch) -> dict[str, Tensor]:
+        """``box`` (B, 4) xyxy input pixels: the mean box of the assigned anchors (module docstring)."""
         anchors, state = self._state(pred, batch)
         boxes = decode_boxes(pred.detach().float(), anchors, self.info.image_size)  # (B, N, 4)
-        logits = next(
-            (
-                o["anchor_logits"]
-                for o in (outputs or {}).values()
-                if isinstance(o, Mapping) and "anchor_logits" in o
-            ),
-            None,
-        )
-        if logits is not None:
-            best = logits.argmax(dim=1)
-            box = boxes[torch.arange(boxes.shape[0], device=boxes.device), best]
-        else:
-            pos = (state == 1).float()
-            box = (boxes * pos[..., None]).sum(1) / pos.sum(1, keepdim=True).clamp(min=1)
-        return {"box": box}
+        pos = (state == 1).float()
+        return {"box": (boxes * pos[..., None]).sum(1) / pos.sum(1, keepdim=True).clamp(min=1)}
 
     def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
         iou = box_iou(decoded["box"].float(), batch["box"].float().to(decoded["box"].device)).diagonal()

@@ -18,7 +18,7 @@ Deviations from SPNv2, all deliberate:
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -26,10 +26,11 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mtlpose.data.targets import map_size
 from mtlpose.model.layers import MapHead
 from mtlpose.tasks.base import Task, pose_metrics, summarize_pose
 
-__all__ = ["HeatmapTask", "decode_heatmaps", "heatmap_loss", "solve_pnp"]
+__all__ = ["HeatmapTask", "build_heatmaps", "decode_heatmaps", "heatmap_loss", "solve_pnp"]
 
 
 class _P2Head(nn.Module):
@@ -41,6 +42,42 @@ class _P2Head(nn.Module):
 
     def forward(self, feats: list[Tensor]) -> Tensor:
         return self.head(feats[0])
+
+
+def build_heatmaps(
+    keypoints_px: np.ndarray, visible: np.ndarray, size: tuple[int, int], stride: float, sigma: float
+) -> np.ndarray:
+    """Unnormalised Gaussian heatmaps (peak 1 at the keypoint), one per keypoint.
+
+    Args:
+        keypoints_px: (K, 2) keypoints (u, v) in input pixels.
+        visible: (K,) bool; an invisible or out-of-frame keypoint gets an all-zero map.
+        size: (w, h) heatmap size in cells.
+        stride: input pixels per heatmap cell.
+        sigma: Gaussian standard deviation in heatmap cells (2 in SPNv2 and the paper).
+
+    Returns:
+        (K, h, w) float32 maps in [0, 1].
+
+    Convention:
+        Continuous pixels (``mtlpose.geometry``): a map of stride ``s`` has its cell ``(j, i)``
+        centred on input pixel ``((j + 0.5) s, (i + 0.5) s)``. A keypoint at input pixel ``u`` sits
+        at map coordinate ``u / s``; the Gaussian is centred there exactly (SPNv2 floors it to a
+        cell, which biases decoding by half a cell), so building and :func:`decode_heatmaps`
+        invert each other.
+    """
+    w, h = size
+    kp = np.asarray(keypoints_px, dtype=np.float64) / stride
+    vis = (
+        np.asarray(visible, dtype=bool) & (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
+    )
+    xs = np.arange(w) + 0.5
+    ys = np.arange(h) + 0.5
+    gx = np.exp(-((xs[None, :] - kp[:, :1]) ** 2) / (2 * sigma**2))  # (K, w)
+    gy = np.exp(-((ys[None, :] - kp[:, 1:]) ** 2) / (2 * sigma**2))  # (K, h)
+    maps = gy[:, :, None] * gx[:, None, :]
+    maps[~vis] = 0.0
+    return maps.astype(np.float32)
 
 
 def heatmap_loss(pred: Tensor, target: Tensor, reduction: str = "sum") -> Tensor:
@@ -159,6 +196,7 @@ class HeatmapTask(Task):
 
     code = "H"
     produces_pose = True
+    target_keys = ("heatmaps",)
 
     def __init__(
         self,
@@ -180,9 +218,9 @@ class HeatmapTask(Task):
         self.threshold, self.threshold_step, self.min_threshold = threshold, threshold_step, min_threshold
         self.min_keypoints, self.ransac_px, self.max_depth_m = min_keypoints, ransac_px, max_depth_m
 
-    @property
-    def targets(self) -> Mapping[str, Mapping]:
-        return {"heatmaps": {"stride": self.stride, "sigma": self.sigma}}
+    def build_targets(self, labels) -> dict[str, np.ndarray]:
+        size = map_size(*labels.size, self.stride)
+        return {"heatmaps": build_heatmaps(labels.keypoints, labels.visible, size, self.stride, self.sigma)}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         if strides[0] != self.stride:
@@ -211,7 +249,7 @@ class HeatmapTask(Task):
         u, v = (K @ t)[:2] / t[2]
         return bool(0 <= u <= W and 0 <= v <= H)
 
-    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
+    def decode(self, pred, batch) -> dict[str, Tensor]:
         """``keypoints`` (B, K, 2) input px, ``confidence`` (B, K), ``R`` (B, 3, 3), ``t`` (B, 3) m,
         ``ok`` (B,) False where PnP had too few confident keypoints or no solution."""
         h, w = pred.shape[-2:]

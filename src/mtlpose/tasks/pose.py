@@ -235,7 +235,7 @@ class PoseTask(AnchoredTask):
         pose = per_anchor.sum() / max(idx_b.numel(), 1)
         return self.cls_weight * cls + self.pose_weight * pose
 
-    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
+    def decode(self, pred, batch) -> dict[str, Tensor]:
         """Pose of the highest-scoring anchor: ``R`` (B, 3, 3), ``t`` (B, 3) m, ``ok`` (B,) all True,
         ``anchor`` (B,) its index, ``score`` (B,) its probability."""
         boxes, strides = self._anchors(pred, batch)

@@ -7,17 +7,18 @@ Loss: pixel MSE between the sigmoid of the logits and the binary mask, as the pa
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mtlpose.data.targets import map_size
 from mtlpose.model.layers import MapHead
 from mtlpose.tasks.base import Task
 
-__all__ = ["SegmentationTask", "mask_iou", "segmentation_loss"]
+__all__ = ["SegmentationTask", "build_mask", "mask_iou", "segmentation_loss"]
 
 
 class _P2Head(nn.Module):
@@ -27,6 +28,11 @@ class _P2Head(nn.Module):
 
     def forward(self, feats: list[Tensor]) -> Tensor:
         return self.head(feats[0])
+
+
+def build_mask(mask: np.ndarray) -> np.ndarray:
+    """Binary (1, h, w) float32 target from a uint8 mask already area-resized to the map: > half."""
+    return (np.asarray(mask) > 127).astype(np.float32)[None]
 
 
 def segmentation_loss(logits: Tensor, mask: Tensor, kind: str = "mse") -> Tensor:
@@ -56,14 +62,17 @@ class SegmentationTask(Task):
     """
 
     code = "S"
+    labels = ("mask",)
+    target_keys = ("mask",)
+    headline = "iou_median"
+    higher_is_better = True
 
     def __init__(self, *, stride: int, loss: str) -> None:
         super().__init__()
         self.stride, self.kind = stride, loss
 
-    @property
-    def targets(self) -> Mapping[str, Mapping]:
-        return {"mask": {"stride": self.stride}}
+    def build_targets(self, labels) -> dict[str, np.ndarray]:
+        return {"mask": build_mask(labels.mask(map_size(*labels.size, self.stride)))}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
         if strides[0] != self.stride:
@@ -75,7 +84,7 @@ class SegmentationTask(Task):
     def loss(self, pred, batch) -> Tensor:
         return segmentation_loss(pred, batch["mask"], self.kind)
 
-    def decode(self, pred, batch, outputs=None) -> dict[str, Tensor]:
+    def decode(self, pred, batch) -> dict[str, Tensor]:
         """``prob`` (B, 1, h, w) foreground probability and ``mask`` (B, 1, h, w) bool (prob > 0.5)."""
         prob = torch.sigmoid(pred.detach().float())
         return {"prob": prob, "mask": prob > 0.5}

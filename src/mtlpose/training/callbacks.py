@@ -1,13 +1,98 @@
-"""Lightning callbacks of a training run."""
+"""Lightning callbacks of a training run: everything around the fit that a run records.
+
+Each is one ``conf/callbacks/default.yaml`` entry (``_target_``), so a run's bookkeeping is chosen
+in the config, not in ``train()``: the reference scores (:class:`References`), the run's parameters
+(:class:`RunParams`), the per-epoch curve (:class:`EpochCurve`), the test outputs and artifacts
+(:class:`TestOutputs`) and the timings (:class:`Timings`). Every one writes on rank 0 only.
+"""
 
 from __future__ import annotations
 
 import csv
+import json
+import logging
+import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import lightning as L
 
-__all__ = ["EpochCurve"]
+from mtlpose.data.format import describe
+from mtlpose.training.figures import prediction_figure
+from mtlpose.training.module import write_rows
+from mtlpose.training.prior import prior_metrics
+
+__all__ = ["EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
+
+log = logging.getLogger(__name__)
+
+
+def _resumed(trainer: L.Trainer) -> bool:
+    return trainer.ckpt_path is not None
+
+
+def _mlflow(trainer: L.Trainer):
+    """(client, run id) of the trainer's MLflow logger, or (None, None) without one."""
+    lg = trainer.logger
+    if lg is None or not hasattr(lg, "run_id"):
+        return None, None
+    return lg.experiment, lg.run_id
+
+
+class RunParams(L.Callback):
+    """Log the run's curated parameters once (not again on resume): the config values named in
+    ``params``, the dataset's description, the parameter counts and the backbone's weights.
+
+    Args:
+        params: name -> value, interpolated from the run's config in the yaml.
+        data_root: the dataset folder (described by :func:`mtlpose.data.format.describe`).
+    """
+
+    def __init__(self, params: Mapping, data_root: str | Path) -> None:
+        self.params, self.data_root = dict(params), Path(data_root)
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        if _resumed(trainer) or not trainer.is_global_zero or trainer.logger is None:
+            return
+        net, tasks = pl_module.net, pl_module.tasks
+        counts = net.param_counts({t.name: t.code for t in tasks})
+        params = {
+            **self.params,
+            "tasks": "".join(t.code for t in tasks),
+            **describe(self.data_root),
+            **{f"n_params/{k}": v for k, v in counts.items()},
+            "n_params/inference": counts["backbone"] + sum(counts[t.code] for t in tasks if t.produces_pose),
+            "backbone_weights": net.backbone.weights,
+        }
+        trainer.logger.log_hyperparams(params)
+        log.info("parameters %s", counts)
+
+
+class References(L.Callback):
+    """Score the references on the test set before training (once, not on resume): the label prior
+    (the image ignored; free, so always) and, with ``untrained``, the untrained network.
+
+    Logged as ``prior/<metric>`` and ``untrained/<code>/<metric>`` at step 0 and written to
+    ``prior.json`` / ``untrained.json`` in ``out_dir``.
+    """
+
+    def __init__(self, out_dir: str | Path, untrained: bool = False) -> None:
+        self.out_dir, self.untrained = Path(out_dir), untrained
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        if _resumed(trainer) or not trainer.is_global_zero:
+            return
+        dm = trainer.datamodule
+        dm.setup("fit")
+        dm.setup("test")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        scores = {"prior": prior_metrics(dm.datasets["train"].records, dm.datasets["test"].records)}
+        if self.untrained:
+            scores["untrained"] = pl_module.evaluate(dm.test_dataloader())
+        for name, values in scores.items():
+            (self.out_dir / f"{name}.json").write_text(json.dumps(values, indent=1))
+            if trainer.logger is not None:
+                trainer.logger.log_metrics({f"{name}/{k}": v for k, v in values.items()}, step=0)
 
 
 class EpochCurve(L.Callback):
@@ -43,3 +128,64 @@ class EpochCurve(L.Callback):
             if new:
                 w.writeheader()
             w.writerow(row)
+
+
+class TestOutputs(L.Callback):
+    """After the test: the per-image CSV, ``metrics.json``, the steps trained, the qualitative figure
+    of the first test batch, and all of them (and the epoch curve, and the checkpoint with
+    ``log_checkpoint``) as MLflow artifacts of the run."""
+
+    def __init__(self, out_dir: str | Path, log_checkpoint: bool = False) -> None:
+        self.out_dir, self.log_checkpoint = Path(out_dir), log_checkpoint
+
+    def on_test_end(self, trainer, pl_module) -> None:
+        if not trainer.is_global_zero:
+            return
+        out, dm = self.out_dir, trainer.datamodule
+        rows = out / "test_per_image.csv"
+        write_rows(rows, pl_module.test_rows, dm.datasets["test"].records)
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+        batch = next(iter(dm.test_dataloader()))
+        batch = {k: v.to(pl_module.device) for k, v in batch.items()}
+        figure = prediction_figure(pl_module, batch, out / "figures" / "qualitative.png")
+        client, run_id = _mlflow(trainer)
+        if client is None:
+            return
+        trainer.logger.log_metrics({"train/steps": float(trainer.global_step)})
+        for path, where in (
+            (rows, "eval"),
+            (out / "metrics.json", "eval"),
+            (out / "epochs.csv", "eval"),
+            (figure, "figures"),
+        ):
+            if path.is_file():
+                client.log_artifact(run_id, str(path), where)
+        last = out / "checkpoints" / "last.ckpt"
+        if self.log_checkpoint and last.exists():
+            client.log_artifact(run_id, str(last.resolve()), "checkpoints")
+
+
+class Timings(L.Callback):
+    """Wall seconds of the fit and of the test, logged as ``time/fit_s`` and ``time/test_s``."""
+
+    def __init__(self) -> None:
+        self.start: dict[str, float] = {}
+
+    def _end(self, trainer, stage: str) -> None:
+        seconds = time.perf_counter() - self.start.pop(stage, time.perf_counter())
+        log.info("%s: %.1f s", stage, seconds)
+        if trainer.is_global_zero and trainer.logger is not None:
+            trainer.logger.log_metrics({f"time/{stage}_s": seconds})
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        self.start["fit"] = time.perf_counter()
+
+    def on_fit_end(self, trainer, pl_module) -> None:
+        self._end(trainer, "fit")
+
+    def on_test_start(self, trainer, pl_module) -> None:
+        self.start["test"] = time.perf_counter()
+
+    def on_test_end(self, trainer, pl_module) -> None:
+        self._end(trainer, "test")

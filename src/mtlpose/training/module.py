@@ -12,7 +12,7 @@ import contextlib
 import csv
 import logging
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import lightning as L
@@ -23,6 +23,7 @@ from omegaconf import OmegaConf
 from torch import Tensor
 
 from mtlpose.model.network import MultiTaskNet
+from mtlpose.paths import CONF
 from mtlpose.tasks.base import Task
 from mtlpose.weighting.base import StepContext, Weighting, world_size
 
@@ -53,7 +54,7 @@ def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = N
         names: task names in order, e.g. ``["pose", "heatmap"]``.
         overrides: per task name, keyword values that replace the yaml's.
     """
-    conf = Path(__file__).resolve().parents[3] / "conf" / "task"
+    conf = CONF / "task"
     overrides = overrides or {}
     return build_tasks(
         {n: OmegaConf.merge(OmegaConf.load(conf / f"{n}.yaml"), overrides.get(n, {})) for n in names}
@@ -86,6 +87,8 @@ class MTLModule(L.LightningModule):
         gamma: LR decay factor (0.1).
         max_epochs: training epochs (for the milestones).
         grad_clip: gradient-norm clip (1.0, as SPNv2); 0 or None disables it.
+        optimizer: ``optimizer(param_groups, lr=...)`` (a ``_partial_`` config); None: AdamW,
+            the paper's.
     """
 
     def __init__(
@@ -100,6 +103,7 @@ class MTLModule(L.LightningModule):
         gamma: float,
         max_epochs: int,
         grad_clip: float | None,
+        optimizer: Callable[..., torch.optim.Optimizer] | None = None,
     ) -> None:
         super().__init__()
         self.automatic_optimization = False
@@ -111,11 +115,11 @@ class MTLModule(L.LightningModule):
         self.lr, self.weight_decay = lr, weight_decay
         self.milestones = sorted({max(1, round(f * max_epochs)) for f in milestones})
         self.gamma, self.max_epochs, self.grad_clip = gamma, max_epochs, grad_clip
+        self.make_optimizer = optimizer or torch.optim.AdamW
         self._epoch_losses: list[Tensor] = []
         self._epoch_weights: list[Tensor] = []
         self._per_image: dict[str, dict[str, list]] = {}
         self.test_rows: list[dict] = []  # per test image, after the test epoch (every rank)
-        self.test_rows_path: Path | None = None  # where rank 0 writes them (set by the entry point)
 
     # -- optimisation ------------------------------------------------------------------------------
 
@@ -129,7 +133,7 @@ class MTLModule(L.LightningModule):
         own = [p for p in self.weighting.parameters() if p.requires_grad]
         if own:
             groups.append({"params": own, "lr": self.weighting.param_lr or self.lr, "weight_decay": 0.0})
-        opt = torch.optim.AdamW(groups, lr=self.lr)
+        opt = self.make_optimizer(groups, lr=self.lr)
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=self.milestones, gamma=self.gamma)
         return [opt], [{"scheduler": sched, "interval": "epoch"}]
 
@@ -212,7 +216,7 @@ class MTLModule(L.LightningModule):
         losses = self.losses(outputs, batch)
         metrics, decoded = {}, {}
         for t in self.tasks:
-            decoded[t.code] = t.decode(outputs[t.name], batch, outputs)
+            decoded[t.code] = t.decode(outputs[t.name], batch)
             metrics[t.code] = t.metrics(decoded[t.code], batch)
         return losses, metrics, decoded
 
@@ -284,8 +288,6 @@ class MTLModule(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self._eval_epoch_end("test")
-        if self.test_rows_path is not None and self.global_rank == 0:
-            write_rows(self.test_rows_path, self.test_rows, self.trainer.datamodule.datasets["test"].records)
 
     def evaluate(self, loader) -> dict[str, float]:
         """Summary metrics over a loader without logging (e.g. the untrained network's baseline)."""
