@@ -7,9 +7,8 @@ import pytest
 import torch
 
 from mtlpose.data.dataset import SpacecraftDataset
-from mtlpose.data.format import DatasetError
+from mtlpose.data.format import DatasetError, mask_path
 from mtlpose.data.toy import write_toy_dataset
-from mtlpose.data.format import mask_path
 from mtlpose.geometry import project_body_points
 from mtlpose.training.module import load_tasks
 

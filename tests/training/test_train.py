@@ -12,8 +12,8 @@ from mtlpose.data.format import read_split
 from mtlpose.model.layers import MapHead
 from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
-from mtlpose.training.prior import prior_metrics
 from mtlpose.training.guards import TaskSetError
+from mtlpose.training.prior import prior_metrics
 from mtlpose.training.train import load_run, train
 from tests.overrides import TINY_MODEL
 
