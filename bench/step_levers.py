@@ -53,7 +53,7 @@ def main() -> None:
         tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"])
         for t in tasks:
             t.setup(info)
-            dm.request_targets(t.targets)
+        dm.set_tasks(tasks)
         dm.setup("fit")
         batch = next(iter(dm.train_dataloader()))
 

@@ -83,7 +83,7 @@ def main() -> None:
     tasks = make_tasks()
     for t in tasks.values():
         t.setup(info)
-        dm.request_targets(t.targets)
+    dm.set_tasks(list(tasks.values()))
     dm.setup("fit")
     net = build_network(
         list(tasks.values()),

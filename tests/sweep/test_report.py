@@ -1,12 +1,19 @@
 """The report's numbers against hand computation, from runs in a real MLflow store."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
+from omegaconf import OmegaConf
 from scipy import stats
 
+from mtlpose.paths import CONF
 from mtlpose.sweep import report, tracking
 from mtlpose.sweep import stats as boot
+
+# what a training run tags from its task objects, for every task of conf/task/
+META = tracking.task_meta({p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))})
 
 
 def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None):
@@ -18,6 +25,7 @@ def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINI
             "weighting": weighting,
             "seed": str(seed),
             "single_task": str(len(tasks) == 1).lower(),
+            "task_meta": json.dumps({c: META[c] for c in tasks.upper()}),
         },
     )
     for k, v in metrics.items():
@@ -37,7 +45,8 @@ def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINI
 
 def _sweep(client, name, seeds=(0,)):
     exp_id = tracking.experiment_id(client, name)
-    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": name}).info.run_id
+    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": name, "grid/weighting": "ew,rlw,dwa,gradnorm"}
+    parent = client.create_run(exp_id, tags=tags).info.run_id
     for s in seeds:
         _child(
             client,
@@ -124,7 +133,7 @@ def test_seeds_give_intervals_and_mark_changes_indistinguishable_from_zero(tmp_p
         assert row.seeds == 3 and bool(row.significant) is sig
     md = (tmp_path / "report.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| PH |") and "[" in line)
-    ew, dwa = row.split("|")[2:4]  # the strategy columns in the paper's order: EW then DWA
+    ew, dwa = row.split("|")[2:4]  # the strategy columns in the grid's order: EW then DWA
     assert ew.strip().endswith("*") and not dwa.strip().endswith("*")
     assert rep.table3.set_index("model").loc["P", "seeds"] == 3
     assert isinstance(rep.cells, pd.DataFrame) and len(rep.cells) == 13

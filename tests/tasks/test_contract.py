@@ -1,4 +1,6 @@
-"""Every conf/task/*.yaml: head shapes, finite loss, decode runs, gradients reach the backbone."""
+"""Every conf/task/*.yaml: finite loss whose gradients reach the backbone, per-image metrics, and
+values: the head output that minimises the loss decodes to the labels (the loss is lowest at the
+ground truth, decoding inverts what the targets encode)."""
 
 from pathlib import Path
 
@@ -6,6 +8,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from torch.utils._pytree import tree_map
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
@@ -52,6 +55,47 @@ def test_contract(path, batch_and_info):
     per_image = task.metrics(dec, batch)
     assert all(v.shape == (2,) for v in per_image.values())
     assert all(isinstance(v, float) for v in task.summarize(per_image).values())
+
+
+def _fit_outputs(task, pred, batch, steps=400):
+    """Minimise the task's loss over its head output itself (no network): returns the minimiser."""
+    leaves = []
+
+    def free(t):
+        leaves.append(t.detach().clone().requires_grad_(True))
+        return leaves[-1]
+
+    pred = tree_map(free, pred)
+    opt = torch.optim.Adam(leaves, lr=0.05)
+    first = None
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = task.loss(pred, batch)
+        first = float(loss.detach()) if first is None else first
+        loss.backward()
+        opt.step()
+    return tree_map(lambda t: t.detach(), pred), first, float(task.loss(pred, batch).detach())
+
+
+@pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: p.stem)
+def test_value_loss_minimiser_decodes_to_the_labels(path, batch_and_info):
+    batch, info = batch_and_info
+    task = instantiate(OmegaConf.load(path))
+    task.name = path.stem
+    task.setup(info)
+    net = build_network(
+        [task], backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
+    )
+    with torch.no_grad():
+        start = net.eval()(batch["image"])[task.name]
+    before = task.summarize(task.metrics(task.decode(start, batch), batch))[task.headline]
+    pred, first, last = _fit_outputs(task, start, batch)
+    assert last < 0.2 * first  # the loss falls towards its minimum
+    after = task.summarize(task.metrics(task.decode(pred, batch), batch))[task.headline]
+    if task.higher_is_better:
+        assert after > 0.9 and after > before, (before, after)
+    else:
+        assert after < 0.05 and after < before, (before, after)  # SPEED of the decoded pose
 
 
 def test_anchor_settings_shared():

@@ -5,11 +5,10 @@ from pathlib import Path
 import lightning as L
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
-from mtlpose.model.network import build_network
-from mtlpose.training.module import MTLModule, build_tasks, load_tasks
+from mtlpose.training.module import MTLModule, load_tasks
+from mtlpose.training.train import build as train_build
 from mtlpose.weighting.base import Weighting
 from tests.overrides import TINY_MODEL
 
@@ -33,19 +32,16 @@ def data(toy_root):
     return next(iter(dm.train_dataloader())), info
 
 
-def build(cfg, info):
-    tasks = build_tasks(cfg.tasks)
-    for t in tasks:
-        t.setup(info)
-    model = OmegaConf.to_container(cfg.model, resolve=True)
-    model.pop("optim")
-    return tasks, build_network(tasks, **model)
+def build(cfg, info=None):
+    """The tasks and network of a composed config, built by the entry point's own ``build``."""
+    module, _ = train_build(cfg)
+    return module.tasks, module.net
 
 
 @pytest.mark.parametrize("choice", CONFIGS)
-def test_forward_backward_every_configuration(choice, data, make_cfg):
+def test_forward_backward_every_configuration(choice, data, make_cfg, toy_root):
     batch, info = data
-    cfg = make_cfg([f"tasks={choice}", *TINY])
+    cfg = make_cfg([f"tasks={choice}", f"data.root={toy_root}", *TINY])
     tasks, net = build(cfg, info)
     assert "".join(t.code for t in tasks).lower() == choice  # the file name spells the heads it builds
     assert set(net.heads) == set(cfg.tasks)
@@ -85,7 +81,7 @@ class Recorder(Weighting):
 
 
 def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
-    cfg = make_cfg(["tasks=ph", *TINY])
+    cfg = make_cfg(["tasks=ph", f"data.root={toy_root}", *TINY])
     dm = SpacecraftDataModule(
         root=toy_root, image_size=64, batch_size=4, num_workers=0, pin_memory=False, augment=None
     )

@@ -48,11 +48,14 @@ QUALITATIVE_DIR = "figures"
 
 
 def task_meta(cells: pd.DataFrame) -> dict[str, dict]:
-    """{code: {pose, headline, higher_is_better}} over every cell, in the order the tasks appear."""
+    """{code: {pose, headline, higher_is_better}} over every cell. Order: the tasks of the cell with
+    the most pose heads (then the most tasks) first, in its configuration's order (PHBS: P, H)."""
+    metas = [json.loads(t or "{}") for t in cells.get("task_meta", pd.Series(dtype=str)).dropna()]
+    metas.sort(key=lambda m: (-sum(v.get("pose", False) for v in m.values()), -len(m)))
     meta: dict[str, dict] = {}
-    for text in cells.get("task_meta", pd.Series(dtype=str)).dropna():
-        for code, m in json.loads(text or "{}").items():
-            meta.setdefault(code, m)
+    for m in metas:
+        for code, v in m.items():
+            meta.setdefault(code, v)
     return meta
 
 
