@@ -1,7 +1,8 @@
 """Time per training step of every weighting strategy relative to EW, on the same batch.
 
 The network is the project's (EfficientNet-B0 features + BiFPN P2-P7, width 64, depth 3) with the
-four heads (pose and box nets on P3-P7, heatmap and segmentation map heads on P2); each head is
+four heads of ``conf/task/`` (pose and box nets on P3-P7, 18 keypoint heatmaps and the segmentation
+map on P2), built by ``build_network`` as a run builds it; each head is
 trained on a squared error to fixed random targets of its output's shape, so the step has the real
 forward/backward graph without a dataset. One step is what the training module does: zero grads,
 forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``.
@@ -21,47 +22,34 @@ import copy
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
-from torch import Tensor, nn
+from torch import Tensor
 
-from mtlpose.model.backbone import Backbone
-from mtlpose.model.bifpn import BiFPN
-from mtlpose.model.layers import MapHead
-from mtlpose.model.network import MultiTaskNet
-from mtlpose.tasks.bbox import BoxHead
-from mtlpose.tasks.pose import PoseHead
+from mtlpose.data.dataset import DataInfo
+from mtlpose.data.toy import TOY_KEYPOINTS
+from mtlpose.model.network import MultiTaskNet, build_network
+from mtlpose.paths import ROOT
+from mtlpose.training.module import load_tasks
 from mtlpose.weighting.base import StepContext
 
-CONF = Path(__file__).resolve().parents[1] / "conf" / "weighting"
+CONF = ROOT / "conf" / "weighting"
 # Goals: loss-level strategies 1.05x EW, GradNorm 1.5x; other gradient-level ones (T backward
 # passes) have none.
 LOSS_LEVEL_GOAL = 1.05
 GOALS = {"gradnorm": 1.5}
 
 
-class _P2(nn.Module):
-    def __init__(self, width: int, out: int) -> None:
-        super().__init__()
-        self.head = MapHead(width, out)
-
-    def forward(self, feats: list[Tensor]) -> Tensor:
-        return self.head(feats[0])
-
-
-def build_net() -> MultiTaskNet:
-    backbone = Backbone("efficientnet_b0", pretrained=False)
-    neck = BiFPN(backbone.channels, 64, 3)
-    heads = {
-        "pose": PoseHead(64, 9, 3, 1),
-        "heatmap": _P2(64, 11),
-        "bbox": BoxHead(64, 9, 3),
-        "segmentation": _P2(64, 1),
-    }
-    return MultiTaskNet(backbone, neck, heads)
+def build_net(size: int) -> MultiTaskNet:
+    """The paper's network for PHBS with 18 keypoints, built from the task yamls (as a run builds it)."""
+    tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"])
+    for t in tasks:
+        t.setup(DataInfo(len(TOY_KEYPOINTS), TOY_KEYPOINTS, (size, size), ("mask",)))
+    return build_network(
+        tasks, backbone={"name": "efficientnet_b0", "pretrained": False}, neck={"width": 64, "depth": 3}
+    )
 
 
 def _leaves(out) -> list[Tensor]:
@@ -132,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     device = torch.device(args.device)
     names = args.only or sorted(p.stem for p in CONF.glob("*.yaml"))
     names = ["ew"] + [n for n in names if n != "ew"]
-    net = build_net().to(device).train()
+    net = build_net(args.size).to(device).train()
     image = torch.rand(args.batch, 3, args.size, args.size, device=device)
     with torch.no_grad():
         out = net(image)

@@ -77,7 +77,7 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
     for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
         assert chatter not in log, chatter
-    job_log = next((tmp_path / "s1").glob("*-ph-ew/train.log")).read_text()
+    job_log = next((tmp_path / "s1").glob("*-ph-ew-s0/train.log")).read_text()
     assert "GPU available" in job_log  # kept in the cell's own log
     assert parent.info.status == "FINISHED" and parent.data.tags["grid"] == "quick"
     assert sorted(kids) == ["hb-dwa", "hb-ew", "ph-dwa", "ph-ew"]

@@ -32,7 +32,8 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
-VOLATILE_KEYS = ("paths", "tracking", "sweep", "run_name", "profile_note")
+# keys that do not change results: where things go, how the run is recorded and named
+VOLATILE_KEYS = ("paths", "tracking", "sweep", "callbacks", "run_name", "profile_note")
 RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
 SWEEP_KIND = "sweep"
 
