@@ -1,6 +1,6 @@
 import pytest
 
-from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.data.datamodule import SpacecraftDataModule, SplitTooSmallError
 
 
 def make(root, **kw):
@@ -43,3 +43,35 @@ def test_error_conflicting_target_parameters(toy_root):
 def test_info(toy_root):
     info = make(toy_root, limit={"train": 4}).info()
     assert info.num_keypoints == 18 and info.image_size == (64, 64) and info.has_masks
+
+
+@pytest.fixture(scope="module")
+def eight_train(tmp_path_factory):
+    """A dataset whose training split (8 images) is smaller than a batch of 16."""
+    from mtlpose.data.toy import write_toy_dataset
+
+    sizes = {"train": 8, "validation": 4, "test": 4}
+    return write_toy_dataset(tmp_path_factory.mktemp("small") / "ds", sizes, resolution=64)
+
+
+def test_training_split_smaller_than_a_batch_fails_before_training(eight_train):
+    """drop_last would leave the loader empty and Lightning would 'train' zero steps: refuse instead."""
+    from mtlpose.data.format import DatasetError
+
+    dm = make(eight_train, batch_size=16)
+    with pytest.raises(DatasetError, match=r"'train' .* has 8 images.*data\.batch_size=16") as err:
+        dm.setup("fit")
+    assert "data.batch_size=8 or smaller" in str(err.value) and "more training images" in str(err.value)
+    dm.setup("test")  # evaluation keeps incomplete batches: only fitting needs a full one
+    assert len(dm.test_dataloader()) == 1
+
+
+def test_training_split_cut_by_limit_names_the_limit(toy_root):
+    with pytest.raises(SplitTooSmallError, match=r"has 4 images, cut to data\.limit\.train=4"):
+        make(toy_root, batch_size=8, limit={"train": 4}).setup("fit")
+
+
+def test_training_split_of_exactly_one_batch_trains(eight_train):
+    dm = make(eight_train, batch_size=8)
+    dm.setup("fit")
+    assert len(dm.train_dataloader()) == 1

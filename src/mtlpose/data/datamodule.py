@@ -9,9 +9,14 @@ import lightning as L
 from torch.utils.data import DataLoader
 
 from mtlpose.data.dataset import DataInfo, SpacecraftDataset
+from mtlpose.data.format import DatasetError
 from mtlpose.data.transforms import PhotometricAugment
 
-__all__ = ["SpacecraftDataModule"]
+__all__ = ["SpacecraftDataModule", "SplitTooSmallError"]
+
+
+class SplitTooSmallError(DatasetError):
+    """The training split holds fewer images than one batch: the loader (``drop_last``) yields none."""
 
 
 class SpacecraftDataModule(L.LightningDataModule):
@@ -97,6 +102,27 @@ class SpacecraftDataModule(L.LightningDataModule):
         splits = {"fit": ("train", "validation"), "validate": ("validation",), "test": ("test",)}
         for split in splits.get(stage, ("train", "validation", "test")):
             self._dataset(split)
+        if stage in ("fit", None):
+            self._check_train_size()
+
+    def _check_train_size(self) -> None:
+        """Fail before training when the training loader would yield no batch (it drops the last,
+        incomplete one), instead of Lightning skipping the fit and the run ending as if it had trained."""
+        n = len(self.datasets["train"])
+        world = getattr(self.trainer, "world_size", 1) if self.trainer is not None else 1
+        per_rank = -(-n // world)  # the distributed sampler's share of each process
+        if per_rank >= self.batch_size:
+            return
+        limit = self.limit.get("train")
+        cut = f", cut to data.limit.train={limit}" if limit is not None else ""
+        share = f", {per_rank} per process on {world} processes" if world > 1 else ""
+        more = "raise data.limit.train or render more" if limit is not None else "render more"
+        raise SplitTooSmallError(
+            f"training split 'train' of {self.root} has {n} images{cut}{share}: fewer than one batch of "
+            f"data.batch_size={self.batch_size}, and the training loader drops incomplete batches, so no "
+            f"training step would run. Set data.batch_size={max(per_rank, 1)} or smaller, or use more "
+            f"training images ({more})."
+        )
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         return DataLoader(
