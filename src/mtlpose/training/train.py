@@ -28,6 +28,7 @@ from mtlpose.model.network import build_network
 from mtlpose.sweep.job import RUN_ID_FILE, run_cell
 from mtlpose.training.callbacks import EpochCurve
 from mtlpose.training.figures import prediction_figure
+from mtlpose.training.guards import require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 from mtlpose.training.prior import prior_metrics
 
@@ -166,6 +167,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     None opens one here. A resumed run keeps the run id saved next to its checkpoints.
     """
     clock = time.perf_counter()
+    require_accelerator(cfg.trainer)
     if cfg.get("torch_threads"):
         # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run 10x slower
         torch.set_num_threads(int(cfg.torch_threads))

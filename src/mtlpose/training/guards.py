@@ -1,0 +1,52 @@
+"""Checks of a run's config against the machine, made before anything is built or tracked."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+__all__ = ["CPU_OVERRIDES", "CPU_OVERRIDES_KEEP", "AcceleratorUnavailableError", "require_accelerator"]
+
+# Overrides that make a GPU profile (e.g. experiment=paper) run on a CPU:
+CPU_OVERRIDES = ("trainer=default",)  # the CPU trainer (accelerator auto, 32-bit)
+CPU_OVERRIDES_KEEP = ("trainer.accelerator=cpu", "trainer.precision=32-true")  # the profile's other keys kept
+
+_CUDA_ACCELERATORS = {"gpu", "cuda"}
+# Lightning refuses these precisions on a CPU (fp16 AMP has no CPU path; Transformer Engine is CUDA only).
+_CUDA_PRECISIONS = {"16", "16-mixed", "transformer-engine", "transformer-engine-float16"}
+
+
+class AcceleratorUnavailableError(RuntimeError):
+    """The trainer config asks for a CUDA device (or a CUDA-only precision) that this machine lacks."""
+
+
+def require_accelerator(trainer_cfg: Mapping) -> None:
+    """Fail with the overrides that fix it when ``trainer_cfg`` needs CUDA and torch finds none.
+
+    Lightning would fail later, with "No supported gpu backend found!" (``accelerator: gpu``) or a
+    precision error, after the run was opened in MLflow and the network built.
+
+    Raises:
+        AcceleratorUnavailableError: naming the offending keys and the CPU overrides.
+    """
+    accelerator = str(trainer_cfg.get("accelerator", "auto")).lower()
+    precision = str(trainer_cfg.get("precision", "32-true")).lower()
+    wants_gpu = accelerator in _CUDA_ACCELERATORS
+    wants_cuda_precision = precision in _CUDA_PRECISIONS
+    if not (wants_gpu or wants_cuda_precision) or torch.cuda.is_available():
+        return
+    if accelerator == "gpu" and not wants_cuda_precision and torch.backends.mps.is_available():
+        return  # Lightning's "gpu" is Apple's MPS device there
+    asked = []
+    if wants_gpu:
+        asked.append(f"trainer.accelerator={accelerator}")
+    if wants_cuda_precision:
+        asked.append(f"trainer.precision={precision}")
+    why = "torch was built without CUDA" if torch.version.cuda is None else "no CUDA device is visible"
+    raise AcceleratorUnavailableError(
+        f"the trainer config asks for a CUDA GPU ({', '.join(asked)}), but {why} "
+        "(torch.cuda.is_available() is False). To run on this machine's CPU, add "
+        f"`{' '.join(CPU_OVERRIDES)}` (the CPU trainer), or `{' '.join(CPU_OVERRIDES_KEEP)}` "
+        "(the profile's other trainer settings kept); a GPU profile is slow on a CPU."
+    )
