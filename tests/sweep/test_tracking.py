@@ -128,3 +128,81 @@ def test_a_cell_is_claimed_once_per_sweep_across_processes(tmp_path):
         won = pool.starmap(tracking.claim, [(tmp_path, "parent1", "abc")] * 8)
     assert sum(won) == 1
     assert tracking.claim(tmp_path, "parent2", "abc") and not tracking.claim(tmp_path, "parent2", "abc")
+
+
+@pytest.fixture(scope="module")
+def other_store(tmp_path_factory):
+    """A second sqlite store: the one a grid is relaunched into."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('mlflow_b')}/mlflow.db"
+    return uri, tracking.client_for(uri)
+
+
+def _stale_id(store, tmp_path):
+    """The run id a first launch (into ``store``) left in the cell folder."""
+    uri, client = store
+    run_id = client.create_run(tracking.experiment_id(client, "stale")).info.run_id
+    path = tmp_path / "o" / "mlflow_run_id.txt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(run_id)
+    return run_id, path
+
+
+def test_resume_id_of_another_store_warns_and_opens_a_new_run(tmp_path, store, other_store, caplog):
+    stale, path = _stale_id(store, tmp_path)
+    uri, client = other_store
+    with tracking.cell_run(
+        _cfg(uri, tmp_path, lr=11.0, exp="stale"),
+        _choices(),
+        None,
+        swallow_errors=False,
+        resume_run_id=stale,
+        resume_file=path,
+    ) as run:
+        assert run.skipped is None and run.run_id != stale
+    assert client.get_run(run.run_id).info.status == "FINISHED"
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    warning = next(m for m in warnings if stale in m)
+    assert str(path) in warning and uri in warning
+    # the first store's run is left alone
+    assert store[1].get_run(stale).info.status == "RUNNING"
+
+
+def _vanish(client, run_id):
+    """The store loses the run while the cell trains: recording its end fails."""
+    client.delete_run(run_id)
+
+
+@pytest.mark.parametrize("swallow", [False, True])
+def test_a_failure_to_record_failed_never_replaces_the_cells_error(
+    tmp_path, store, other_store, swallow, caplog
+):
+    stale, path = _stale_id(store, tmp_path)
+    uri, client = other_store
+    cfg = _cfg(uri, tmp_path, lr=12.0 + swallow, exp="stale")
+    try:
+        with tracking.cell_run(
+            cfg, _choices(), None, swallow_errors=swallow, resume_run_id=stale, resume_file=path
+        ) as run:
+            _vanish(client, run.run_id)
+            raise FloatingPointError("loss is NaN")
+    except FloatingPointError:
+        assert not swallow
+    else:
+        assert swallow
+    assert any("could not mark run" in r.getMessage() and "FAILED" in r.getMessage() for r in caplog.records)
+
+
+def test_a_failure_to_record_killed_still_propagates_the_interrupt(tmp_path, store, other_store):
+    stale, path = _stale_id(store, tmp_path)
+    uri, client = other_store
+    with pytest.raises(KeyboardInterrupt):
+        with tracking.cell_run(
+            _cfg(uri, tmp_path, lr=14.0, exp="stale"),
+            _choices(),
+            None,
+            swallow_errors=True,
+            resume_run_id=stale,
+            resume_file=path,
+        ) as run:
+            _vanish(client, run.run_id)
+            raise KeyboardInterrupt

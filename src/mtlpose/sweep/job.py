@@ -49,7 +49,8 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     if multirun:
         quiet_console()
-    t0, status = time.time(), {"job": int(hc.job.num), "status": "FAILED"}
+    # hydra.job.num is set in a multirun only (a single run leaves it missing)
+    t0, status = time.time(), {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
     try:
         with tracking.cell_run(
             cfg,
@@ -57,6 +58,7 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             sweep_id,
             swallow_errors=multirun,
             resume_run_id=resume_run_id,
+            resume_file=resume,
             claim_dir=hc.sweep.dir if multirun else None,
         ) as cell:
             status.update(name=cell.cell.name, run_id=cell.run_id)
@@ -64,6 +66,9 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
                 status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
+            if resume_run_id and cell.run_id != resume_run_id:
+                # the file named a run of another store: training resumes into the new run
+                resume.write_text(cell.run_id)
             metrics = train_fn(cfg, cell.run_id)
             status.update(status="FINISHED", heads=_head_summaries(out, metrics))
             for key in ("test/P/speed_median", "test/H/speed_median"):
@@ -74,11 +79,19 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
         signal.signal(signal.SIGTERM, old)
         if multirun:
             status["wall_s"] = round(time.time() - t0, 1)
-            if status["status"] == "FAILED":
-                status["note"] = cell_error(status.get("run_id"), cfg)
-            folder = Path(hc.sweep.dir) / CELLS_DIR
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / f"{hc.job.num}.json").write_text(json.dumps(status))
+            _write_status(Path(hc.sweep.dir) / CELLS_DIR / f"{hc.job.num}.json", status, cfg)
+
+
+def _write_status(path: Path, status: dict, cfg: DictConfig) -> None:
+    """The cell's line for the sweep console; a failure to write it is logged, never raised (it would
+    replace the cell's own error, or end the sweep)."""
+    try:
+        if status["status"] == "FAILED":
+            status["note"] = cell_error(status.get("run_id"), cfg)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(status, default=str))
+    except Exception as e:  # noqa: BLE001
+        log.error("could not write the cell status file %s: %s", path, e)
 
 
 _CHATTY = {"lightning", "pytorch_lightning", "lightning_fabric", "torchmetrics", "huggingface_hub"}

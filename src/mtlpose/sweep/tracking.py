@@ -37,6 +37,10 @@ class TrackingUnreachable(RuntimeError):
     """The tracking server does not answer: raised before any training starts."""
 
 
+class TrackingRecordError(RuntimeError):
+    """A single run trained but its end could not be recorded in the tracking store."""
+
+
 def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
     """Fail fast on a tracking URI that cannot work (an HTTP server that does not answer)."""
     if uri.startswith(("http://", "https://")):
@@ -202,6 +206,7 @@ def cell_run(
     *,
     swallow_errors: bool,
     resume_run_id: str | None = None,
+    resume_file: str | Path | None = None,
     claim_dir: str | Path | None = None,
 ):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
@@ -210,7 +215,10 @@ def cell_run(
     body marks the run FAILED with the error as tag ``error`` and ``error.txt``; with
     ``swallow_errors`` (inside a sweep) it is logged and not re-raised, so the sweep goes on. Ctrl-C or
     SIGTERM marks it KILLED and propagates. ``resume_run_id`` reopens the run of an interrupted
-    training that resumes from its checkpoint, instead of starting a new one.
+    training that resumes from its checkpoint, instead of starting a new one; a run this store lacks
+    (the id was written under another tracking store, ``resume_file`` names where it came from) is
+    warned about and replaced by a new run. Recording how the cell ended never raises in place of the
+    cell's own error: a failure to record is logged.
 
     ``claim_dir`` (the sweep's folder): a cell first claims its config hash there, atomically, so that
     identical cells of one sweep (a single-task configuration under every strategy) train once even
@@ -252,6 +260,16 @@ def cell_run(
         yield CellRun(run.info.run_id, cell, skipped=f"reused run {origin}")
         return
 
+    if resume_run_id and not _resumable(client, exp_id, resume_run_id):
+        log.warning(
+            "%s names run %s, which tracking store %s (experiment %r) does not hold (written under "
+            "another store?): the cell gets a new run; the training still resumes from its checkpoint",
+            resume_file or "the resume run id",
+            resume_run_id,
+            uri,
+            cfg.tracking.experiment_name,
+        )
+        resume_run_id = None
     if resume_run_id:
         client.update_run(resume_run_id, status="RUNNING")
         if "error" in client.get_run(resume_run_id).data.tags:
@@ -262,15 +280,44 @@ def cell_run(
     try:
         yield CellRun(run_id, cell)
     except (KeyboardInterrupt, SystemExit):
-        client.set_tag(run_id, "error", "interrupted")
-        client.set_terminated(run_id, "KILLED")
+        _record_end(client, run_id, "KILLED", error="interrupted")
         raise
     except Exception as e:  # noqa: BLE001 - any failure of a cell is recorded, the sweep goes on
-        client.set_tag(run_id, "error", f"{type(e).__name__}: {e}"[:4000])
-        client.log_text(run_id, traceback.format_exc(), "error.txt")
-        client.set_terminated(run_id, "FAILED")
+        _record_end(client, run_id, "FAILED", error=f"{type(e).__name__}: {e}", trace=traceback.format_exc())
         log.error("cell %s FAILED: %s", cell.name, e)
         if not swallow_errors:
             raise
     else:
-        client.set_terminated(run_id, "FINISHED")
+        if not _record_end(client, run_id, "FINISHED") and not swallow_errors:
+            raise TrackingRecordError(f"run {run_id} trained but could not be marked FINISHED in {uri}")
+
+
+def _resumable(client, exp_id: str, run_id: str) -> bool:
+    """The run exists in this store, in this experiment, and is not deleted."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        info = client.get_run(run_id).info
+    except MlflowException:
+        return False
+    return info.experiment_id == exp_id and info.lifecycle_stage != "deleted"
+
+
+def _record_end(client, run_id: str, status: str, error: str | None = None, trace: str | None = None) -> bool:
+    """Mark a run ended (with its error tag and trace); log, never raise, when the store refuses.
+
+    Returns whether the status was recorded.
+    """
+    try:
+        if error is not None:
+            client.set_tag(run_id, "error", error[:4000])
+        if trace is not None:
+            client.log_text(run_id, trace, "error.txt")
+    except Exception as e:  # noqa: BLE001 - the cell's own error must be what propagates
+        log.error("could not record the error of run %s in %s: %s", run_id, client.tracking_uri, e)
+    try:
+        client.set_terminated(run_id, status)
+        return True
+    except Exception as e:  # noqa: BLE001
+        log.error("could not mark run %s %s in %s: %s", run_id, status, client.tracking_uri, e)
+        return False

@@ -1,0 +1,114 @@
+"""run_cell in process (a fake training): resume ids of another store, and error paths that must not
+raise in place of the cell's error or end the sweep."""
+
+import json
+import logging
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import open_dict
+
+from mtlpose.sweep import job, tracking
+from mtlpose.sweep.callbacks import SWEEP_ENV
+from mtlpose.sweep.console import CELLS_DIR
+
+CONF = Path(__file__).resolve().parents[2] / "conf"
+
+
+@pytest.fixture
+def job_cfg(monkeypatch, tmp_path):
+    """Factory: the composed train config of one cell (a single run, or job 0 of a multirun)."""
+    import mtlpose.training.train  # noqa: F401  (sets MTLPOSE_ROOT for the config)
+
+    monkeypatch.setattr(job, "quiet_console", lambda: None)  # keep the test process's logging
+    monkeypatch.delenv(SWEEP_ENV, raising=False)
+
+    def make(uri, *, multirun, out=tmp_path / "cell", seed=0):
+        mode = ["hydra.mode=MULTIRUN", "hydra.job.num=0"] if multirun else ["hydra.mode=RUN"]
+        GlobalHydra.instance().clear()
+        with initialize_config_dir(str(CONF), version_base="1.3"):
+            cfg = compose(
+                "train",
+                return_hydra_config=True,
+                overrides=[
+                    *mode,
+                    f"hydra.sweep.dir={tmp_path / 'sweep'}",
+                    f"paths.output_dir={out}",
+                    f"tracking.uri={uri}",
+                    "tracking.experiment_name=jobs",
+                    f"seed={seed}",
+                ],
+            )
+        HydraConfig.instance().set_config(cfg)
+        with open_dict(cfg):
+            del cfg["hydra"]
+        return cfg
+
+    yield make
+    GlobalHydra.instance().clear()
+
+
+@pytest.fixture
+def stores(tmp_path):
+    """Two sqlite stores: the first launch's and the relaunch's."""
+    return [f"sqlite:///{tmp_path / name}/mlflow.db" for name in ("a", "b")]
+
+
+def _interrupted_cell(out: Path, uri: str) -> str:
+    """A cell folder as an interrupted training leaves it: a checkpoint and the id of its run in ``uri``."""
+    client = tracking.client_for(uri)
+    run_id = client.create_run(tracking.experiment_id(client, "jobs")).info.run_id
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "last.ckpt").write_bytes(b"")
+    (out / job.RUN_ID_FILE).write_text(run_id)
+    return run_id
+
+
+@pytest.mark.parametrize("multirun", [True, False])
+def test_relaunch_into_another_store_trains_in_a_new_run(job_cfg, stores, tmp_path, multirun, caplog):
+    out = tmp_path / "cell"
+    stale = _interrupted_cell(out, stores[0])
+    cfg = job_cfg(stores[1], multirun=multirun)
+    seen = []
+
+    def fake_train(cfg, run_id):
+        seen.append((run_id, (out / job.RUN_ID_FILE).read_text()))
+        return {"test/P/speed_median": 0.5}
+
+    with caplog.at_level(logging.WARNING):
+        assert job.run_cell(cfg, fake_train) == 0.5
+    ((run_id, in_file),) = seen
+    assert run_id != stale and in_file == run_id  # training resumes into the new run
+    assert tracking.client_for(stores[1]).get_run(run_id).info.status == "FINISHED"
+    warning = next(r.getMessage() for r in caplog.records if stale in r.getMessage())
+    assert str(out / job.RUN_ID_FILE) in warning and stores[1] in warning
+    if multirun:
+        status = json.loads((tmp_path / "sweep" / CELLS_DIR / "0.json").read_text())
+        assert status["status"] == "FINISHED" and status["run_id"] == run_id
+
+
+def _failing_train(uri):
+    def train(cfg, run_id):
+        tracking.client_for(uri).delete_run(run_id)  # the store loses the run: recording FAILED fails
+        raise FloatingPointError("loss is NaN")
+
+    return train
+
+
+def test_single_run_raises_the_cells_own_error_when_recording_fails(job_cfg, stores):
+    cfg = job_cfg(stores[1], multirun=False, seed=1)
+    with pytest.raises(FloatingPointError, match="loss is NaN"):
+        job.run_cell(cfg, _failing_train(stores[1]))
+
+
+def test_multirun_cell_fails_quietly_when_recording_and_status_file_fail(job_cfg, stores, tmp_path, caplog):
+    cfg = job_cfg(stores[1], multirun=True, seed=2)
+    (tmp_path / "sweep").mkdir()
+    (tmp_path / "sweep" / CELLS_DIR).write_text("")  # a file where the status folder goes: writes fail
+    assert job.run_cell(cfg, _failing_train(stores[1])) is None
+    messages = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert any("could not mark run" in m for m in messages)
+    assert any("could not write the cell status file" in m for m in messages)
