@@ -1,6 +1,8 @@
 import torch
+from torchvision.ops import box_iou
 
-from mtlpose.tasks.anchors import assign_anchors, box_iou, make_anchors
+from mtlpose.tasks import anchors as anchors_module
+from mtlpose.tasks.anchors import assign_anchors, make_anchors
 
 SCALES = [1.0, 2 ** (1 / 3), 2 ** (2 / 3)]
 RATIOS = [(1.0, 1.0), (1.4, 0.7), (0.7, 1.4)]
@@ -26,6 +28,12 @@ def test_value_iou_hand_made():
     a = torch.tensor([[0.0, 0, 10, 10]])
     b = torch.tensor([[5.0, 0, 15, 10], [20.0, 20, 30, 30]])
     assert torch.allclose(box_iou(a, b), torch.tensor([[50 / 150, 0.0]]))
+
+
+def test_one_box_iou_torchvisions():
+    """The anchors module keeps no IoU of its own: assignment and the B metric use torchvision's."""
+    assert "box_iou" not in anchors_module.__all__
+    assert getattr(anchors_module, "box_iou", box_iou) is box_iou
 
 
 def test_value_assignment_states():

@@ -1,3 +1,4 @@
+import numpy as np
 import torch
 
 from mtlpose.data.dataset import DataInfo
@@ -38,3 +39,13 @@ def test_value_decode_uses_anchor_logits_when_present():
     assert torch.allclose(box, task.grid.boxes[40:41].clamp(0, 64))
     oracle = task.decode(pred, batch)["box"]  # no classifier: anchors assigned to the GT box
     assert task.metrics({"box": oracle}, batch)["iou"][0] > 0.5
+
+
+def test_value_iou_metric_per_image_and_degenerate_boxes():
+    """The metric pairs box i with box i (the IoU matrix's diagonal), in float64 whatever the input
+    dtype; a prediction clamped to a zero-area box against a zero-area box scores 0, not NaN."""
+    task = make_task()
+    pred = torch.tensor([[0.0, 0, 10, 10], [64.0, 64, 64, 64], [0.0, 0, 10, 10]], dtype=torch.float16)
+    gt = torch.tensor([[5.0, 0, 15, 10], [64.0, 64, 64, 64], [20.0, 20, 30, 30]])
+    iou = task.metrics({"box": pred}, {"box": gt})["iou"]
+    assert iou.dtype == "float64" and np.allclose(iou, [50 / 150, 0.0, 0.0])

@@ -13,10 +13,11 @@ from collections.abc import Mapping, Sequence
 
 import torch
 from torch import Tensor
+from torchvision.ops import box_iou
 
 from mtlpose.tasks.base import Task
 
-__all__ = ["AnchorGrid", "AnchoredTask", "assign_anchors", "box_iou", "make_anchors"]
+__all__ = ["AnchorGrid", "AnchoredTask", "assign_anchors", "make_anchors"]
 
 
 def make_anchors(
@@ -62,16 +63,6 @@ def make_anchors(
     return torch.cat(boxes).float(), torch.cat(strides_out).float()
 
 
-def box_iou(a: Tensor, b: Tensor) -> Tensor:
-    """IoU of (N, 4) and (M, 4) xyxy boxes -> (N, M)."""
-    lt = torch.maximum(a[:, None, :2], b[None, :, :2])
-    rb = torch.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = (rb - lt).clamp(min=0).prod(-1)
-    area_a = (a[:, 2:] - a[:, :2]).clamp(min=0).prod(-1)
-    area_b = (b[:, 2:] - b[:, :2]).clamp(min=0).prod(-1)
-    return inter / (area_a[:, None] + area_b[None, :] - inter).clamp(min=1e-9)
-
-
 def assign_anchors(
     anchors: Tensor, gt_boxes: Tensor, pos_iou: float, neg_iou: float, match_best: bool
 ) -> Tensor:
@@ -89,7 +80,7 @@ def assign_anchors(
     Returns:
         (B, N) int8 state: 1 positive, 0 negative, -1 ignored.
     """
-    iou = box_iou(gt_boxes, anchors)  # (B, N)
+    iou = box_iou(gt_boxes, anchors)  # (B, N); anchors have positive areas, so no 0/0
     state = torch.full_like(iou, -1, dtype=torch.int8)
     state[iou < neg_iou] = 0
     state[iou >= pos_iou] = 1

@@ -21,9 +21,10 @@ import cv2
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torchvision.ops import box_iou
 
 from mtlpose.model.layers import LevelConvs, SeparableConv
-from mtlpose.tasks.anchors import AnchoredTask, box_iou
+from mtlpose.tasks.anchors import AnchoredTask
 
 __all__ = ["BBoxTask", "BoxHead", "ciou_loss", "decode_boxes"]
 
@@ -162,6 +163,7 @@ class BBoxTask(AnchoredTask):
 
     def metrics(self, decoded, batch) -> dict[str, np.ndarray]:
         iou = box_iou(decoded["box"].float(), batch["box"].float().to(decoded["box"].device)).diagonal()
+        iou = iou.nan_to_num(0.0)  # two zero-area boxes (a prediction clamped to the border): 0, not 0/0
         return {"iou": iou.cpu().double().numpy()}
 
     def panels(self, decoded, batch, i, image):
