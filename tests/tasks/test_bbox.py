@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 
@@ -39,3 +40,13 @@ def test_value_decode_averages_the_assigned_anchors():
     pos = anchors[state[0] == 1]
     torch.testing.assert_close(box[0], pos.clamp(0, 64).mean(0))
     assert task.metrics({"box": gt}, {"box": gt})["iou"][0] == pytest.approx(1.0)
+
+
+def test_value_iou_metric_per_image_and_degenerate_boxes():
+    """The metric pairs box i with box i (the IoU matrix's diagonal), in float64 whatever the input
+    dtype; a prediction clamped to a zero-area box against a zero-area box scores 0, not NaN."""
+    task = make_task()
+    pred = torch.tensor([[0.0, 0, 10, 10], [64.0, 64, 64, 64], [0.0, 0, 10, 10]], dtype=torch.float16)
+    gt = torch.tensor([[5.0, 0, 15, 10], [64.0, 64, 64, 64], [20.0, 20, 30, 30]])
+    iou = task.metrics({"box": pred}, {"box": gt})["iou"]
+    assert iou.dtype == "float64" and np.allclose(iou, [50 / 150, 0.0, 0.0])

@@ -47,7 +47,8 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     if multirun:
         quiet_console()
-    t0, status = time.time(), {"job": int(hc.job.num), "status": "FAILED"}
+    # hydra.job.num is set in a multirun only (a single run leaves it missing)
+    t0, status = time.time(), {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
     try:
         with tracking.cell_run(
             cfg,
@@ -55,6 +56,7 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             sweep_id,
             swallow_errors=multirun,
             resume_run_id=resume_run_id,
+            resume_file=out / tracking.RUN_ID_FILE,
             claim_dir=hc.sweep.dir if multirun else None,
         ) as cell:
             status.update(name=cell.cell.name, run_id=cell.run_id)
@@ -71,11 +73,19 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
         signal.signal(signal.SIGTERM, old)
         if multirun:
             status["wall_s"] = round(time.time() - t0, 1)
-            if status["status"] == "FAILED":
-                status["note"] = cell_error(status.get("run_id"), cfg)
-            folder = Path(hc.sweep.dir) / CELLS_DIR
-            folder.mkdir(parents=True, exist_ok=True)
-            (folder / f"{hc.job.num}.json").write_text(json.dumps(status))
+            _write_status(Path(hc.sweep.dir) / CELLS_DIR / f"{hc.job.num}.json", status, cfg)
+
+
+def _write_status(path: Path, status: dict, cfg: DictConfig) -> None:
+    """The cell's line for the sweep console; a failure to write it is logged, never raised (it would
+    replace the cell's own error, or end the sweep)."""
+    try:
+        if status["status"] == "FAILED":
+            status["note"] = cell_error(status.get("run_id"), cfg)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(status, default=str))
+    except Exception as e:  # noqa: BLE001
+        log.error("could not write the cell status file %s: %s", path, e)
 
 
 _CHATTY = {"lightning", "pytorch_lightning", "lightning_fabric", "torchmetrics", "huggingface_hub"}
