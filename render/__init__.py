@@ -4,5 +4,6 @@ Modules, in data-flow order: ``variant`` (Mitsuba variant), ``tango`` (procedura
 CAD loading), ``materials`` (textures of the detailed Tango), ``scene`` (the scene, moved per image;
 exact masks; window rendering), ``earth`` (the realistic look's analytic Earth), ``poses`` (random
 and trajectory sampling), ``look`` (the simple and realistic looks; the camera model), ``writer``
-(files, contact sheet), ``dataset`` (settings, shards, resume, merge) and ``cli`` (the Hydra app).
+(files, contact sheet), ``config`` (the schema of the Hydra config), ``dataset`` (settings, shards,
+resume, merge) and ``cli`` (the Hydra app).
 """

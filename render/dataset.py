@@ -18,10 +18,12 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError, MissingMandatoryValue, OmegaConfBaseException
 
 from mtlpose.data.format import (
     SPLITS,
@@ -33,6 +35,7 @@ from mtlpose.data.format import (
     write_split,
 )
 from mtlpose.geometry import Camera, project_body_points
+from mtlpose.render.config import RenderConfig
 from mtlpose.render.look import LOOKS, Realism, describe, draw_sensor, expose, exposure_stats, summarise
 from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
 from mtlpose.render.scene import Background, Scene
@@ -581,95 +584,105 @@ def render_dataset(settings: RenderSettings, merge_only: bool = False) -> Datase
     return r
 
 
-def settings_from_config(cfg: dict) -> RenderSettings:
-    """Build :class:`RenderSettings` from the ``mtlpose-render`` config (a plain dict)."""
+def settings_from_config(cfg: dict | DictConfig) -> RenderSettings:
+    """Build :class:`RenderSettings` from the ``mtlpose-render`` config (a plain dict or a
+    DictConfig), checked against the schema :class:`mtlpose.render.config.RenderConfig`.
+
+    Raises:
+        RenderConfigError: an unknown option, a value of the wrong type or one that cannot work;
+            the message names the option.
+    """
     try:
-        p, sun, sensor, traj, bg = (
-            cfg["poses"],
-            cfg["sun"],
-            cfg["sensor"],
-            cfg["poses"]["trajectory"],
-            cfg["background"],
-        )
-        poses = PoseConfig(
-            mode=cfg["mode"],
-            range_m=tuple(p["range_m"]),
-            center_margin=p["center_margin"],
-            attitude_spread_deg=p["attitude_spread_deg"],
-            attitude_nominal=tuple(p["attitude_nominal"]),
-            sequence_length=traj["sequence_length"],
-            start_range_m=traj["start_range_m"],
-            end_range_m=traj["end_range_m"],
-            tumble_deg_per_frame=tuple(traj["tumble_deg_per_frame"]),
-            orbit_deg=tuple(traj["orbit_deg"]),
-            sun_max_phase_deg=sun["max_phase_deg"],
-            irradiance=tuple(sun["irradiance"]),
-            earth_probability=bg["earth_probability"],
-            altitude_km=bg["altitude_km"],
-            exposure_stops=sensor["exposure_stops"],
-            noise_std=tuple(sensor["noise_std"]),
-        )
-        background = Background(
-            earth=bool(bg["earth"]),
-            earth_probability=bg["earth_probability"],
-            altitude_km=bg["altitude_km"],
-            stars=bool(bg["stars"]),
-            star_count=bg["star_count"],
-            star_brightness=bg["star_brightness"],
-        )
-        look = str(cfg.get("look", "simple"))
-        rl = dict(cfg.get("realistic") or {})
-        realism = Realism(
-            **{
-                k: tuple(v) if isinstance(v, list) else v
-                for k, v in rl.items()
-                if k in Realism.__dataclass_fields__
-            }
-        )
-        unknown = sorted(set(rl) - set(Realism.__dataclass_fields__))
-        if unknown:
-            raise RenderConfigError(
-                f"unknown realistic option(s) {', '.join(unknown)}; "
-                f"valid: {', '.join(Realism.__dataclass_fields__)}"
-            )
-        res = cfg["resolution"]
-        cam = cfg["camera"]
-        if cam.get("focal_mm") is not None or cam.get("pixel_pitch_um") is not None:
-            # The system is defined by FOV + resolution; a lens spec must agree with it.
-            Camera.check_focal(
-                float(cam["fov_deg"]), _pair(res["render"])[0], cam["focal_mm"], cam["pixel_pitch_um"]
-            )
-        return RenderSettings(
-            out_dir=Path(cfg["out_dir"]),
-            num_images=int(cfg["num_images"]),
-            seed=int(cfg["seed"]),
-            render_resolution=_pair(res["render"]),
-            write_resolution=_pair(res["write"]),
-            fov_deg=float(cfg["camera"]["fov_deg"]),
-            spp=cfg["spp"],
-            max_depth=int(cfg["max_depth"]),
-            variant=str(cfg["variant"]),
-            method=str(cfg["method"]),
-            poses=poses,
-            background=background,
-            model=dict(cfg["model"]),
-            splits=dict(cfg["splits"]),
-            shard=int(cfg["shard"]),
-            num_shards=int(cfg["num_shards"]),
-            merge=bool(cfg["merge"]),
-            png_compression=int(cfg["png_compression"]),
-            contact_sheet=int(cfg["contact_sheet"]),
-            progress=bool(cfg["progress"]),
-            look=look,
-            realism=realism,
-        )
+        c: RenderConfig = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RenderConfig), cfg))
+    except OmegaConfBaseException as e:
+        raise RenderConfigError(_schema_error(e)) from None
+    try:
+        return _settings(c)
     except RenderConfigError:
         raise
     except ValueError as e:
         raise RenderConfigError(str(e)) from e
-    except (KeyError, TypeError) as e:
-        raise RenderConfigError(f"malformed render config: {e!r}") from e
 
 
-def _pair(x) -> tuple[int, int]:
-    return (int(x), int(x)) if isinstance(x, int | float) else (int(x[0]), int(x[1]))
+def _settings(c: RenderConfig) -> RenderSettings:
+    p, traj, bg, sun, sensor = c.poses, c.poses.trajectory, c.background, c.sun, c.sensor
+    poses = PoseConfig(
+        mode=c.mode,
+        range_m=_fixed("poses.range_m", p.range_m, 2),
+        center_margin=p.center_margin,
+        attitude_spread_deg=p.attitude_spread_deg,
+        attitude_nominal=_fixed("poses.attitude_nominal", p.attitude_nominal, 4),
+        sequence_length=traj.sequence_length,
+        start_range_m=traj.start_range_m,
+        end_range_m=traj.end_range_m,
+        tumble_deg_per_frame=_fixed("poses.trajectory.tumble_deg_per_frame", traj.tumble_deg_per_frame, 2),
+        orbit_deg=_fixed("poses.trajectory.orbit_deg", traj.orbit_deg, 2),
+        sun_max_phase_deg=sun.max_phase_deg,
+        irradiance=_fixed("sun.irradiance", sun.irradiance, 2),
+        earth_probability=bg.earth_probability,
+        altitude_km=bg.altitude_km,
+        exposure_stops=sensor.exposure_stops,
+        noise_std=_fixed("sensor.noise_std", sensor.noise_std, 2),
+    )
+    realism = Realism(
+        **{**asdict(c.realistic), "defocus_px": _fixed("realistic.defocus_px", c.realistic.defocus_px, 2)}
+    )
+    render = _pair("resolution.render", c.resolution.render)
+    write = _pair("resolution.write", c.resolution.write)
+    cam = c.camera
+    if cam.focal_mm is not None or cam.pixel_pitch_um is not None:
+        if cam.focal_mm is None or cam.pixel_pitch_um is None:
+            raise RenderConfigError("camera.focal_mm and camera.pixel_pitch_um must be given together")
+        # The system is defined by FOV + resolution; a lens spec must agree with it.
+        Camera.check_focal(float(cam.fov_deg), render[0], cam.focal_mm, cam.pixel_pitch_um)
+    return RenderSettings(
+        out_dir=Path(c.out_dir),
+        num_images=c.num_images,
+        seed=c.seed,
+        render_resolution=render,
+        write_resolution=write,
+        fov_deg=float(cam.fov_deg),
+        spp=c.spp,
+        max_depth=c.max_depth,
+        variant=c.variant,
+        method=c.method,
+        poses=poses,
+        background=Background(**asdict(bg)),
+        model=asdict(c.model),
+        splits=asdict(c.splits),
+        shard=c.shard,
+        num_shards=c.num_shards,
+        merge=c.merge,
+        png_compression=c.png_compression,
+        contact_sheet=c.contact_sheet,
+        progress=c.progress,
+        look=c.look,
+        realism=realism,
+    )
+
+
+def _schema_error(e: OmegaConfBaseException) -> str:
+    """One line naming the option of an OmegaConf merge or conversion error."""
+    key = getattr(e, "full_key", None) or ""
+    msg = str(e).splitlines()[0]
+    if isinstance(e, ConfigKeyError) and getattr(e, "object_type", None) is not None:
+        section, _, name = key.rpartition(".")
+        valid = ", ".join(f.name for f in fields(e.object_type))
+        return f"unknown {section + ' ' if section else ''}option {name!r}; valid: {valid}"
+    if isinstance(e, MissingMandatoryValue):
+        return f"missing option {key}"
+    return f"{key}: {msg}" if key else f"malformed render config: {msg}"
+
+
+def _fixed(key: str, values: list, n: int) -> tuple:
+    if len(values) != n:
+        raise RenderConfigError(f"{key} must have {n} values, got {list(values)}")
+    return tuple(values)
+
+
+def _pair(key: str, x) -> tuple[int, int]:
+    """``resolution.*``: an integer (square) or [W, H]."""
+    wh = (x, x) if not isinstance(x, list | tuple) else tuple(x)
+    if len(wh) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in wh):
+        raise RenderConfigError(f"{key} must be an integer or [W, H] of integers, got {x!r}")
+    return wh

@@ -59,6 +59,41 @@ def test_bad_options_from_config(override, match):
         settings_from_config(_compose(override))
 
 
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        # Unknown keys, rejected by the schema, name the key and list the valid ones.
+        ("+spp_max=4", r"unknown option 'spp_max'; valid: repo, name, out_dir, .*progress"),
+        ("+poses.trajectory.speed=1", r"unknown poses.trajectory option 'speed'; valid: sequence_length"),
+        ("+splits.dev=0.1", r"unknown splits option 'dev'; valid: train, validation, test"),
+        # Wrong types name the option.
+        ("spp=many", r"^spp: Value 'many' of type 'str' could not be converted to Integer"),
+        ("spp=2.5", r"^spp: Value '2.5' of type 'float' could not be converted to Integer"),
+        ("background.earth=maybe", r"^background.earth: Value 'maybe' is not a valid bool"),
+        ("sun.max_phase_deg=wide", r"^sun.max_phase_deg: Value 'wide' of type 'str' is incompatible"),
+        ("resolution.render=[512,512,3]", r"resolution.render must be an integer or \[W, H\]"),
+        ("sensor.noise_std=[0.1]", r"sensor.noise_std must have 2 values, got \[0.1\]"),
+        ("~poses.range_m", r"missing option poses.range_m"),
+        ("camera.focal_mm=39.47", r"camera.focal_mm and camera.pixel_pitch_um must be given together"),
+    ],
+)
+def test_schema_rejects_unknown_keys_and_wrong_types(override, match):
+    with pytest.raises(RenderConfigError, match=match):
+        settings_from_config(_compose(override))
+
+
+def test_schema_keeps_numbers_as_written():
+    """An integer in the config stays an integer in the settings (the settings file records it so)."""
+    s = settings_from_config(_compose("preset=learn", "sun.max_phase_deg=100", "poses.center_margin=0.2"))
+    assert type(s.poses.sun_max_phase_deg) is int and type(s.poses.center_margin) is float
+    assert s.poses.range_m == (3.0, 6.0) and isinstance(s.realism.defocus_px, tuple)
+    # A DictConfig is read the same as the plain dict it holds.
+    from omegaconf import OmegaConf
+
+    cfg = _compose("preset=quick")
+    assert settings_from_config(OmegaConf.create(cfg)) == settings_from_config(cfg)
+
+
 @pytest.mark.slow
 def test_cli_bad_option_gives_one_clear_error(tmp_path):
     """(6) through the real entry point: exit code 2, one error line, no traceback."""
