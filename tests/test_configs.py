@@ -61,11 +61,6 @@ TRAIN_CASES = _train_cases()
 TRAIN_DEFAULTS = _defaults_groups(CONF / "train.yaml")
 
 
-@pytest.fixture(autouse=True)
-def _root(monkeypatch):
-    monkeypatch.setenv("MTLPOSE_ROOT", str(REPO))  # as the entry points set it
-
-
 def _compose(config_name: str, overrides: list[str], out: Path):
     """Compose and resolve a primary config as a job sees it; returns the config (hydra node kept)."""
     with initialize_config_dir(str(CONF), version_base="1.3"):

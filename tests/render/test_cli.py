@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[2]
 def _compose(*overrides):
     from omegaconf import OmegaConf
 
-    import mtlpose.render.cli  # noqa: F401  (sets MTLPOSE_ROOT when unset)
+    import mtlpose.render.cli  # noqa: F401  (the app module, as mtlpose-render imports it)
 
     with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
         cfg = compose("render", overrides=list(overrides))

@@ -21,8 +21,6 @@ CONF = Path(__file__).resolve().parents[2] / "conf"
 @pytest.fixture
 def job_cfg(monkeypatch, tmp_path):
     """Factory: the composed train config of one cell (a single run, or job 0 of a multirun)."""
-    import mtlpose.training.train  # noqa: F401  (sets MTLPOSE_ROOT for the config)
-
     monkeypatch.setattr(job, "quiet_console", lambda: None)  # keep the test process's logging
     monkeypatch.delenv(SWEEP_ENV, raising=False)
 

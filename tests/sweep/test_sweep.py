@@ -35,7 +35,7 @@ def toy(tmp_path_factory):
 
 
 def launch(sweep_dir, uri, *overrides, grid="quick"):
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     env.pop("MTLPOSE_SWEEP_ID", None)
     cmd = [
         TRAIN,
@@ -163,7 +163,7 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     import time
 
     uri = f"sqlite:///{tmp_path}/mlflow.db"
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, "MTLPOSE_ROOT": str(REPO)}
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     cmd = [
         TRAIN,
         "-m",

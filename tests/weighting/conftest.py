@@ -189,8 +189,6 @@ def train_config(toy_data, tmp_path):
     """
 
     def make(*overrides: str, out: Path | None = None):
-        import mtlpose.training.train  # noqa: F401  (sets MTLPOSE_ROOT for the config)
-
         out = out or tmp_path / "run"
         with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
             cfg = compose(
