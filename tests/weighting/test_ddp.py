@@ -1,46 +1,26 @@
 """Data parallel: two ranks on half batches end where one process on the whole batch ends.
 
-Two real processes (gloo on the CPU) run every strategy of ``conf/weighting/`` on :class:`ToyNet`,
-each on its half of every batch, gradients averaged as DDP's reducer does. Because every strategy
-averages what it derives from losses and gradients over the ranks, both ranks must hold the same
-weights, strategy state and parameters as a single process on the full batch; without the
-averaging, GradNorm, DWA, FAMO and the gradient methods would see per-rank values and drift.
-"""
+Two real processes run every strategy of ``conf/weighting/`` through ``MTLModule`` with Lightning's
+``ddp`` strategy on the CPU (gloo; the same ``DDPStrategy`` as a run's ``ddp_spawn``, launched by
+the test so that one start serves all strategies), each loading its half of every batch through the
+distributed sampler Lightning inserts; DDP's reducer averages the gradients, the strategies' own
+per-task passes average themselves. Because every strategy averages what it derives from losses and
+gradients over the ranks, both ranks must hold the same weights, strategy state and parameters as a
+single process on the full batch; without the averaging, GradNorm, DWA, FAMO and the gradient
+methods would see per-rank values and drift."""
 
 from __future__ import annotations
 
 import socket
-from pathlib import Path
 
 import pytest
 import torch
-import torch.distributed as dist
 import torch.multiprocessing as mp
 
 from mtlpose.weighting.base import all_mean, world_size
-from tests.weighting.conftest import CONF_DIR, ToyRun, _compose_strategy
+from tests.weighting.toy import STRATEGIES, ddp_worker
 
-STRATEGIES = sorted(p.stem for p in (CONF_DIR / "weighting").glob("*.yaml"))
-TASKS, EPOCHS, STEPS = 3, 3, 2  # three epochs: DWA's weights move from epoch 2 on
-
-
-def _train(name: str, rank: int = 0, world: int = 1) -> dict:
-    run = ToyRun(_compose_strategy(name), TASKS, rank=rank, world=world)
-    for _ in range(EPOCHS):
-        run.train_epoch(STEPS)
-    return {
-        "weights": torch.stack(run.weights),
-        "params": {k: v.detach().clone() for k, v in run.model.state_dict().items()},
-        "state": {k: v.detach().clone() for k, v in run.strategy.state_dict().items() if torch.is_tensor(v)},
-    }
-
-
-def _worker(rank: int, world: int, port: int, out: str) -> None:
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    try:
-        torch.save({name: _train(name, rank, world) for name in STRATEGIES}, Path(out) / f"rank{rank}.pt")
-    finally:
-        dist.destroy_process_group()
+WORLD = 2
 
 
 def _free_port() -> int:
@@ -52,9 +32,8 @@ def _free_port() -> int:
 @pytest.fixture(scope="module")
 def ranks(tmp_path_factory):
     out = tmp_path_factory.mktemp("ddp")
-    torch.set_num_threads(1)
-    mp.spawn(_worker, args=(2, _free_port(), str(out)), nprocs=2, join=True)
-    return [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(2)]
+    mp.spawn(ddp_worker, args=(WORLD, _free_port(), STRATEGIES, str(out)), nprocs=WORLD, join=True)
+    return [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(WORLD)]
 
 
 def test_all_mean_is_identity_in_one_process():
@@ -63,14 +42,29 @@ def test_all_mean_is_identity_in_one_process():
 
 
 @pytest.mark.slow
+def test_each_rank_sees_half_of_every_batch(ranks, reference_fit):
+    single = reference_fit("ew").indices
+    for name in STRATEGIES:
+        per_rank = [got[name]["indices"] for got in ranks]
+        assert all(len(steps) == len(single) for steps in per_rank)
+        for step, whole in enumerate(single):
+            halves = [steps[step] for steps in per_rank]
+            assert all(len(h) == len(whole) // WORLD for h in halves)
+            assert sorted(torch.cat(halves).tolist()) == sorted(whole.tolist())
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name", STRATEGIES)
-def test_two_ranks_match_one_process(ranks, name):
-    single = _train(name)
+def test_two_ranks_match_one_process(ranks, reference_fit, name):
+    single = reference_fit(name)
+    expected = single.state()
     for r, got in enumerate(ranks):
         got = got[name]
-        torch.testing.assert_close(got["weights"], single["weights"], atol=1e-5, rtol=1e-4, msg=f"rank {r}")
-        for key in ("params", "state"):
-            assert got[key].keys() == single[key].keys()
-            for k in single[key]:
-                a, b = got[key][k].float(), single[key][k].float()
-                torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4, msg=f"rank {r} {key} {k}")
+        torch.testing.assert_close(got["weights"], single.weights, atol=1e-5, rtol=1e-4, msg=f"rank {r}")
+        assert got["state"].keys() == expected.keys()
+        for k in expected:
+            a, b = got["state"][k], expected[k]
+            if not a.is_floating_point():
+                assert torch.equal(a, b), f"rank {r} {k}"
+                continue
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4, msg=f"rank {r} {k}")
