@@ -171,22 +171,30 @@ def expose(
 # Index k of the sRGB table is the linear value k / 65535; _SRGB_STEP[c - 1] is the first index that
 # encodes to code c (1..255), so a linear value x gets code >= c exactly when x >= _SRGB_STEP[c - 1].
 _SRGB_STEP = np.searchsorted(_SRGB, np.arange(1, 256), side="left") / 65535.0
+# The probability at the centre of each of the 65536 bins of a 16-bit uniform.
+_U16_CENTRES = (np.arange(65536) + 0.5) / 65536.0
 
 
 def _read_noise8(H: int, W: int, std: float) -> np.ndarray:
     """(H, W, 3) uint8 sRGB of pure read noise max(0, std * N(0, 1)) on black, drawn from its exact
     distribution over 8-bit codes by inverting it (a 16-bit uniform per value; codes rarer than
     1 / 65536, beyond ~4.3 std, are not drawn). Same law as noising, clipping and encoding a zero
-    frame, at a quarter of the cost."""
+    frame, at a tenth of the cost."""
     u = np.empty((H, W * 3), np.uint16)
     cv2.randu(u, 0, 65536)
     if std <= 0:
         return np.zeros((H, W, 3), np.uint8)
-    # P(code >= c) for c = 1..255, decreasing; a uniform s gets the number of c with P > s.
+    return np.take(_read_noise_table(std), u).reshape(H, W, 3)
+
+
+def _read_noise_table(std: float) -> np.ndarray:
+    """(65536,) uint8: the code of each 16-bit uniform, the number of codes c whose P(code >= c)
+    exceeds the uniform's bin centre."""
+    # P(code >= c) for c = 1..255, decreasing; it exceeds the first n_c bin centres.
     p_ge = 0.5 * np.array([math.erfc(t / (std * math.sqrt(2.0))) for t in _SRGB_STEP])
-    s = (np.arange(65536) + 0.5) / 65536.0
-    table = np.searchsorted(-p_ge, -s, side="left").astype(np.uint8)
-    return table[u].reshape(H, W, 3)
+    n_c = np.searchsorted(_U16_CENTRES, p_ge, side="left")
+    # Bin k gets the number of codes with n_c > k: 255 minus those with n_c <= k.
+    return (255 - np.cumsum(np.bincount(n_c, minlength=65537))[:65536]).astype(np.uint8)
 
 
 def _to_srgb8_inplace(x: np.ndarray) -> np.ndarray:
@@ -199,9 +207,11 @@ def _to_srgb8_inplace(x: np.ndarray) -> np.ndarray:
 def exposure_stats(image8: np.ndarray, mask: np.ndarray) -> tuple[float, float] | None:
     """Share of the target's pixels that are clipped (any channel at 255) and the target's mean
     8-bit level, over the mask; None for an empty mask."""
-    if not mask.any():
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if len(rows) == 0:
         return None
-    px = image8[mask]
+    box = np.s_[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]  # the mask's extent: fewer pixels to scan
+    px = image8[box][mask[box]]
     return float((px == 255).any(-1).mean()), float(px.mean())
 
 

@@ -20,13 +20,16 @@ def write_png(path: Path, image: np.ndarray, compression: int = 1, noisy: bool =
     """Write an (H, W, 3) RGB or (H, W) uint8 array as PNG (level 1: fast, files ~10 % larger).
 
     Args:
-        noisy: the image carries sensor noise everywhere: Huffman coding alone (no string matching,
-            which finds little in noise) encodes it ~1.6x faster into ~15 % smaller files.
+        noisy: the image carries sensor noise everywhere: Huffman coding alone (string matching
+            finds little in noise; ~1.4x faster) and no filter (the difference of two noisy
+            neighbours spreads wider than either, so SUB makes noise harder to compress: files
+            7-20 % smaller than with SUB).
     """
     if image.ndim == 3:
-        image = image[..., ::-1]  # OpenCV writes BGR
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)  # OpenCV writes BGR (20x faster than [..., ::-1])
     # The SUB filter alone: 3x faster to encode than the adaptive choice, files a few % larger.
-    params = [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    png_filter = cv2.IMWRITE_PNG_FILTER_NONE if noisy else cv2.IMWRITE_PNG_FILTER_SUB
+    params = [cv2.IMWRITE_PNG_COMPRESSION, compression, cv2.IMWRITE_PNG_FILTER, png_filter]
     if noisy:
         params += [cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(image), params)
