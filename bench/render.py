@@ -1,12 +1,14 @@
 """Render benchmark: pipeline overhead, throughput per resolution and method, one process vs two shards.
 
-    python bench/render.py [--n 60] [--realistic-only]
+    python bench/render.py [--n 60] [--realistic-only] [--rounds 3]
 
 Poses are the dataset's own (seed 0, random mode, 1-25 m). The simple look is measured in black
 space at 16 spp; the realistic look as the paper preset has it (its spp), twice at 1024 -> 512:
 black-space frames (no Earth in view) and Earth frames (the Earth in view in every image). Every
 timing is steady state: each configuration first renders two images so that no kernel compile is
-counted.
+counted. The realistic rows alternate the pipeline and the bare render over blocks of 10 images,
+``--rounds`` times, and keep each block's fastest run: on a machine shared with other jobs the two
+then see the same load, and a block slowed by another job does not count.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import time
 from pathlib import Path
 
 from mtlpose.render.dataset import DatasetRenderer, RenderSettings
+from mtlpose.render.scene import lean_pool
 
 
 def _settings(out: Path, render: int, write: int, method: str = "auto", **kw) -> RenderSettings:
@@ -58,7 +61,13 @@ def _realistic(out: Path, earth: bool) -> RenderSettings:
 
 def _bare(r: DatasetRenderer, indices, window: bool) -> float:
     """Seconds for only moving the scene and rendering (no mask, labels, conversion or files).
-    Realistic look: the target's window with its coverage, and the Earth where it is in view."""
+    Realistic look: the target's window with its coverage, and the Earth where it is in view. The
+    thread pool is kept as the pipeline keeps it (:func:`mtlpose.render.scene.lean_pool`)."""
+    with lean_pool():
+        return _bare_loop(r, indices, window)
+
+
+def _bare_loop(r: DatasetRenderer, indices, window: bool) -> float:
     shots = [r.sampler.shot(r.s.seed, i) for i in indices]
     scene = r.scene
     if r.realistic:
@@ -85,6 +94,18 @@ def _bare(r: DatasetRenderer, indices, window: bool) -> float:
     return time.perf_counter() - t0
 
 
+def _interleaved(r: DatasetRenderer, indices, rounds: int, block: int = 10) -> tuple[float, float]:
+    """Seconds for the pipeline and for the bare render of ``indices``: blocks of ``block`` images,
+    pipeline and bare render one after the other, each block's fastest of ``rounds`` runs."""
+    blocks = [indices[k : k + block] for k in range(0, len(indices), block)]
+    pipe, bare = [float("inf")] * len(blocks), [float("inf")] * len(blocks)
+    for _ in range(rounds):
+        for j, b in enumerate(blocks):
+            pipe[j] = min(pipe[j], _pipeline(r, b))
+            bare[j] = min(bare[j], _bare(r, b, window=True))
+    return sum(pipe), sum(bare)
+
+
 def _warm(r: DatasetRenderer) -> None:
     r.prepare()
     _pipeline(r, [9998, 9999])
@@ -105,6 +126,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=60, help="images per 512 px measurement")
     ap.add_argument("--realistic-only", action="store_true", help="only the realistic look's two rows")
+    ap.add_argument("--rounds", type=int, default=3, help="runs per realistic block (fastest kept)")
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
@@ -121,7 +143,7 @@ def main() -> None:
             _warm(r)
             # (A drawn Earth that would eclipse the sun moves out of view: skip those few.)
             idx = [i for i in range(3 * n) if r.sampler.shot(0, i).light.earth_in_view == earth][:n]
-            pipe_r, bare_r = _pipeline(r, idx), _bare(r, idx, window=True)
+            pipe_r, bare_r = _interleaved(r, idx, a.rounds)
             rows.append((f"1024 -> 512, realistic, {label}: pipeline", pipe_r, n))
             rows.append((f"1024 -> 512, realistic, {label}: bare render", bare_r, n))
             ratios[label] = pipe_r / bare_r

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -38,7 +39,7 @@ from mtlpose.geometry import Camera, project_body_points
 from mtlpose.render.config import RenderConfig
 from mtlpose.render.look import LOOKS, Realism, describe, draw_sensor, expose, exposure_stats, summarise
 from mtlpose.render.poses import PoseConfig, PoseSampler, Shot
-from mtlpose.render.scene import Background, Scene
+from mtlpose.render.scene import Background, Scene, lean_pool
 from mtlpose.render.tango import Model, cad_model, tango_model
 from mtlpose.render.writer import (
     add_noise,
@@ -487,12 +488,14 @@ class DatasetRenderer:
     def render_indices(self, indices, progress: bool = False) -> None:
         """Render and write ``indices`` (no resume check). Labels and files of image i are written
         by a second thread while image i + 1 renders (PNG encoding releases the GIL); at most one
-        image is in flight."""
+        image is in flight. Dr.Jit's idle worker threads, which would busy-wait for work, exist only
+        while a kernel runs (:func:`mtlpose.render.scene.lean_pool`)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from tqdm import tqdm
 
-        with ThreadPoolExecutor(max_workers=1) as pool:
+        lean = lean_pool() if self.scene.variant.startswith("llvm") else nullcontext()
+        with lean, ThreadPoolExecutor(max_workers=1) as pool:
             pending = None
             for i in tqdm(indices, unit="img", disable=not progress, smoothing=0.1):
                 out = self._render(i)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from mtlpose.geometry import Camera
-from mtlpose.render.scene import EARTH_RADIUS_KM
+from mtlpose.render.scene import EARTH_RADIUS_KM, kernel_threads
 
 ATMOSPHERE_SCALE_KM = 25.0
 """Height scale of the limb glow (the visible layer of scattering air, a few scale heights)."""
@@ -187,11 +187,12 @@ class EarthRenderer:
             disc = alb[k] * dr.maximum(cos_sun, 0.0) * trans + haze
             outside = glow * haze_col[k] * 0.35
             out.append(irr * (1.0 / math.pi) * (cover * disc + (1.0 - cover) * outside))
-        dr.eval(*out)
         H, W = self.camera.height, self.camera.width
-        img = np.stack([np.array(c, np.float32) for c in out], -1).reshape(H, W, 3)
-        if return_cover:
-            return img, np.array(cover, np.float32).reshape(H, W)
+        with kernel_threads():
+            dr.eval(*out)
+            img = np.stack([np.array(c, np.float32) for c in out], -1).reshape(H, W, 3)
+            if return_cover:
+                return img, np.array(cover, np.float32).reshape(H, W)
         return img
 
     def coverage(self, earth_dir) -> np.ndarray:

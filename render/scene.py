@@ -12,6 +12,8 @@ Convention:
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +29,53 @@ EARTH_RADIUS_KM = 6371.0
 # and small enough for single-precision intersections.
 EARTH_DISTANCE_M = 2000.0
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+# Dr.Jit's thread pool size while a render loop runs inside lean_pool(), else None.
+_LEAN_SIZE: int | None = None
+
+
+@contextmanager
+def lean_pool() -> Iterator[None]:
+    """Keep Dr.Jit's thread pool without workers between kernels while a render loop runs.
+
+    An idle worker of the pool polls for new work half a million times (tens of ms) before it
+    sleeps, so after every kernel it holds a core that the next kernel's tracing (one thread) and a
+    writer thread need. Inside this context the pool shrinks to the calling thread and regains its
+    size only around a kernel's launch and the read of its results (:func:`kernel_threads`, about
+    0.1 ms per kernel); the results do not depend on the number of threads.
+    """
+    global _LEAN_SIZE
+    import drjit as dr
+
+    size = dr.thread_count()
+    if _LEAN_SIZE is not None or size <= 1:
+        yield
+        return
+    _LEAN_SIZE = size
+    dr.set_thread_count(1)
+    try:
+        yield
+    finally:
+        _LEAN_SIZE = None
+        dr.set_thread_count(size)
+
+
+@contextmanager
+def kernel_threads() -> Iterator[None]:
+    """Around a kernel's launch and the read of its results: the pool at its size (see
+    :func:`lean_pool`; outside it, nothing changes)."""
+    size = _LEAN_SIZE
+    if size is None:
+        yield
+        return
+    import drjit as dr
+
+    dr.set_thread_count(size)
+    try:
+        yield
+    finally:
+        dr.set_thread_count(1)
 
 
 @dataclass(frozen=True)
@@ -346,7 +395,8 @@ class Scene:
             (H, W, 3) float32 linear RGB radiance at the render resolution.
         """
         if window is None or not self.jit:
-            return np.array(self.mi.render(self.scene, spp=self.spp, seed=seed), dtype=np.float32)
+            with kernel_threads():
+                return np.array(self.mi.render(self.scene, spp=self.spp, seed=seed), dtype=np.float32)
         x0, y0, x1, y1 = window
         img = np.zeros((self.camera.height, self.camera.width, 3), np.float32)
         img[y0:y1, x0:x1] = self.render_window(seed, window)
@@ -399,10 +449,11 @@ class Scene:
         # Coverage from the camera ray itself (the integrator's own validity flag also counts rays
         # that only miss after a bounce); the scene holds only the target.
         hit = mi.Float(self.scene.ray_test(ray))
-        dr.eval(L, hit)
-        sums = [dr.block_sum(L[c], spp) for c in range(3)] + [dr.block_sum(hit, spp)]
-        dr.eval(*sums)
-        out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
+        with kernel_threads():
+            dr.eval(L, hit)
+            sums = [dr.block_sum(L[c], spp) for c in range(3)] + [dr.block_sum(hit, spp)]
+            dr.eval(*sums)
+            out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
         out = out.reshape(h, w, 4).astype(np.float32)
         return out[..., :3], out[..., 3]
 
@@ -411,11 +462,12 @@ class Scene:
         # the window's rays with opaque scalars compiles one kernel for all windows.
         dr, spp = self.dr, self.spp
         L, _ = self._window_radiance(seed, x0, y0, w, h)
-        dr.eval(L)
-        # One evaluation for the three channel sums (np.array per channel would launch three).
-        sums = [dr.block_sum(L[c], spp) for c in range(3)]
-        dr.eval(*sums)
-        out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
+        with kernel_threads():
+            dr.eval(L)
+            # One evaluation for the three channel sums (np.array per channel would launch three).
+            sums = [dr.block_sum(L[c], spp) for c in range(3)]
+            dr.eval(*sums)
+            out = np.stack([np.array(c) for c in sums], -1) * (1.0 / spp)
         return out.reshape(h, w, 3).astype(np.float32)
 
     def mask(self, width: int, height: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
@@ -450,7 +502,8 @@ class Scene:
         else:
             si = self.scene.ray_intersect(ray)
             hit = si.is_valid() & (dr.reinterpret_array(mi.UInt32, si.shape) != self._earth_id)
-        out[y0:y1, x0:x1] = np.array(hit, dtype=bool).reshape(h, w)
+        with kernel_threads():
+            out[y0:y1, x0:x1] = np.array(hit, dtype=bool).reshape(h, w)
         return out
 
     def _mask_scalar(self, width: int, height: int) -> np.ndarray:

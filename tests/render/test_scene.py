@@ -62,6 +62,40 @@ def test_window_render_matches_full_frame():
     np.testing.assert_array_equal(part, again)
 
 
+def test_lean_pool_changes_threads_not_pixels():
+    """Inside lean_pool the pool has no worker between kernels and its size around them; the
+    renders and masks are the same as with the pool left alone, and the size comes back."""
+    import drjit as dr
+
+    from mtlpose.render.scene import kernel_threads, lean_pool
+
+    cam = Camera(96, 96, 35.0)
+    scene = Scene(tango_model(), cam, spp=8)
+    if not scene.variant.startswith("llvm"):
+        pytest.skip("the thread pool is the LLVM backend's")
+    R, t = _R(POSE_Q), np.array([0.1, 0.05, 3.0])
+    scene.set_pose(R, t, Lighting(np.array([0.2, -0.3, 0.93]) / np.linalg.norm([0.2, -0.3, 0.93]), 8.0))
+    win = scene.window(R, t)
+
+    def images():
+        rgb, cover = scene.render_window(7, win, alpha=True)
+        return rgb, cover, scene.render(7, win), scene.render(7), scene.mask(48, 48)
+
+    size = dr.thread_count()
+    before = images()
+    with lean_pool():
+        lean = 1 if size > 1 else size
+        assert dr.thread_count() == lean
+        with kernel_threads():
+            assert dr.thread_count() == size
+        assert dr.thread_count() == lean
+        during = images()
+        assert dr.thread_count() == lean
+    assert dr.thread_count() == size
+    for a, b in zip(before, during, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_mask_is_exact_at_pixel_centres():
     """A box of known extent: its mask is the set of pixel centres inside its projected outline."""
     lo, hi = np.array([-0.2, -0.15, -0.1]), np.array([0.2, 0.15, 0.1])
