@@ -6,9 +6,9 @@ Poses are the dataset's own (seed 0, random mode, 1-25 m). The simple look is me
 space at 16 spp; the realistic look as the paper preset has it (its spp), twice at 1024 -> 512:
 black-space frames (no Earth in view) and Earth frames (the Earth in view in every image). Every
 timing is steady state: each configuration first renders two images so that no kernel compile is
-counted. The realistic rows alternate the pipeline and the bare render over blocks of 10 images,
-``--rounds`` times, and keep each block's fastest run: on a machine shared with other jobs the two
-then see the same load, and a block slowed by another job does not count.
+counted. The realistic rows alternate the pipeline and the bare render ``--rounds`` times and keep
+the fastest run of each: on a machine shared with other jobs both then see the same load, and a
+run slowed by another job does not count.
 """
 
 from __future__ import annotations
@@ -94,16 +94,14 @@ def _bare_loop(r: DatasetRenderer, indices, window: bool) -> float:
     return time.perf_counter() - t0
 
 
-def _interleaved(r: DatasetRenderer, indices, rounds: int, block: int = 10) -> tuple[float, float]:
-    """Seconds for the pipeline and for the bare render of ``indices``: blocks of ``block`` images,
-    pipeline and bare render one after the other, each block's fastest of ``rounds`` runs."""
-    blocks = [indices[k : k + block] for k in range(0, len(indices), block)]
-    pipe, bare = [float("inf")] * len(blocks), [float("inf")] * len(blocks)
+def _interleaved(r: DatasetRenderer, indices, rounds: int) -> tuple[float, float]:
+    """Seconds for the pipeline and for the bare render of ``indices``: the two one after the
+    other, the fastest of ``rounds`` runs each."""
+    pipe = bare = float("inf")
     for _ in range(rounds):
-        for j, b in enumerate(blocks):
-            pipe[j] = min(pipe[j], _pipeline(r, b))
-            bare[j] = min(bare[j], _bare(r, b, window=True))
-    return sum(pipe), sum(bare)
+        pipe = min(pipe, _pipeline(r, indices))
+        bare = min(bare, _bare(r, indices, window=True))
+    return pipe, bare
 
 
 def _warm(r: DatasetRenderer) -> None:
