@@ -8,7 +8,7 @@ black-space frames (no Earth in view) and Earth frames (the Earth in view in eve
 timing is steady state: each configuration first renders two images so that no kernel compile is
 counted. The realistic rows alternate the pipeline and the bare render ``--rounds`` times and keep
 the fastest run of each: on a machine shared with other jobs both then see the same load, and a
-run slowed by another job does not count.
+run during which other processes used the CPU is repeated.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ def _pipeline(r: DatasetRenderer, indices) -> float:
     return time.perf_counter() - t0
 
 
-def _realistic(out: Path, earth: bool) -> RenderSettings:
+def _realistic(out: Path, earth: bool, extra: tuple[str, ...] = ()) -> RenderSettings:
     """The paper preset (conf/render/preset/paper.yaml, its spp) at 1024 -> 512, with the Earth in
-    view in no image or in every image."""
+    view in no image or in every image, and ``extra`` Hydra overrides."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
@@ -50,7 +50,7 @@ def _realistic(out: Path, earth: bool) -> RenderSettings:
 
     overrides = [
         "preset=paper", f"out_dir={out}", "num_images=10000", "progress=false",
-        f"background.earth={str(earth).lower()}", "background.earth_probability=1.0",
+        f"background.earth={str(earth).lower()}", "background.earth_probability=1.0", *extra,
     ]  # fmt: skip
     with initialize_config_dir(config_dir=str(cli.REPO / "conf"), version_base="1.3"):
         cfg = compose("render", overrides=overrides)
@@ -96,12 +96,46 @@ def _bare_loop(r: DatasetRenderer, indices, window: bool) -> float:
 
 def _interleaved(r: DatasetRenderer, indices, rounds: int) -> tuple[float, float]:
     """Seconds for the pipeline and for the bare render of ``indices``: the two one after the
-    other, the fastest of ``rounds`` runs each."""
+    other, the fastest of ``rounds`` runs each (runs during which other processes used the CPU are
+    repeated, see :func:`_quiet`)."""
     pipe = bare = float("inf")
     for _ in range(rounds):
-        pipe = min(pipe, _pipeline(r, indices))
-        bare = min(bare, _bare(r, indices, window=True))
+        pipe = min(pipe, _quiet(lambda: _pipeline(r, indices)))
+        bare = min(bare, _quiet(lambda: _bare(r, indices, window=True)))
     return pipe, bare
+
+
+def _cpu_ticks() -> tuple[int, int] | None:
+    """(busy ticks of the whole machine, ticks of this process), or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        with open("/proc/self/stat") as f:
+            own = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return sum(v) - v[3] - v[4], int(own[11]) + int(own[12])
+
+
+def _quiet(run, max_other_cores: float = 0.1, tries: int = 5) -> float:
+    """Seconds of ``run()``, run again (up to ``tries`` times, fastest kept) while other processes
+    used more than ``max_other_cores`` of the CPU during it."""
+    import os
+
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    best = float("inf")
+    for _ in range(tries):
+        c0 = _cpu_ticks()
+        dt = run()
+        c1 = _cpu_ticks()
+        best = min(best, dt)
+        if c0 is None or c1 is None:
+            break
+        other = ((c1[0] - c0[0]) - (c1[1] - c0[1])) / tick / dt
+        if other <= max_other_cores:
+            break
+        time.sleep(1.0)
+    return best
 
 
 def _warm(r: DatasetRenderer) -> None:
@@ -124,7 +158,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=60, help="images per 512 px measurement")
     ap.add_argument("--realistic-only", action="store_true", help="only the realistic look's two rows")
-    ap.add_argument("--rounds", type=int, default=3, help="runs per realistic block (fastest kept)")
+    ap.add_argument("--rounds", type=int, default=3, help="runs of each realistic row (fastest kept)")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override of the realistic rows' config, e.g. png_compression=0 (repeatable)",
+    )  # fmt: skip
     ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.worker:
@@ -137,7 +175,7 @@ def main() -> None:
         tmp = Path(tmp)
         ratios = {}
         for label, earth in (("black space", False), ("Earth frames", True)):
-            r = DatasetRenderer(_realistic(tmp / f"real_{earth}", earth))
+            r = DatasetRenderer(_realistic(tmp / f"real_{earth}", earth, tuple(a.set)))
             _warm(r)
             # (A drawn Earth that would eclipse the sun moves out of view: skip those few.)
             idx = [i for i in range(3 * n) if r.sampler.shot(0, i).light.earth_in_view == earth][:n]
@@ -146,6 +184,8 @@ def main() -> None:
             rows.append((f"1024 -> 512, realistic, {label}: bare render", bare_r, n))
             ratios[label] = pipe_r / bare_r
         variant = r.scene.variant
+        if a.set:
+            print(f"realistic rows with {' '.join(a.set)}")
         if a.realistic_only:
             _report(rows, variant, ratios)
             return
