@@ -112,3 +112,18 @@ def test_error_segmentation_without_masks(tmp_path, make_cfg):
     cfg = make_cfg(overrides(root, tmp_path / "o", tmp_path / "m.db", "tasks=phs"))
     with pytest.raises(TaskSetError, match=r"S needs mask.*supports: h hb p pb ph phb \(all"):
         train(cfg)
+
+
+@pytest.mark.slow
+def test_resume_into_another_store_records_params_and_prior_again(toy_root, tmp_path, make_cfg):
+    """The run-id file names a run of another store: the checkpoint resumes into a new run, which
+    gets the parameters and reference scores the resumed fit would otherwise skip."""
+    out = tmp_path / "run"
+    train(make_cfg(overrides(toy_root, out, tmp_path / "a.db")))
+    train(make_cfg(overrides(toy_root, out, tmp_path / "b.db", "trainer.max_epochs=2")))
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'b.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name("mtlpose").experiment_id])
+    assert run.data.params["tasks"] == "PH" and "n_params/backbone" in run.data.params
+    assert "prior/speed_median" in run.data.metrics and "test/H/speed_median" in run.data.metrics
+    epochs = [r["epoch"] for r in csv.DictReader((out / "epochs.csv").open())]
+    assert epochs == ["0", "1"]  # resumed: epoch 0 was not trained again

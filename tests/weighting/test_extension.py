@@ -78,7 +78,7 @@ def test_value_new_strategy_trains(new_strategy, train_config):
     cfg = train_config("weighting=gls", f"hydra.searchpath=[file://{new_strategy}]", "trainer.max_epochs=1")
     assert cfg.weighting._target_ == "my_strategies.gls.GLS"
     metrics = train(cfg)
-    assert metrics  # fitted and tested
+    assert all(f"test/{c}/speed_median" in metrics for c in ("P", "H"))  # fitted and tested
 
     client = mlflow.MlflowClient(cfg.tracking.uri)
     (run,) = client.search_runs([client.get_experiment_by_name(cfg.tracking.experiment_name).experiment_id])

@@ -16,7 +16,8 @@ NAMES = sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "conf" / "
 @pytest.mark.parametrize("name", NAMES)
 def test_smoke_trains_in_the_module(name, train_config):
     cfg = train_config(f"weighting={name}", "trainer.max_epochs=1", "data.batch_size=8")
-    assert train(cfg)
+    metrics = train(cfg)
+    assert all(math.isfinite(metrics[f"test/{c}/speed_median"]) for c in ("P", "H"))
     client = mlflow.MlflowClient(cfg.tracking.uri)
     (run,) = client.search_runs([client.get_experiment_by_name(cfg.tracking.experiment_name).experiment_id])
     for code in ("P", "H"):

@@ -27,10 +27,6 @@ __all__ = ["EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
 log = logging.getLogger(__name__)
 
 
-def _resumed(trainer: L.Trainer) -> bool:
-    return trainer.ckpt_path is not None
-
-
 def _mlflow(trainer: L.Trainer):
     """(client, run id) of the trainer's MLflow logger, or (None, None) without one."""
     lg = trainer.logger
@@ -39,8 +35,18 @@ def _mlflow(trainer: L.Trainer):
     return lg.experiment, lg.run_id
 
 
+def _recorded(trainer: L.Trainer, param: str | None = None, metric: str | None = None) -> bool:
+    """Whether the run already holds ``param`` / ``metric``: a resumed training into the same run has
+    them, one resumed into a new run (another store) has not, and records them again."""
+    client, run_id = _mlflow(trainer)
+    if client is None:
+        return trainer.ckpt_path is not None
+    data = client.get_run(run_id).data
+    return (param is not None and param in data.params) or (metric is not None and metric in data.metrics)
+
+
 class RunParams(L.Callback):
-    """Log the run's curated parameters once (not again on resume): the config values named in
+    """Log the run's curated parameters once per run: the config values named in
     ``params``, the dataset's description, the parameter counts and the backbone's weights.
 
     Args:
@@ -52,7 +58,7 @@ class RunParams(L.Callback):
         self.params, self.data_root = dict(params), Path(data_root)
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        if _resumed(trainer) or not trainer.is_global_zero or trainer.logger is None:
+        if not trainer.is_global_zero or trainer.logger is None or _recorded(trainer, param="tasks"):
             return
         net, tasks = pl_module.net, pl_module.tasks
         counts = net.param_counts({t.name: t.code for t in tasks})
@@ -69,7 +75,7 @@ class RunParams(L.Callback):
 
 
 class References(L.Callback):
-    """Score the references on the test set before training (once, not on resume): the label prior
+    """Score the references on the test set before training (once per run): the label prior
     (the image ignored; free, so always) and, with ``untrained``, the untrained network.
 
     Logged as ``prior/<metric>`` and ``untrained/<code>/<metric>`` at step 0 and written to
@@ -80,7 +86,7 @@ class References(L.Callback):
         self.out_dir, self.untrained = Path(out_dir), untrained
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        if _resumed(trainer) or not trainer.is_global_zero:
+        if not trainer.is_global_zero or _recorded(trainer, metric="prior/speed_median"):
             return
         dm = trainer.datamodule
         dm.setup("fit")
