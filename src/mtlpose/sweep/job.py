@@ -117,14 +117,14 @@ def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> d
         import pandas as pd
 
         scores = pd.read_csv(rows)
-    out = {}
+    summary = {}
     for head in heads:
         key = f"test/{head}/speed_median"
         if key in metrics:
             col = f"{head}/speed"
             ci = bootstrap_median(scores[col].to_numpy()) if col in scores else (metrics[key],) * 3
-            out[head] = [round(float(v), 4) for v in ci]
-    return out
+            summary[head] = [round(float(v), 4) for v in ci]
+    return summary
 
 
 def cell_error(run_id: str | None, cfg: DictConfig) -> str:
