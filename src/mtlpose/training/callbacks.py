@@ -128,7 +128,11 @@ class EpochCurve(L.Callback):
                 row[k] = float(v)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         new = not self.path.is_file()
-        fields = list(row) if new else next(csv.reader(self.path.open()))
+        if new:
+            fields = list(row)
+        else:
+            with self.path.open() as f:
+                fields = next(csv.reader(f))
         with self.path.open("a", newline="") as f:
             w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
             if new:
