@@ -18,6 +18,29 @@ def toy_root(tmp_path_factory):
     return write_toy_dataset(tmp_path_factory.mktemp("toy") / "ds")
 
 
+@pytest.fixture(scope="session")
+def speedplus_root(tmp_path_factory):
+    """A SPEED+-layout copy of 40 of our renders (192 x 120, SPEED+'s lens, grayscale JPEG), see
+    :mod:`tests.speedplus`; the keypoints stay out of the folder, as in SPEED+
+    (:func:`speedplus_keypoints`)."""
+    from mtlpose.render.dataset import render_dataset
+    from tests.render.conftest import small_settings
+    from tests.speedplus import write_speedplus_copy
+
+    src = tmp_path_factory.mktemp("renders")
+    render_dataset(
+        small_settings(src, num_images=40, render_resolution=(192, 120), write_resolution=(192, 120))
+    )
+    root = write_speedplus_copy(src, tmp_path_factory.mktemp("speedplus") / "speedplus")
+    (root.parent / "keypoints.json").write_text((src / "keypoints.json").read_text())
+    return root
+
+
+def speedplus_keypoints(root):
+    """The renders' own 18 keypoints, kept beside the SPEED+ copy (pass as data.keypoints_path)."""
+    return root.parent / "keypoints.json"
+
+
 def compose_config(name: str, overrides=(), conf_dir=CONF):
     """Compose ``conf/<name>.yaml`` as its entry point would (``${hydra:...}`` values resolve as in a
     run: the Hydra config is installed, then dropped from the returned config)."""

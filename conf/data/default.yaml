@@ -1,6 +1,12 @@
-# A dataset folder in mtlpose.data.format (ours or SPEED+'s synthetic/ with keypoints_path).
+# A dataset folder in mtlpose.data.format: ours (mtlpose-render). SPEED+: data=speedplus.
 _target_: mtlpose.data.datamodule.SpacecraftDataModule
 root: ${paths.root}/data/quick
+# Splits: files relative to root without .json (<folder>/<name>: images in <folder>/images/).
+train: train
+validation: validation    # null: hold out a seeded `holdout` share of train instead
+test: test                # one split (test/<code>/...) or {domain: split} (test/<domain>/<code>/...)
+holdout: 0.2
+split_seed: 0
 image_size: ${image_size}
 batch_size: 16
 num_workers: 2

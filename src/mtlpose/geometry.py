@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from kornia.geometry.calibration import distort_points
 from kornia.geometry.camera import project_points
 from kornia.geometry.conversions import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
 
@@ -114,19 +115,24 @@ def _as_tensor(x, dtype=torch.float64) -> torch.Tensor:
     return x if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=dtype)
 
 
-def project_body_points(points_body, q, t, K) -> torch.Tensor:
-    """Project body-frame points with a pose.
+def project_body_points(points_body, q, t, K, dist=None) -> torch.Tensor:
+    """Project body-frame points with a pose, through a lens with OpenCV's distortion model.
 
     Args:
         points_body: (N, 3) or (B, N, 3) points in the body frame, metres.
         q: (4,) or (B, 4) quaternion (w, x, y, z), body to camera.
         t: (3,) or (B, 3) body origin in the camera frame, metres.
         K: (3, 3) or (B, 3, 3) intrinsics, continuous-pixel convention.
+        dist: None, or (n,) / (B, n) OpenCV coefficients (k1, k2, p1, p2[, k3, ...]) of
+            ``camera.json``'s ``distCoeffs``; they act on normalised coordinates, so they hold at any
+            image scale. All-zero coefficients are a pinhole.
 
     Returns:
-        (N, 2) or (B, N, 2) pixel coordinates (u, v).
+        (N, 2) or (B, N, 2) pixel coordinates (u, v), as ``cv2.projectPoints`` gives them.
     """
     pts, q, t, K = (_as_tensor(a) for a in (points_body, q, t, K))
+    d = None if dist is None else _as_tensor(dist)
+    d = None if d is None or not bool(d.ne(0).any()) else d
     batched = q.dim() == 2
     if not batched:
         pts, q, t, K = pts[None], q[None], t[None], K[None]
@@ -135,6 +141,9 @@ def project_body_points(points_body, q, t, K) -> torch.Tensor:
     R = quaternion_to_rotation_matrix(q)
     p_cam = torch.einsum("bij,bnj->bni", R, pts) + t[:, None, :]
     uv = project_points(p_cam, K[:, None].expand(-1, p_cam.shape[1], -1, -1))
+    if d is not None:
+        d = d.to(uv.dtype).expand(uv.shape[0], -1) if d.dim() == 1 else d.to(uv.dtype)
+        uv = distort_points(uv, K.to(uv.dtype), d)
     return uv if batched else uv[0]
 
 

@@ -8,12 +8,49 @@ def test_unknown_variant_is_refused():
         variant.select_variant("llvm_rgb")
 
 
-def test_auto_prefers_llvm_when_found():
+@pytest.fixture
+def restore_variant():
+    yield
+    variant.select_variant("auto")
+
+
+def test_auto_without_llvm_renders_on_scalar_and_says_how_to_fix(monkeypatch, caplog, restore_variant):
     import mitsuba as mi
 
-    name = variant.select_variant("auto")
-    assert name == ("llvm_ad_rgb" if variant.find_llvm() else "scalar_rgb")
-    assert mi.variant() == name
+    monkeypatch.setattr(variant, "find_llvm", lambda: None)
+    monkeypatch.setattr(variant, "_warned", False)
+    with caplog.at_level("WARNING", logger=variant.log.name):
+        assert variant.select_variant("auto") == "scalar_rgb"
+    assert mi.variant() == "scalar_rgb"
+    assert "render/install_llvm.sh" in caplog.text
+    assert _renders_white()
+
+
+def test_auto_with_llvm_found_really_runs_on_llvm(restore_variant):
+    """Where a libLLVM is found, ``auto`` must start the JIT variant and a scene must render on it."""
+    import mitsuba as mi
+
+    if variant.find_llvm() is None:
+        pytest.skip("no libLLVM on this machine (make install provides one)")
+    assert variant.select_variant("auto") == "llvm_ad_rgb"
+    assert mi.variant() == "llvm_ad_rgb"
+    assert _renders_white()
+
+
+def _renders_white() -> bool:
+    """A 4 x 4 view of a constant white environment renders as 1 in the current variant."""
+    import mitsuba as mi
+    import numpy as np
+
+    scene = mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path"},
+            "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}},
+            "emitter": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+        }
+    )
+    return bool(np.allclose(np.asarray(mi.render(scene, spp=4)), 1.0, atol=1e-3))
 
 
 def test_explicit_cuda_without_gpu_fails_clearly():

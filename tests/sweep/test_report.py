@@ -197,3 +197,67 @@ def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path,
     assert f"{expect.estimate:.3f} [{expect.lo:.3f}, {expect.hi:.3f}]" in md
     assert "+20.0 [+20.0, +20.0] *" in md and "label prior" in md
     assert "Against the floor" in md and "0.80x the prior" not in md  # the worst cell is h itself
+
+
+def test_test_domains_are_reported_side_by_side(tmp_path, store):
+    """A SPEED+ sweep (``test/<domain>/<code>/...``, one per-image CSV with a domain column): every
+    table and figure compares each domain's H on its own images, against that domain's prior."""
+    import tempfile
+    from pathlib import Path
+
+    _, client = store
+    exp_id = tracking.experiment_id(client, "domains")
+    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "d"}).info.run_id
+    rng = np.random.default_rng(1)
+    light, sun = rng.exponential(0.2, size=60), rng.exponential(0.6, size=40)  # the domain gap
+
+    def cell(tasks, scale):
+        run = client.create_run(
+            exp_id,
+            tags={
+                "mlflow.parentRunId": parent,
+                "tasks": tasks,
+                "weighting": "ew",
+                "seed": "0",
+                "single_task": str(len(tasks) == 1).lower(),
+                "task_meta": json.dumps({c: META[c] for c in tasks.upper()}),
+                "test_domains": "lightbox,sunlamp",
+            },
+        ).info.run_id
+        scores = {"lightbox": light * scale, "sunlamp": sun * scale}
+        for d, v in scores.items():
+            client.log_metric(run, f"test/{d}/H/speed_median", float(np.median(v)))
+            client.log_metric(run, f"test/{d}/H/speed_iqr", 0.1)
+        client.log_metric(run, "prior/lightbox/speed_median", 1.0)
+        client.log_metric(run, "prior/sunlamp/speed_median", 2.0)
+        frames = [  # the same file names in both domains, as SPEED+'s can be
+            pd.DataFrame({"filename": [f"img{i:04d}.jpg" for i in range(len(v))], "domain": d, "H/speed": v})
+            for d, v in scores.items()
+        ]
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "test_per_image.csv"
+            pd.concat(frames).to_csv(path, index=False)
+            client.log_artifact(run, str(path), "eval")
+        client.set_terminated(run, "FINISHED")
+
+    cell("h", 1.0)
+    cell("hb", 0.5)
+    rep = report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
+    t3 = rep.table3.set_index("model")
+    assert list(t3.index) == ["lightbox/H", "sunlamp/H"]
+    assert (t3.loc["lightbox/H", "median"], t3.loc["lightbox/H", "lo"]) == pytest.approx(
+        tuple(boot.bootstrap_median(light))[:2]
+    )
+    assert t3.loc["sunlamp/H", "hi"] == pytest.approx(boot.bootstrap_median(sun).hi)
+    assert t3.loc["lightbox/H", "prior"] == 1.0 and t3.loc["sunlamp/H", "prior"] == 2.0
+    for head in ("lightbox/H", "sunlamp/H"):  # halved scores: +50 %, paired on that domain's images
+        ch = rep.changes[head].set_index("tasks").loc["hb"]
+        assert (ch.change_pct, ch.lo, ch.hi) == pytest.approx((50.0, 50.0, 50.0))
+    assert (tmp_path / "fig3_lightbox-H_change.png").is_file() and (
+        tmp_path / "fig4_sunlamp-H_change.png"
+    ).is_file()
+    md = (tmp_path / "report.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| tasks") and "lightbox/H" in line)
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    assert cols.index("sunlamp/H") > cols.index("lightbox/H")
+    assert "lightbox/H / prior" in cols and "sunlamp/H / prior" in cols

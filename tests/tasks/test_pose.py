@@ -36,6 +36,23 @@ def test_value_decode_translation_backprojects_centre():
     assert torch.allclose(decode_translation(raw_off, centre, torch.tensor(8.0), K, 5.0, 2.0), t, atol=1e-5)
 
 
+def test_value_decode_translation_undoes_the_lens():
+    """The centre a distorting lens images (cv2.projectPoints) decodes to the true translation."""
+    import cv2
+    import numpy as np
+
+    K = np.array([[300.0, 0.0, 96.0], [0.0, 300.0, 60.0], [0.0, 0.0, 1.0]])
+    dist = np.array([-0.224, 0.514, -0.00066, -0.00021, -0.131])  # SPEED+'s lens
+    t = np.array([0.9, -0.5, 4.0])
+    uv, _ = cv2.projectPoints(t[None], np.zeros(3), np.zeros(3), K, dist)
+    centre = torch.tensor([[100.0, 40.0]], dtype=torch.float64)
+    raw = torch.tensor([[*((uv[0, 0] - centre[0].numpy()) / 8.0), t[2]]], dtype=torch.float64)
+    args = (raw, centre, torch.tensor([8.0], dtype=torch.float64), torch.from_numpy(K)[None], 0.0, 1.0)
+    got = decode_translation(*args, torch.from_numpy(dist)[None])
+    assert torch.allclose(got, torch.from_numpy(t)[None], atol=1e-6)
+    assert not torch.allclose(decode_translation(*args), torch.from_numpy(t)[None], atol=1e-2)
+
+
 def test_value_geodesic_angle():
     R = quaternion_to_rotation_matrix(axis_angle_to_quaternion(torch.tensor([[0.0, 0.0, 0.3]])))
     assert geodesic_angle(R, torch.eye(3)[None]).item() == pytest.approx(0.3, abs=1e-5)

@@ -113,25 +113,12 @@ def test_contract_single_task_weight_one(name, compose_strategy):
 def test_contract_grad_scale_invariance(name, compose_strategy):
     """Lightning's AMP plugin with a loss scale of 2^10 changes neither the weights nor the network.
 
-    Clipping is off here: the module clips before the plugin unscales (see the next test).
+    Clipping is on (the toy fit's norms exceed it, see below): the module must clip unscaled gradients.
     """
-    plain = fit(compose_strategy(name), grad_clip=None)
-    scaled = fit(compose_strategy(name), grad_clip=None, plugins=[LossScale(2.0**10)])
+    plain = fit(compose_strategy(name))
+    scaled = fit(compose_strategy(name), plugins=[LossScale(2.0**10)])
     assert scaled.trainer.precision_plugin.scaler.get_scale() == 2.0**10  # no step skipped
     torch.testing.assert_close(scaled.weights, plain.weights, rtol=1e-4, atol=1e-5)
-    a, b = scaled.state(), plain.state()
-    for k in b:
-        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="MTLModule.training_step clips the gradients before Lightning's AMP plugin unscales them "
-    "(in optimizer.step), so with a loss scaler the clip acts on scaled gradients",
-)
-def test_grad_scale_invariance_with_clipping(compose_strategy):
-    plain = fit(compose_strategy("ew"))
-    scaled = fit(compose_strategy("ew"), plugins=[LossScale(2.0**10)])
     a, b = scaled.state(), plain.state()
     for k in b:
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)

@@ -1,4 +1,10 @@
-"""LightningDataModule over the three splits of a dataset folder."""
+"""LightningDataModule over the splits of a dataset folder: ours, or SPEED+'s domains.
+
+A split is named by its file relative to ``root``, without ``.json``: ``train`` is ``<root>/train.json``
+with its images in ``<root>/images/``; ``synthetic/train`` is SPEED+'s ``<root>/synthetic/train.json``
+with ``<root>/synthetic/images/`` (and ``camera.json`` there or in ``root``). The test may be one split
+(logged ``test/<code>/...``) or several named ones, the domains (``test/<domain>/<code>/...``).
+"""
 
 from __future__ import annotations
 
@@ -6,13 +12,15 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 from torch.utils.data import DataLoader, default_collate
 
+from mtlpose.data import format as fmt
 from mtlpose.data.dataset import DataInfo, SpacecraftDataset
 from mtlpose.data.format import DatasetError
 from mtlpose.data.transforms import PhotometricAugment
 
-__all__ = ["Collate", "SpacecraftDataModule", "SplitTooSmallError"]
+__all__ = ["Collate", "SpacecraftDataModule", "SplitTooSmallError", "MissingSplitError"]
 
 
 class Collate:
@@ -34,6 +42,10 @@ class SplitTooSmallError(DatasetError):
     """The training split holds fewer images than one batch: the loader (``drop_last``) yields none."""
 
 
+class MissingSplitError(DatasetError):
+    """A split the run needs is not on disk (checked before training, every split at once)."""
+
+
 class SpacecraftDataModule(L.LightningDataModule):
     """Train / validation / test loaders; the samples carry the targets of the tasks set by
     :meth:`set_tasks`.
@@ -45,9 +57,17 @@ class SpacecraftDataModule(L.LightningDataModule):
         num_workers: loader worker processes (0: in the main process).
         pin_memory: pin host memory (speeds host-to-GPU copies).
         augment: keyword arguments of :class:`PhotometricAugment`, or None for no augmentation.
+        train: the training split (see the module docstring).
+        validation: the validation split, or None to hold out a seeded ``holdout`` share of the
+            training split (SPEED+ copies that ship ``train.json`` alone).
+        test: the test split, or ``{domain: split}`` to test on several (SPEED+: ``synthetic``,
+            ``lightbox``, ``sunlamp``).
+        holdout: the share of the training split held out when ``validation`` is None.
+        split_seed: seed of that hold-out.
         keypoints_path: keypoints file for datasets without ``keypoints.json`` (SPEED+).
         cache_images: keep decoded, resized images in memory (small datasets, few workers).
-        limit: optional ``{split: n}`` to use only the first n records of a split.
+        limit: optional ``{train|validation|test: n}`` to use only the first n records of a split
+            (of each test domain; the training split's cut comes before a hold-out).
     """
 
     def __init__(
@@ -59,12 +79,31 @@ class SpacecraftDataModule(L.LightningDataModule):
         num_workers: int,
         pin_memory: bool,
         augment: Mapping | None,
+        train: str = "train",
+        validation: str | None = "validation",
+        test: str | Mapping[str, str] = "test",
+        holdout: float = 0.2,
+        split_seed: int = 0,
         keypoints_path: str | Path | None = None,
         cache_images: bool = False,
         limit: Mapping[str, int] | None = None,
     ) -> None:
         super().__init__()
         self.root = Path(root)
+        # split name -> (option that sets it, file relative to root); "test" or "test/<domain>"
+        self.splits: dict[str, tuple[str, str | None]] = {
+            "train": ("data.train", train),
+            "validation": ("data.validation", validation),
+        }
+        if isinstance(test, str):
+            self.splits["test"] = ("data.test", test)
+        else:
+            if not test:
+                raise ValueError("data.test: no test domain given")
+            self.splits.update({f"test/{d}": (f"data.test.{d}", ref) for d, ref in test.items()})
+        if validation is None and not 0.0 < holdout < 1.0:
+            raise ValueError(f"data.holdout={holdout}: the held-out share must lie in (0, 1)")
+        self.holdout, self.split_seed = holdout, split_seed
         self.image_size = image_size
         self.batch_size = batch_size
         self.num_workers = num_workers
@@ -85,35 +124,103 @@ class SpacecraftDataModule(L.LightningDataModule):
         self.tasks = list(tasks)
         self.datasets.clear()
 
+    @property
+    def test_splits(self) -> list[str]:
+        """The test sets, as their metrics are prefixed: ``["test"]`` or ``["test/<domain>", ...]``."""
+        return [s for s in self.splits if s.split("/")[0] == "test"]
+
+    @property
+    def test_domains(self) -> list[str]:
+        """The named test domains (empty for a single test split)."""
+        return [s.split("/", 1)[1] for s in self.test_splits if "/" in s]
+
+    def _where(self, split: str) -> tuple[Path, str, int | None, list[int] | None]:
+        """(folder, split file stem, records cut, record indices or None) of a split."""
+        ref = self.splits[split][1]
+        kind = split.split("/")[0]
+        if self.splits["validation"][1] is None and kind in ("train", "validation"):
+            train, val = self._holdout()
+            indices = train if kind == "train" else val[: self.limit.get("validation", len(val))]
+            return *self._ref(self.splits["train"][1]), self.limit.get("train"), indices
+        return *self._ref(ref), self.limit.get(kind), None
+
+    def _ref(self, ref: str) -> tuple[Path, str]:
+        path = Path(ref)
+        return self.root / path.parent, path.name
+
+    def _holdout(self) -> tuple[list[int], list[int]]:
+        """(train, validation) record indices of the seeded hold-out of the training split."""
+        folder, name = self._ref(self.splits["train"][1])
+        n = len(fmt.read_split(folder, name, check_files=False))
+        n = min(n, self.limit.get("train", n))
+        perm = np.random.default_rng(self.split_seed).permutation(n)
+        k = min(max(1, round(self.holdout * n)), n - 1)
+        return sorted(perm[k:].tolist()), sorted(perm[:k].tolist())
+
     def _dataset(self, split: str) -> SpacecraftDataset:
         if split not in self.datasets:
             transform = PhotometricAugment(**self.augment) if (split == "train" and self.augment) else None
+            folder, name, limit, indices = self._where(split)
             self.datasets[split] = SpacecraftDataset(
-                self.root,
-                split,
+                folder,
+                name,
                 image_size=self.image_size,
                 tasks=self.tasks,
                 keypoints_path=self.keypoints_path,
                 transform=transform,
                 cache=self.cache_images,
-                limit=self.limit.get(split),
+                limit=limit,
+                indices=indices,
             )
         return self.datasets[split]
 
+    def check(self) -> None:
+        """Every split the run will use is on disk, with its images; else one error naming each
+        missing split's file and the option that sets it. Run before training (by :meth:`info`)."""
+        missing = []
+        seen = set()
+        for split, (option, ref) in self.splits.items():
+            if ref is None or ref in seen:
+                continue
+            seen.add(ref)
+            folder, name = self._ref(ref)
+            path = folder / f"{name}.json"
+            if path.is_file():
+                fmt.read_split(folder, name)  # names a missing image or a malformed record
+                continue
+            hint = f"set {option}=<folder>/<split> (relative to data.root={self.root})"
+            if split == "validation":
+                hint += (
+                    ", or data.validation=null to hold out a seeded data.holdout share of the training split"
+                )
+            elif split.startswith("test/"):
+                hint += f", or drop the domain with ~{option}"
+            where = (
+                f"folder {folder} does not exist" if not folder.is_dir() else f"{folder} has no {name}.json"
+            )
+            missing.append(f"{split} split {ref!r}: {where}; {hint}")
+        if missing:
+            raise MissingSplitError("missing split(s):\n  " + "\n  ".join(missing))
+
     def info(self) -> DataInfo:
-        """Keypoints, input size and mask availability, read from the training split (no targets built)."""
+        """Keypoints, input size and mask availability, read from the training split (no targets
+        built), once every split has been checked (:meth:`check`)."""
+        self.check()
+        folder, name, limit, indices = self._where("train")
         ds = SpacecraftDataset(
-            self.root,
-            "train",
+            folder,
+            name,
             image_size=self.image_size,
             keypoints_path=self.keypoints_path,
-            limit=self.limit.get("train"),
+            limit=limit,
+            indices=indices,
         )
         return ds.info
 
     def setup(self, stage: str | None = None) -> None:
-        splits = {"fit": ("train", "validation"), "validate": ("validation",), "test": ("test",)}
-        for split in splits.get(stage, ("train", "validation", "test")):
+        fit = ("train", "validation")
+        splits = {"fit": fit, "validate": ("validation",), "test": tuple(self.test_splits)}
+        for split in splits.get(stage, (*fit, *self.test_splits)):
             self._dataset(split)
         if stage in ("fit", None):
             self._check_train_size()
@@ -155,5 +262,7 @@ class SpacecraftDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         return self._loader("validation", False)
 
-    def test_dataloader(self) -> DataLoader:
-        return self._loader("test", False)
+    def test_dataloader(self) -> DataLoader | list[DataLoader]:
+        """One loader, or one per test domain in :attr:`test_splits` order (Lightning's index)."""
+        loaders = [self._loader(s, False) for s in self.test_splits]
+        return loaders if self.test_domains else loaders[0]

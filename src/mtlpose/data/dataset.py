@@ -3,13 +3,18 @@
 A sample is a dict of tensors, labels at the network input resolution:
 
 * always (the labels): ``image`` (3, H, W) float in [0, 1]; ``q`` (4,) (w, x, y, z) body to camera;
-  ``t`` (3,) metres; ``K`` (3, 3) intrinsics at the input resolution; ``keypoints`` (K, 2) input
-  pixels; ``visible`` (K,) bool; ``box`` (4,) xyxy input pixels; ``index`` () position in the split;
+  ``t`` (3,) metres; ``K`` (3, 3) intrinsics at the input resolution; ``dist`` (n >= 5,) the lens's
+  OpenCV distortion coefficients (zeros for a pinhole; they hold at any scale); ``keypoints`` (K, 2)
+  input pixels, where the lens images them; ``visible`` (K,) bool; ``box`` (4,) xyxy input pixels;
+  ``index`` () position in the split;
 * the active tasks' targets: each task builds its own from the image's :class:`Labels`
   (``Task.build_targets``), e.g. H its heatmaps and S its mask map. The dataset knows no task.
 
-A record without the extras (SPEED+) gets keypoints projected from its pose and a box from those
-keypoints; it has no mask, so a task that needs the ``mask`` label fails when the dataset is opened.
+A record without the extras (SPEED+) gets keypoints projected from its pose through the lens
+(``camera.json``'s ``distCoeffs``) and a box from those keypoints; it has no mask, so a task that
+needs the ``mask`` label fails when the dataset is opened. Images may be grayscale (SPEED+'s 1-channel
+JPEGs: replicated to 3 channels) and of any aspect: each axis is scaled to the input size on its own,
+and ``K`` with it.
 """
 
 from __future__ import annotations
@@ -88,6 +93,7 @@ class SpacecraftDataset(Dataset):
         transform: callable on the (3, H, W) image (augmentation); labels are not touched.
         cache: keep decoded, resized images (uint8) in memory after first use.
         limit: use only the first ``limit`` records (None: all).
+        indices: use only these records (after ``limit``), e.g. a held-out part of a split.
     """
 
     def __init__(
@@ -101,6 +107,7 @@ class SpacecraftDataset(Dataset):
         transform=None,
         cache: bool = False,
         limit: int | None = None,
+        indices: Sequence[int] | None = None,
     ) -> None:
         self.root = Path(root)
         self.split = split
@@ -112,6 +119,8 @@ class SpacecraftDataset(Dataset):
         self.records = fmt.read_split(self.root, split, num_keypoints=len(names))
         if limit is not None:
             self.records = self.records[:limit]
+        if indices is not None:
+            self.records = [self.records[i] for i in indices]
         if not self.records:
             raise fmt.DatasetError(f"{self.root / (split + '.json')}: no records")
         has_masks = all(fmt.mask_path(self.root, r) is not None for r in self.records)
@@ -133,6 +142,9 @@ class SpacecraftDataset(Dataset):
         K[0] *= self.scale[0]
         K[1] *= self.scale[1]
         self.K = K
+        dist = np.zeros(max(5, self.camera.dist.size))
+        dist[: self.camera.dist.size] = self.camera.dist
+        self.dist = dist
 
     @property
     def info(self) -> DataInfo:
@@ -181,7 +193,7 @@ class SpacecraftDataset(Dataset):
         else:
             q = np.asarray(rec.q_vbs2tango_true)
             t = np.asarray(rec.r_Vo2To_vbs_true)
-            kp = project_body_points(self.points_body, q, t, self.K).numpy()
+            kp = project_body_points(self.points_body, q, t, self.K, self.dist).numpy()
             vis = np.ones(len(kp), dtype=bool)
         vis = vis & (kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)
         return kp, vis
@@ -198,6 +210,7 @@ class SpacecraftDataset(Dataset):
             "q": torch.tensor(rec.q_vbs2tango_true, dtype=torch.float32),
             "t": torch.tensor(rec.r_Vo2To_vbs_true, dtype=torch.float32),
             "K": torch.from_numpy(self.K).float(),
+            "dist": torch.from_numpy(self.dist).float(),
             "keypoints": torch.from_numpy(kp).float(),
             "visible": torch.from_numpy(vis),
             "index": torch.tensor(i),

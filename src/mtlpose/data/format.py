@@ -154,6 +154,14 @@ def write_keypoints(root: Path, names: list[str], points_body_m: np.ndarray) -> 
 def read_keypoints(root: Path, keypoints_path: Path | None = None) -> tuple[list[str], np.ndarray]:
     """Returns (names, (K, 3) body-frame points in metres)."""
     path = Path(keypoints_path) if keypoints_path else Path(root) / "keypoints.json"
+    if not path.is_file():
+        if keypoints_path:
+            raise DatasetError(f"data.keypoints_path={path}: file not found")
+        raise DatasetError(
+            f"{path}: file not found. A dataset without keypoints.json (SPEED+ ships none) needs "
+            f"data.keypoints_path=<file>; conf/data/tango_keypoints_11.json holds the 11 public Tango "
+            f"keypoints (data=speedplus sets it)"
+        )
     d = _read_json(path)
     try:
         names = list(d["names"])

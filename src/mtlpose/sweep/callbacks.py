@@ -65,6 +65,7 @@ class SweepCallback(Callback):
         # Jobs find their parent by this id; launchers that start workers later inherit it.
         os.environ[SWEEP_ENV] = sweep_id
         grid = config.hydra.runtime.choices.get("sweep") or "custom"
+        domains = tracking.data_domains(config.get("data"))
         run = client.create_run(
             exp_id,
             tags={
@@ -76,6 +77,7 @@ class SweepCallback(Callback):
                 "sweep_dir": str(config.hydra.sweep.dir),
                 # the grid's order (the report keeps it), command-line values first
                 **{f"grid/{k}": grid_values(config, k) for k in ("tasks", "weighting")},
+                **({"test_domains": ",".join(domains)} if domains else {}),
             },
         )
         self.parent_id = run.info.run_id
@@ -84,7 +86,8 @@ class SweepCallback(Callback):
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
         jobs = console.count_jobs(config.hydra.sweeper.get("params"), list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
-        self.url = ui.view_url(ui.ui_base(uri), exp_id, ui.share_view(client, exp_id, sweep_id))
+        key = ui.share_view(client, exp_id, sweep_id, ui.pose_heads(domains))
+        self.url = ui.view_url(ui.ui_base(uri), exp_id, key)
         print(
             f"sweep {grid} ({sweep_id}): {jobs} jobs, {parallel} at a time; single-task cells train once\n"
             f"  tracking  {uri}  experiment {config.tracking.experiment_name}, parent run {self.parent_id}\n"

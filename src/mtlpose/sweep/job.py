@@ -65,7 +65,8 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
                 status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
             metrics = train_fn(cfg, cell.run_id)
-            poses = [c for c, m in json.loads(cell.cell.task_meta).items() if m["pose"]]
+            domains = [d for d in cell.cell.test_domains.split(",") if d]
+            poses = tracking.pose_outputs(json.loads(cell.cell.task_meta), domains)
             status.update(status="FINISHED", heads=_head_summaries(out, metrics, poses))
             # the sweepers' objective: the first pose head's median SPEED
             return next((float(metrics[f"test/{c}/speed_median"]) for c in poses), None)
@@ -108,7 +109,8 @@ def quiet_console() -> None:
 
 
 def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> dict[str, list[float]]:
-    """{head: [median, lo, hi]} of each pose head: the median SPEED and its bootstrap interval."""
+    """{head: [median, lo, hi]} of each pose output (``H`` or ``lightbox/H``): the median SPEED and
+    its bootstrap interval."""
     from mtlpose.sweep.stats import bootstrap_median
 
     rows = out / "test_per_image.csv"
@@ -121,8 +123,10 @@ def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> d
     for head in heads:
         key = f"test/{head}/speed_median"
         if key in metrics:
-            col = f"{head}/speed"
-            ci = bootstrap_median(scores[col].to_numpy()) if col in scores else (metrics[key],) * 3
+            domain, _, code = head.rpartition("/")
+            col = f"{code}/speed"
+            rows = scores[scores["domain"] == domain] if domain and "domain" in scores else scores
+            ci = bootstrap_median(rows[col].to_numpy()) if col in rows else (metrics[key],) * 3
             summary[head] = [round(float(v), 4) for v in ci]
     return summary
 

@@ -59,9 +59,16 @@ def task_meta(cells: pd.DataFrame) -> dict[str, dict]:
     return meta
 
 
+def domains_of(cells: pd.DataFrame) -> list[str]:
+    """The named test domains of the sweep's runs (SPEED+: lightbox, sunlamp), [] for one test set."""
+    tags = cells.get("test_domains", pd.Series(dtype=str)).dropna()
+    return next((t.split(",") for t in tags if t), [])
+
+
 def pose_heads(cells: pd.DataFrame) -> list[str]:
-    """The codes of the tasks that produce a pose (the paper's grid: P, H)."""
-    return [c for c, m in task_meta(cells).items() if m.get("pose")]
+    """The pose outputs compared: the codes of the tasks that produce a pose (the paper's grid: P,
+    H), or with test domains each code's ``<domain>/<code>``, domains side by side."""
+    return tracking.pose_outputs(task_meta(cells), domains_of(cells))
 
 
 # SPEED of a failed image (rotation error pi, zero translation: relative error 1); a median equal to
@@ -111,6 +118,7 @@ def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
                 "reused_from": t.get("reused_from", ""),
                 "error": t.get("error", ""),
                 "task_meta": t.get("task_meta", "{}"),
+                "test_domains": t.get("test_domains", ""),
                 "wall_s": 0.0 if t.get("reused_from") else (end - r.info.start_time) / 1000.0,
                 **{
                     k: v
@@ -143,14 +151,25 @@ def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
             except Exception as e:  # noqa: BLE001 - a cell without the CSV gets no interval, not a crash
                 log.warning("no per-image scores for run %s: %s", source, e)
                 continue
-            out[row.run_id] = pd.read_csv(path).set_index("filename").sort_index()
+            out[row.run_id] = _wide(pd.read_csv(path))
     return out
+
+
+def _wide(df: pd.DataFrame) -> pd.DataFrame:
+    """Per-image scores indexed by filename; with test domains by (domain, filename), each domain's
+    columns prefixed ``<domain>/`` (so ``lightbox/H/speed`` is H's SPEED on lightbox)."""
+    if "domain" not in df:
+        return df.set_index("filename").sort_index()
+    parts = {
+        d: g.drop(columns="domain").set_index("filename").add_prefix(f"{d}/") for d, g in df.groupby("domain")
+    }
+    return pd.concat(parts, names=["domain"]).sort_index()
 
 
 def _scores(images: dict[str, pd.DataFrame], run_id: str, head: str) -> pd.Series | None:
     df = images.get(run_id)
     col = f"{head}/speed"
-    return None if df is None or col not in df else df[col]
+    return None if df is None or col not in df else df[col].dropna()
 
 
 def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
@@ -211,7 +230,7 @@ def table3(cells: pd.DataFrame, images: dict[str, pd.DataFrame] | None = None) -
             "hi": ci[2],
             "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
             "failures": float(base.get(f"test/{head}/failures", pd.Series([nan])).mean()),
-            "prior": float(base["prior/speed_median"].mean()) if "prior/speed_median" in base else nan,
+            "prior": float(base[pk].mean()) if (pk := tracking.prior_key(head)) in base else nan,
             "untrained": float(base[f"untrained/{head}/speed_median"].mean())
             if f"untrained/{head}/speed_median" in base
             else nan,
@@ -381,14 +400,16 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
     """Every cell: status, each pose head's median [CI], / label prior and failures, the other tasks'
     headline metrics, the last epoch's mean weights."""
     meta = task_meta(cells)
-    heads = [c for c, m in meta.items() if m.get("pose")]
+    heads = pose_heads(cells)
+    domains = domains_of(cells) or [""]
     rows = []
     for r in cells.itertuples():
         # a single-task cell is the same under every strategy: it trained under whichever came first
         weighting = "(any)" if r.single_task else r.weighting
         row = {"tasks": r.tasks, "weighting": weighting, "seed": r.seed, "status": r.status}
-        prior = cells.at[r.Index, "prior/speed_median"] if "prior/speed_median" in cells else nan
         for head in heads:
+            pk = tracking.prior_key(head)
+            prior = cells.at[r.Index, pk] if pk in cells else nan
             col = f"test/{head}/speed_median"
             v = cells.at[r.Index, col] if col in cells else nan
             sc = _scores(images, r.run_id, head)
@@ -398,10 +419,11 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
             fail = cells.at[r.Index, f"test/{head}/failures"] if f"test/{head}/failures" in cells else nan
             row[f"{head} failures"] = "" if fail != fail else f"{fail:.0f}"
         for code, m in meta.items():
-            col = f"test/{code}/{m['headline']}"
-            if not m.get("pose") and col in cells:
-                v = cells.at[r.Index, col]
-                row[f"{code} {m['headline']}"] = "" if v != v else f"{v:.3f}"
+            for name in (f"{d}/{code}".lstrip("/") for d in domains):
+                col = f"test/{name}/{m['headline']}"
+                if not m.get("pose") and col in cells:
+                    v = cells.at[r.Index, col]
+                    row[f"{name} {m['headline']}"] = "" if v != v else f"{v:.3f}"
         weights = [
             f"{code} {cells.at[r.Index, f'weight/{code}_epoch']:.2f}"
             for code in r.tasks.upper()
@@ -416,18 +438,18 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
 def _signal(cells: pd.DataFrame) -> list[str]:
     """One line per head: do the cells beat the label prior (the image ignored)?"""
     lines = []
-    if cells.empty or "prior/speed_median" not in cells:
+    if cells.empty:
         return lines
     ok = cells[cells.status == "FINISHED"]
     for head in pose_heads(cells):
-        col = f"test/{head}/speed_median"
-        if col not in ok or ok[col].notna().sum() == 0:
+        col, pk = f"test/{head}/speed_median", tracking.prior_key(head)
+        if col not in ok or pk not in ok or ok[col].notna().sum() == 0:
             continue
         g = ok[ok[col].notna()]
-        ratio = g[col] / g["prior/speed_median"]
+        ratio = g[col] / g[pk]
         lines.append(
             f"- {head}: {len(g)} cells, median SPEED {g[col].min():.3f} to {g[col].max():.3f} against the "
-            f"label prior's {g['prior/speed_median'].mean():.3f}; the worst cell is "
+            f"label prior's {g[pk].mean():.3f}; the worst cell is "
             f"{ratio.max():.2f}x the prior"
             + ("" if ratio.max() < 1 else " (**not better than ignoring the image**)")
             + "."
@@ -494,14 +516,19 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     n_test = max((len(v) for v in images.values()), default=0)
     parts += [
         "## Table 3: single-task SPEED score (test set)\n",
-        f"Intervals: 95 %, bootstrap over the {n_test} test images (one seed) or t across seeds.\n",
+        (
+            f"Intervals: 95 %, bootstrap over the {n_test} test images (one seed) or t across seeds.\n"
+            if not domains_of(cells)
+            else "Intervals: 95 %, bootstrap over each domain's test images (one seed) or t across seeds.\n"
+        ),
         _md(_table3_md(t3)),
     ]
     t3i = t3.set_index("model") if not t3.empty else t3
     for fig_no, head in enumerate(heads, start=3):
         df = ch[head]
-        df.to_csv(out / f"fig{fig_no}_{head}_change.csv", index=False)
-        files.append(out / f"fig{fig_no}_{head}_change.csv")
+        stem = f"fig{fig_no}_{head.replace('/', '-')}_change"  # lightbox/H -> lightbox-H
+        df.to_csv(out / f"{stem}.csv", index=False)
+        files.append(out / f"{stem}.csv")
         parts += [
             f"\n## Fig. {fig_no}: % change of the {head} SPEED median vs single-task {head} "
             "(positive = better)\n",
@@ -511,9 +538,9 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
         ]
         if not df.empty and head in t3i.index:
             base, prior = t3i.loc[head, "median"], t3i.loc[head, "prior"]
-            _plot_changes(df, head, out / f"fig{fig_no}_{head}_change.png", base, prior, order)
-            files.append(out / f"fig{fig_no}_{head}_change.png")
-            parts.append(f"\n![Fig. {fig_no}](fig{fig_no}_{head}_change.png)\n")
+            _plot_changes(df, head, out / f"{stem}.png", base, prior, order)
+            files.append(out / f"{stem}.png")
+            parts.append(f"\n![Fig. {fig_no}]({stem}.png)\n")
     if not cells.empty:
         parts += ["\n## All cells (test median SPEED [95 % CI])\n", _md(_cells_md(cells, images))]
     q = _fetch_qualitative(client, cells, out, order)

@@ -24,6 +24,7 @@ import subprocess
 import traceback
 import urllib.error
 import urllib.request
+from collections.abc import Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -96,6 +97,7 @@ class Cell:
     config_hash: str
     task_meta: str = "{}"
     note: str = ""
+    test_domains: str = ""  # comma-separated, when the test has named domains (SPEED+)
 
     def tags(self) -> dict[str, str]:
         tags = {
@@ -110,7 +112,29 @@ class Cell:
         }
         if self.note:  # a tag, not a param: params are cut at 250 characters
             tags["profile_note"] = self.note
+        if self.test_domains:
+            tags["test_domains"] = self.test_domains
         return tags
+
+
+def data_domains(data_cfg) -> list[str]:
+    """The named test domains of a ``cfg.data`` (``data.test`` a mapping), else []."""
+    test = data_cfg.get("test") if data_cfg is not None else None
+    return list(test) if isinstance(test, Mapping) else []
+
+
+def pose_outputs(meta: Mapping[str, Mapping], domains: Sequence[str] = ()) -> list[str]:
+    """What a run scores as pose: each pose task's code (``test/<code>/...``), or with test domains
+    ``<code>`` x ``<domain>`` as ``<domain>/<code>`` (``test/<domain>/<code>/...``), the domains of
+    one code side by side."""
+    codes = [c for c, m in meta.items() if m.get("pose")]
+    return [f"{d}/{c}" for c in codes for d in domains] if domains else codes
+
+
+def prior_key(output: str, metric: str = "speed_median") -> str:
+    """The label prior's metric for a pose output (``prior/<domain>/...`` for a domain's)."""
+    domain = output.rpartition("/")[0]
+    return f"prior/{domain}/{metric}" if domain else f"prior/{metric}"
 
 
 def task_meta(tasks_cfg) -> dict[str, dict]:
@@ -155,6 +179,7 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> Cell:
         config_hash=digest,
         task_meta=json.dumps(task_meta(cfg.get("tasks"))),
         note=str(cfg.get("profile_note") or ""),
+        test_domains=",".join(data_domains(cfg.get("data"))),
     )
 
 

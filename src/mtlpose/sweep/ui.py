@@ -21,14 +21,15 @@ __all__ = ["columns", "pose_heads", "share_view", "ui_base", "view_url"]
 SHARED_VIEW_TAG = "mlflow.sharedViewState."
 
 
-def pose_heads() -> list[str]:
-    """Codes of the tasks in ``conf/task/`` that produce a pose, from the task objects."""
+def pose_heads(domains=()) -> list[str]:
+    """The pose outputs of the tasks in ``conf/task/`` (from the task objects): their codes, or
+    ``<domain>/<code>`` for each test domain (SPEED+)."""
     from omegaconf import OmegaConf
 
     from mtlpose.paths import CONF
 
     tasks = {p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))}
-    return [c for c, m in tracking.task_meta(tasks).items() if m["pose"]]
+    return tracking.pose_outputs(tracking.task_meta(tasks), list(domains))
 
 
 def columns(heads: list[str]) -> list[str]:
@@ -72,8 +73,9 @@ def main() -> None:
     if parent is None:
         print(f"no sweep in experiment {name!r} of {uri} yet: open {ui_base(uri)}")
         return
-    sweep_id = client.get_run(parent).data.tags["sweep_id"]
-    key = share_view(client, exp.experiment_id, sweep_id)
+    tags = client.get_run(parent).data.tags
+    sweep_id, domains = tags["sweep_id"], [d for d in tags.get("test_domains", "").split(",") if d]
+    key = share_view(client, exp.experiment_id, sweep_id, pose_heads(domains))
     print(f"sweep {sweep_id}: {view_url(ui_base(uri), exp.experiment_id, key)}")
 
 

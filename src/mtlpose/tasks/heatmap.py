@@ -135,14 +135,21 @@ def decode_heatmaps(maps: Tensor, stride: tuple[float, float]) -> tuple[Tensor, 
 
 
 def solve_pnp(
-    points_body: np.ndarray, points_px: np.ndarray, K: np.ndarray, *, ransac_px: float, refine: bool = True
+    points_body: np.ndarray,
+    points_px: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray | None = None,
+    *,
+    ransac_px: float,
+    refine: bool = True,
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Pose from 2D-3D correspondences: EPnP in RANSAC, then Levenberg-Marquardt on the inliers.
 
     Args:
         points_body: (N, 3) body-frame points, metres (N >= 4).
-        points_px: (N, 2) their pixels (continuous convention, undistorted).
+        points_px: (N, 2) their pixels as the lens images them (continuous convention).
         K: (3, 3) intrinsics in the same pixels.
+        dist: the lens's OpenCV distortion coefficients, or None for a pinhole.
         ransac_px: RANSAC reprojection threshold, pixels.
         refine: run LM refinement on the inliers.
 
@@ -159,7 +166,7 @@ def solve_pnp(
             obj,
             img,
             K,
-            None,
+            dist,
             flags=cv2.SOLVEPNP_EPNP,
             reprojectionError=ransac_px,
             iterationsCount=100,
@@ -171,7 +178,7 @@ def solve_pnp(
         return None
     if refine:
         sel = inliers.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], K, None, rvec, tvec)
+        rvec, tvec = cv2.solvePnPRefineLM(obj[sel], img[sel], K, dist, rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
     t = tvec.ravel()
     if not np.all(np.isfinite(t)) or t[2] <= 0:
@@ -257,6 +264,7 @@ class HeatmapTask(Task):
         kps, conf = decode_heatmaps(pred.detach(), (W / w, H / h))
         kps_np, conf_np = kps.cpu().double().numpy(), conf.cpu().double().numpy()
         Ks = batch["K"].detach().cpu().double().numpy()
+        dists = batch["dist"].detach().cpu().double().numpy() if "dist" in batch else [None] * len(Ks)
         B = pred.shape[0]
         R = np.tile(np.eye(3), (B, 1, 1))
         t = np.zeros((B, 3))
@@ -265,7 +273,8 @@ class HeatmapTask(Task):
             keep = self._select(conf_np[b])
             if keep is None:
                 continue
-            sol = solve_pnp(self.info.points_body_m[keep], kps_np[b][keep], Ks[b], ransac_px=self.ransac_px)
+            pts = self.info.points_body_m[keep]
+            sol = solve_pnp(pts, kps_np[b][keep], Ks[b], dists[b], ransac_px=self.ransac_px)
             if sol is not None and self._plausible(sol[1], Ks[b], W, H):
                 R[b], t[b] = sol
                 ok[b] = True

@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
+from kornia.geometry.calibration import undistort_points
 from torch import Tensor, nn
 
 from mtlpose.geometry import project_body_points, quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
@@ -118,21 +119,31 @@ def rot6d_to_matrix(x: Tensor) -> Tensor:
 
 
 def decode_translation(
-    raw: Tensor, centres: Tensor, strides: Tensor, K: Tensor, depth_offset_m: float, depth_scale_m: float
+    raw: Tensor,
+    centres: Tensor,
+    strides: Tensor,
+    K: Tensor,
+    depth_offset_m: float,
+    depth_scale_m: float,
+    dist: Tensor | None = None,
 ) -> Tensor:
     """EfficientPose translation: projected centre = anchor centre + (dx, dy) * stride, back-projected.
 
     Args:
-        raw: (..., 3) raw (dx, dy, z) outputs.
-        centres: (..., 2) anchor centres, input pixels.
-        strides: (...) anchor strides, pixels.
-        K: (..., 3, 3) intrinsics at the input resolution.
+        raw: (M, 3) raw (dx, dy, z) outputs.
+        centres: (M, 2) anchor centres, input pixels.
+        strides: (M,) anchor strides, pixels.
+        K: (M, 3, 3) intrinsics at the input resolution.
         depth_offset_m, depth_scale_m: z = offset + scale * raw_z, metres.
+        dist: (M, n) lens distortion (OpenCV order) or None; the centre is undistorted before it
+            is back-projected, so the ray is the lens's.
 
     Returns:
-        (..., 3) translation in the camera frame, metres.
+        (M, 3) translation in the camera frame, metres.
     """
     c = centres + raw[..., :2] * strides[..., None]
+    if dist is not None and bool(dist.ne(0).any()):
+        c = undistort_points(c[:, None], K, dist.to(c.dtype))[:, 0]
     z = depth_offset_m + depth_scale_m * raw[..., 2]
     x = (c[..., 0] - K[..., 0, 2]) * z / K[..., 0, 0]
     y = (c[..., 1] - K[..., 1, 2]) * z / K[..., 1, 1]
@@ -210,16 +221,17 @@ class PoseTask(AnchoredTask):
     def _anchors(self, pred, batch):
         return self.anchors(pred["anchor_logits"].shape[1], pred["anchor_logits"].device)
 
-    def _pose_at(self, pred, idx_b: Tensor, idx_n: Tensor, K: Tensor, boxes: Tensor, strides: Tensor):
+    def _pose_at(self, pred, idx_b: Tensor, idx_n: Tensor, batch, boxes: Tensor, strides: Tensor):
         R = rot6d_to_matrix(pred["rot6d"][idx_b, idx_n].float())
         centres = (boxes[idx_n, :2] + boxes[idx_n, 2:]) / 2
         t = decode_translation(
             pred["trans"][idx_b, idx_n].float(),
             centres,
             strides[idx_n],
-            K[idx_b],
+            batch["K"].float()[idx_b],
             self.depth_offset_m,
             self.depth_scale_m,
+            batch["dist"].float()[idx_b] if "dist" in batch else None,
         )
         return R, t
 
@@ -229,7 +241,7 @@ class PoseTask(AnchoredTask):
         state = self.assign(boxes, batch["box"])
         cls = focal_loss(pred["anchor_logits"].float(), state, self.focal_alpha, self.focal_gamma)
         idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
-        R, t = self._pose_at(pred, idx_b, idx_n, batch["K"].float(), boxes, strides)
+        R, t = self._pose_at(pred, idx_b, idx_n, batch, boxes, strides)
         R_true = quaternion_to_rotation_matrix(batch["q"].float())[idx_b]
         per_anchor = speed_loss(R, t, R_true, batch["t"].float()[idx_b])
         pose = per_anchor.sum() / max(idx_b.numel(), 1)
@@ -242,7 +254,7 @@ class PoseTask(AnchoredTask):
         logits = pred["anchor_logits"].float()
         best = logits.argmax(dim=1)
         idx_b = torch.arange(logits.shape[0], device=logits.device)
-        R, t = self._pose_at(pred, idx_b, best, batch["K"].float(), boxes, strides)
+        R, t = self._pose_at(pred, idx_b, best, batch, boxes, strides)
         return {
             "R": R,
             "t": t,
@@ -262,9 +274,10 @@ class PoseTask(AnchoredTask):
 
         pts = self.info.points_body_m
         K = batch["K"][i].double()
-        gt = project_body_points(pts, batch["q"][i].double(), batch["t"][i].double(), K).numpy()
+        d = batch["dist"][i].double() if "dist" in batch else None
+        gt = project_body_points(pts, batch["q"][i].double(), batch["t"][i].double(), K, d).numpy()
         q_pred = rotation_matrix_to_quaternion(decoded["R"][i].double().contiguous())
-        pr = project_body_points(pts, q_pred, decoded["t"][i].double(), K).numpy()
+        pr = project_body_points(pts, q_pred, decoded["t"][i].double(), K, d).numpy()
         out = []
         for kp, colour in ((gt, (0, 255, 0)), (pr, (255, 64, 64))):
             img = image.copy()

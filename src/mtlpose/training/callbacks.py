@@ -75,10 +75,11 @@ class RunParams(L.Callback):
 
 
 class References(L.Callback):
-    """Score the references on the test set before training (once per run): the label prior
+    """Score the references on each test set before training (once per run): the label prior
     (the image ignored; free, so always) and, with ``untrained``, the untrained network.
 
-    Logged as ``prior/<metric>`` and ``untrained/<code>/<metric>`` at step 0 and written to
+    Logged as ``prior/<metric>`` and ``untrained/<code>/<metric>`` at step 0 (with test domains,
+    ``prior/<domain>/<metric>`` and ``untrained/<domain>/<code>/<metric>``) and written to
     ``prior.json`` / ``untrained.json`` in ``out_dir``.
     """
 
@@ -86,19 +87,32 @@ class References(L.Callback):
         self.out_dir, self.untrained = Path(out_dir), untrained
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        if not trainer.is_global_zero or _recorded(trainer, metric="prior/speed_median"):
+        if not trainer.is_global_zero or _recorded(trainer, metric=_prior_keys(trainer.datamodule)[0]):
             return
         dm = trainer.datamodule
         dm.setup("fit")
         dm.setup("test")
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        scores = {"prior": prior_metrics(dm.datasets["train"].records, dm.datasets["test"].records)}
-        if self.untrained:
-            scores["untrained"] = pl_module.evaluate(dm.test_dataloader())
+        loaders = dm.test_dataloader()
+        loaders = loaders if isinstance(loaders, list) else [loaders]
+        scores: dict[str, dict[str, float]] = {"prior": {}, **({"untrained": {}} if self.untrained else {})}
+        train = dm.datasets["train"].records
+        for split, loader in zip(dm.test_splits, loaders, strict=True):
+            domain = split[len("test") :]  # "" or "/<domain>"
+            prior = prior_metrics(train, dm.datasets[split].records)
+            scores["prior"].update({f"{domain[1:]}/{k}".lstrip("/"): v for k, v in prior.items()})
+            if self.untrained:
+                untrained = pl_module.evaluate(loader)
+                scores["untrained"].update({f"{domain[1:]}/{k}".lstrip("/"): v for k, v in untrained.items()})
         for name, values in scores.items():
             (self.out_dir / f"{name}.json").write_text(json.dumps(values, indent=1))
             if trainer.logger is not None:
                 trainer.logger.log_metrics({f"{name}/{k}": v for k, v in values.items()}, step=0)
+
+
+def _prior_keys(dm) -> list[str]:
+    """The label prior's median SPEED key of each test set (``prior/speed_median`` for one)."""
+    return [f"prior{s[len('test') :]}/speed_median" for s in dm.test_splits]
 
 
 class EpochCurve(L.Callback):
@@ -153,10 +167,11 @@ class TestOutputs(L.Callback):
             return
         out, dm = self.out_dir, trainer.datamodule
         rows = out / "test_per_image.csv"
-        write_rows(rows, pl_module.test_rows, dm.datasets["test"].records)
+        write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
         (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
-        batch = next(iter(dm.test_dataloader()))
+        loaders = dm.test_dataloader()
+        batch = next(iter(loaders[0] if isinstance(loaders, list) else loaders))
         batch = {k: v.to(pl_module.device) for k, v in batch.items()}
         figure = prediction_figure(pl_module, batch, out / "figures" / "qualitative.png")
         client, run_id = _mlflow(trainer)

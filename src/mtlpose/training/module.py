@@ -1,7 +1,7 @@
 """MTLModule: the LightningModule that trains the active tasks through a weighting strategy.
 
 Manual optimisation for every strategy, so loss-level and gradient-level strategies share one step:
-forward -> (T,) losses in task order -> ``strategy.backward`` -> gradient clipping ->
+forward -> (T,) losses in task order -> ``strategy.backward`` -> gradient clipping (after AMP unscaling) ->
 ``optimizer.step`` -> ``strategy.on_after_optimizer_step`` -> logging. The module never asks which
 tasks or which strategy it holds.
 """
@@ -61,11 +61,24 @@ def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = N
     )
 
 
-def write_rows(path: Path, rows: Sequence[Mapping], records: Sequence) -> None:
-    """The per-image test CSV: one row per image (``filename``, ``index``, ``<code>/<metric>``...)."""
+def write_rows(path: Path, sets: Mapping[str, tuple[Sequence[Mapping], Sequence]]) -> None:
+    """The per-image test CSV: one row per image (``filename``, ``index``, ``<code>/<metric>``...),
+    with a ``domain`` column after the filename when the test has named domains.
+
+    Args:
+        sets: {test set ("test" or "test/<domain>"): (its rows, its records)}.
+    """
+    rows = [
+        {
+            "filename": records[r["index"]].filename,
+            **({"domain": s.split("/", 1)[1]} if "/" in s else {}),
+            **r,
+        }
+        for s, (set_rows, records) in sets.items()
+        for r in set_rows
+    ]
     if not rows:
         return
-    rows = [{"filename": records[r["index"]].filename, **r} for r in rows]
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -119,7 +132,10 @@ class MTLModule(L.LightningModule):
         self._epoch_losses: list[Tensor] = []
         self._epoch_weights: list[Tensor] = []
         self._per_image: dict[str, dict[str, list]] = {}
-        self.test_rows: list[dict] = []  # per test image, after the test epoch (every rank)
+        # the test sets as their metrics are prefixed (the data module's test_splits): "test", or
+        # "test/<domain>" for each domain; the Lightning test loader i is test set i
+        self.test_splits: list[str] = ["test"]
+        self.test_rows: dict[str, list[dict]] = {}  # test set -> per-image rows, after the test epoch
 
     # -- optimisation ------------------------------------------------------------------------------
 
@@ -167,9 +183,7 @@ class MTLModule(L.LightningModule):
         )
         opt.zero_grad(set_to_none=True)
         weights = self.weighting.backward(losses, ctx).detach()
-        if self.grad_clip:
-            self.clip_gradients(opt, gradient_clip_val=self.grad_clip, gradient_clip_algorithm="norm")
-        opt.step()
+        opt.step()  # clips in on_before_optimizer_step
         self.weighting.on_after_optimizer_step(losses.detach(), ctx)
         self._epoch_losses.append(losses.detach())
         self._epoch_weights.append(weights)
@@ -179,6 +193,12 @@ class MTLModule(L.LightningModule):
             logs[f"train/loss_{c}"] = losses[k].detach()
             logs[f"weight/{c}"] = weights[k]
         self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
+
+    def on_before_optimizer_step(self, optimizer) -> None:
+        # Lightning calls this inside opt.step(), after an AMP scaler has unscaled the gradients, so
+        # the clip acts on true gradient norms under 16-mixed too.
+        if self.grad_clip:
+            self.clip_gradients(optimizer, gradient_clip_val=self.grad_clip, gradient_clip_algorithm="norm")
 
     def _no_sync(self):
         """DDP's reducer off for the backward passes inside (per-task passes average themselves)."""
@@ -242,6 +262,7 @@ class MTLModule(L.LightningModule):
             on_epoch=True,
             batch_size=B,
             sync_dist=world_size() > 1,
+            add_dataloader_idx=False,  # the split name says which test set
         )
         return metrics
 
@@ -269,10 +290,14 @@ class MTLModule(L.LightningModule):
         index, per_image = self._gather(split)
         if per_image:
             out = self.summarize(per_image)
-            self.log_dict({f"{split}/{k}": v for k, v in out.items()}, sync_dist=world_size() > 1)
-        if split == "test":
+            self.log_dict(
+                {f"{split}/{k}": v for k, v in out.items()},
+                sync_dist=world_size() > 1,
+                add_dataloader_idx=False,
+            )
+        if split in self.test_splits:
             cols = {f"{c}/{k}": v for c, m in per_image.items() for k, v in m.items()}
-            self.test_rows = [
+            self.test_rows[split] = [
                 {"index": int(i), **{name: float(v[j]) for name, v in cols.items()}}
                 for j, i in enumerate(index)
             ]
@@ -283,11 +308,12 @@ class MTLModule(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         self._eval_epoch_end("val")
 
-    def test_step(self, batch, batch_idx):
-        self._eval_step("test", batch)
+    def test_step(self, batch, batch_idx, dataloader_idx: int = 0):
+        self._eval_step(self.test_splits[dataloader_idx], batch)
 
     def on_test_epoch_end(self) -> None:
-        self._eval_epoch_end("test")
+        for split in self.test_splits:
+            self._eval_epoch_end(split)
 
     def evaluate(self, loader) -> dict[str, float]:
         """Summary metrics over a loader without logging (e.g. the untrained network's baseline)."""

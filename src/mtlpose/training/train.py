@@ -47,6 +47,7 @@ def build(cfg: DictConfig) -> tuple[MTLModule, SpacecraftDataModule]:
     optim = instantiate(cfg.model.optim, _convert_="all")
     weighting = instantiate(cfg.weighting)
     module = MTLModule(net=net, tasks=tasks, weighting=weighting, max_epochs=cfg.trainer.max_epochs, **optim)
+    module.test_splits = dm.test_splits
     return module, dm
 
 
