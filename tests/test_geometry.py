@@ -5,13 +5,16 @@ import math
 import numpy as np
 import pytest
 import torch
+from kornia.geometry.conversions import axis_angle_to_quaternion
 
 from mtlpose.geometry import (
     Camera,
     project_body_points,
     quaternion_to_rotation_matrix,
     rotation_error,
+    rotation_matrix_to_quaternion,
     speed_score,
+    thresholded_speed,
 )
 
 
@@ -85,3 +88,25 @@ def test_value_speed_score_parts():
     assert s["trans_m"].item() == pytest.approx(0.5)
     assert s["trans_rel"].item() == pytest.approx(0.05)
     assert s["speed"].item() == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    ("rot_deg", "rel", "expected"),
+    [(0.1, 1e-3, 0.0), (0.3, 1e-3, np.radians(0.3)), (0.1, 5e-3, 5e-3), (0.3, 5e-3, np.radians(0.3) + 5e-3)],
+)
+def test_value_thresholded_speed_is_spec2021s(rot_deg, rel, expected):
+    """SPEC2021 on a HIL domain: an error under 0.169 deg / 2.173 mm per m counts as 0 (Kelvins'
+    e_q = 2 acos|<q, q'>| and e_t = |r - r'| / |r| computed here from quaternions)."""
+    q_true = axis_angle_to_quaternion(torch.tensor([[0.3, -0.2, 0.5]], dtype=torch.float64))
+    delta = axis_angle_to_quaternion(torch.tensor([[0.0, 0.0, np.radians(rot_deg)]], dtype=torch.float64))
+    R_pred = quaternion_to_rotation_matrix(delta) @ quaternion_to_rotation_matrix(q_true)
+    q_pred = rotation_matrix_to_quaternion(R_pred)
+    t_true = torch.tensor([[0.5, -1.0, 8.0]], dtype=torch.float64)
+    t_pred = t_true + rel * t_true.norm() * torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64)
+    e_q = 2 * torch.arccos((q_pred * q_true).sum(-1).abs().clamp(max=1.0))
+    e_t = (t_pred - t_true).norm(dim=-1) / t_true.norm(dim=-1)
+    assert e_q.item() == pytest.approx(np.radians(rot_deg)) and e_t.item() == pytest.approx(rel)
+    s = speed_score(
+        quaternion_to_rotation_matrix(q_pred), t_pred, quaternion_to_rotation_matrix(q_true), t_true
+    )
+    assert thresholded_speed(s["rot_rad"], s["trans_rel"]).item() == pytest.approx(expected, abs=1e-9)

@@ -31,8 +31,14 @@ __all__ = [
     "rotation_matrix_to_quaternion",
     "rotation_error",
     "speed_score",
+    "thresholded_speed",
     "translation_error",
 ]
+
+# SPEC2021 (SPEED+) scores the hardware-in-the-loop domains with thresholds that model the
+# testbed's calibration precision: an error below its threshold counts as 0.
+THRESHOLD_ROT_RAD = math.radians(0.169)
+THRESHOLD_TRANS_REL = 2.173e-3
 
 
 @dataclass(frozen=True)
@@ -183,3 +189,12 @@ def speed_score(R_pred, t_pred, R_true, t_true) -> dict[str, torch.Tensor]:
         "trans_rel": rel,
         "speed": rot + rel,
     }
+
+
+def thresholded_speed(rot_rad: torch.Tensor, trans_rel: torch.Tensor) -> torch.Tensor:
+    """SPEC2021's per-image score: ``rot_rad`` and ``trans_rel`` (of :func:`speed_score`) each set to
+    0 below :data:`THRESHOLD_ROT_RAD` (0.169 deg) / :data:`THRESHOLD_TRANS_REL` (2.173 mm per m),
+    then summed. The challenge ranks the mean over a domain's images."""
+    rot = torch.where(rot_rad < THRESHOLD_ROT_RAD, torch.zeros_like(rot_rad), rot_rad)
+    rel = torch.where(trans_rel < THRESHOLD_TRANS_REL, torch.zeros_like(trans_rel), trans_rel)
+    return rot + rel

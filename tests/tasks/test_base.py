@@ -23,7 +23,7 @@ def test_value_arccos_form_equals_kelvins_quaternion_form():
 
 def test_value_summary_median_iqr():
     v = np.array([1.0, 2.0, 3.0, 4.0, 100.0])
-    per = {k: v for k in ("speed", "rot_deg", "rot_rad", "trans_m", "trans_rel")}
+    per = {k: v for k in ("speed", "speed_thresholded", "rot_deg", "rot_rad", "trans_m", "trans_rel")}
     per["failure"] = np.array([0, 0, 1, 0, 1.0])
     s = summarize_pose(per)
     assert s["speed_median"] == 3.0 and s["speed_iqr"] == pytest.approx(2.0) and s["speed_mean"] == 22.0

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from mtlpose.data.dataset import DataInfo, Labels
-from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score
+from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score, thresholded_speed
 
 __all__ = ["Task", "pose_metrics", "summarize_pose"]
 
@@ -111,7 +111,8 @@ def pose_metrics(R: Tensor, t: Tensor, ok: Tensor, batch: Mapping[str, Tensor]) 
         batch: labels ``q`` (B, 4) and ``t`` (B, 3).
 
     Returns:
-        (B,) float64 arrays ``rot_rad``, ``rot_deg``, ``trans_m``, ``trans_rel``, ``speed``, ``failure``.
+        (B,) float64 arrays ``rot_rad``, ``rot_deg``, ``trans_m``, ``trans_rel``, ``speed``,
+        ``speed_thresholded`` (SPEC2021's score for SPEED+'s lightbox/sunlamp), ``failure``.
     """
     R_true = quaternion_to_rotation_matrix(batch["q"].double())
     t_true = batch["t"].double()
@@ -123,15 +124,17 @@ def pose_metrics(R: Tensor, t: Tensor, ok: Tensor, batch: Mapping[str, Tensor]) 
     s["rot_rad"] = torch.where(fail, torch.full_like(s["rot_rad"], FAILURE_ROT_RAD), s["rot_rad"])
     s["rot_deg"] = torch.rad2deg(s["rot_rad"])
     s["speed"] = s["rot_rad"] + s["trans_rel"]
+    s["speed_thresholded"] = thresholded_speed(s["rot_rad"], s["trans_rel"])
     out = {k: v.detach().cpu().numpy() for k, v in s.items()}
     out["failure"] = fail.cpu().numpy().astype(np.float64)
     return out
 
 
 def summarize_pose(per_image: Mapping[str, np.ndarray]) -> dict[str, float]:
-    """Median, IQR and mean of each SPEED error (the paper's and Kelvins'), plus the failure count."""
+    """Median, IQR and mean of each SPEED error (the paper's and Kelvins'; ``speed_thresholded_mean``
+    is SPEC2021's score of a HIL domain), plus the failure count."""
     out = {}
-    for key in ("speed", "rot_deg", "rot_rad", "trans_m", "trans_rel"):
+    for key in ("speed", "speed_thresholded", "rot_deg", "rot_rad", "trans_m", "trans_rel"):
         v = np.asarray(per_image[key])
         q1, med, q3 = np.percentile(v, [25, 50, 75])
         out[f"{key}_median"] = float(med)
