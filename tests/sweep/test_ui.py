@@ -21,3 +21,24 @@ def test_a_sweep_stores_its_view_and_the_url_opens_it(store):
     url = ui.view_url(ui.ui_base("sqlite:///x/mlflow.db"), exp_id, key)
     assert url == f"http://127.0.0.1:5000/#/experiments/{exp_id}/runs?viewStateShareKey=20260101-120000"
     assert ui.ui_base("http://mlflow.internal:5000/") == "http://mlflow.internal:5000"
+
+
+def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
+    """With test domains the view's columns are each pose head's SPEED on each domain, side by side,
+    and the rows are sorted by a column the runs have."""
+    _, client = store
+    exp_id = tracking.experiment_id(client, "view-domains")
+    heads = ui.pose_heads(["lightbox", "sunlamp"])
+    assert heads == ["lightbox/H", "sunlamp/H", "lightbox/P", "sunlamp/P"]
+    key = ui.share_view(client, exp_id, "d", heads)
+    state = json.loads(client.get_experiment(exp_id).tags[f"mlflow.sharedViewState.{key}"])
+    assert state["selectedColumns"][:2] == [
+        "metrics.`test/lightbox/H/speed_median`",
+        "metrics.`test/lightbox/H/speed_iqr`",
+    ]
+    assert state["orderByKey"] == "metrics.`test/sunlamp/P/speed_median`"
+    runs = [client.create_run(exp_id, tags={"sweep_id": "d", "tasks": "ph"}).info.run_id for _ in range(2)]
+    for run, v in zip(runs, (0.7, 0.5), strict=True):
+        client.log_metric(run, "test/sunlamp/P/speed_median", v)
+    found = client.search_runs([exp_id], state["searchFilter"], order_by=[state["orderByKey"] + " ASC"])
+    assert [r.info.run_id for r in found] == runs[::-1]  # MLflow sorts by the domain's column
