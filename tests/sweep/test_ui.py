@@ -42,3 +42,15 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
         client.log_metric(run, "test/sunlamp/P/speed_median", v)
     found = client.search_runs([exp_id], state["searchFilter"], order_by=[state["orderByKey"] + " ASC"])
     assert [r.info.run_id for r in found] == runs[::-1]  # MLflow sorts by the domain's column
+
+
+def test_the_ui_command_prints_the_latest_sweeps_view_with_its_domains(store, monkeypatch, capsys):
+    uri, client = store
+    exp_id = tracking.experiment_id(client, "view-cli")
+    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": "s1", "test_domains": "lightbox,sunlamp"}
+    client.create_run(exp_id, tags=tags)
+    monkeypatch.setattr("sys.argv", ["ui", uri, "view-cli"])
+    ui.main()
+    assert capsys.readouterr().out.strip() == f"sweep s1: {ui.view_url(ui.ui_base(uri), exp_id, 's1')}"
+    state = json.loads(client.get_experiment(exp_id).tags["mlflow.sharedViewState.s1"])
+    assert "metrics.`test/sunlamp/P/speed_median`" in state["selectedColumns"]

@@ -8,6 +8,7 @@ with ``<root>/synthetic/images/`` (and ``camera.json`` there or in ``root``). Th
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -139,7 +140,7 @@ class SpacecraftDataModule(L.LightningDataModule):
         ref = self.splits[split][1]
         kind = split.split("/")[0]
         if self.splits["validation"][1] is None and kind in ("train", "validation"):
-            train, val = self._holdout()
+            train, val = self._holdout
             indices = train if kind == "train" else val[: self.limit.get("validation", len(val))]
             return *self._ref(self.splits["train"][1]), self.limit.get("train"), indices
         return *self._ref(ref), self.limit.get(kind), None
@@ -148,8 +149,9 @@ class SpacecraftDataModule(L.LightningDataModule):
         path = Path(ref)
         return self.root / path.parent, path.name
 
+    @functools.cached_property
     def _holdout(self) -> tuple[list[int], list[int]]:
-        """(train, validation) record indices of the seeded hold-out of the training split."""
+        """(train, validation) record indices of the seeded hold-out of the training split (read once)."""
         folder, name = self._ref(self.splits["train"][1])
         n = len(fmt.read_split(folder, name, check_files=False))
         n = min(n, self.limit.get("train", n))
@@ -262,7 +264,11 @@ class SpacecraftDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         return self._loader("validation", False)
 
+    def test_loaders(self) -> list[DataLoader]:
+        """One loader per test set, in :attr:`test_splits` order (Lightning's dataloader index)."""
+        return [self._loader(s, False) for s in self.test_splits]
+
     def test_dataloader(self) -> DataLoader | list[DataLoader]:
-        """One loader, or one per test domain in :attr:`test_splits` order (Lightning's index)."""
-        loaders = [self._loader(s, False) for s in self.test_splits]
+        """The test loader, or one per test domain (:meth:`test_loaders`)."""
+        loaders = self.test_loaders()
         return loaders if self.test_domains else loaders[0]

@@ -65,7 +65,7 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
                 status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
             metrics = train_fn(cfg, cell.run_id)
-            domains = [d for d in cell.cell.test_domains.split(",") if d]
+            domains = tracking.split_domains(cell.cell.test_domains)
             poses = tracking.pose_outputs(json.loads(cell.cell.task_meta), domains)
             status.update(status="FINISHED", heads=_head_summaries(out, metrics, poses))
             # the sweepers' objective: the first pose head's median SPEED
@@ -112,21 +112,16 @@ def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> d
     """{head: [median, lo, hi]} of each pose output (``H`` or ``lightbox/H``): the median SPEED and
     its bootstrap interval."""
     from mtlpose.sweep.stats import bootstrap_median
+    from mtlpose.training.module import read_rows
 
     rows = out / "test_per_image.csv"
-    scores = {}
-    if rows.is_file():
-        import pandas as pd
-
-        scores = pd.read_csv(rows)
+    scores = read_rows(rows) if rows.is_file() else {}
     summary = {}
     for head in heads:
         key = f"test/{head}/speed_median"
         if key in metrics:
-            domain, _, code = head.rpartition("/")
-            col = f"{code}/speed"
-            rows = scores[scores["domain"] == domain] if domain and "domain" in scores else scores
-            ci = bootstrap_median(rows[col].to_numpy()) if col in rows else (metrics[key],) * 3
+            col = f"{head}/speed"
+            ci = bootstrap_median(scores[col].dropna().to_numpy()) if col in scores else (metrics[key],) * 3
             summary[head] = [round(float(v), 4) for v in ci]
     return summary
 

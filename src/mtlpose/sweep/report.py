@@ -62,7 +62,7 @@ def task_meta(cells: pd.DataFrame) -> dict[str, dict]:
 def domains_of(cells: pd.DataFrame) -> list[str]:
     """The named test domains of the sweep's runs (SPEED+: lightbox, sunlamp), [] for one test set."""
     tags = cells.get("test_domains", pd.Series(dtype=str)).dropna()
-    return next((t.split(",") for t in tags if t), [])
+    return next((tracking.split_domains(t) for t in tags if t), [])
 
 
 def pose_heads(cells: pd.DataFrame) -> list[str]:
@@ -139,6 +139,8 @@ PER_IMAGE_ARTIFACT = "eval/test_per_image.csv"
 
 def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
     """{run_id: per-image test CSV} of every FINISHED cell (a reused cell reads the run that trained)."""
+    from mtlpose.training.module import read_rows  # the CSV's writer (imports torch: not at start-up)
+
     out = {}
     if cells.empty:
         return out
@@ -151,19 +153,8 @@ def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
             except Exception as e:  # noqa: BLE001 - a cell without the CSV gets no interval, not a crash
                 log.warning("no per-image scores for run %s: %s", source, e)
                 continue
-            out[row.run_id] = _wide(pd.read_csv(path))
+            out[row.run_id] = read_rows(path)
     return out
-
-
-def _wide(df: pd.DataFrame) -> pd.DataFrame:
-    """Per-image scores indexed by filename; with test domains by (domain, filename), each domain's
-    columns prefixed ``<domain>/`` (so ``lightbox/H/speed`` is H's SPEED on lightbox)."""
-    if "domain" not in df:
-        return df.set_index("filename").sort_index()
-    parts = {
-        d: g.drop(columns="domain").set_index("filename").add_prefix(f"{d}/") for d, g in df.groupby("domain")
-    }
-    return pd.concat(parts, names=["domain"]).sort_index()
 
 
 def _scores(images: dict[str, pd.DataFrame], run_id: str, head: str) -> pd.Series | None:
@@ -401,7 +392,7 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
     headline metrics, the last epoch's mean weights."""
     meta = task_meta(cells)
     heads = pose_heads(cells)
-    domains = domains_of(cells) or [""]
+    domains = domains_of(cells)
     rows = []
     for r in cells.itertuples():
         # a single-task cell is the same under every strategy: it trained under whichever came first
@@ -419,9 +410,11 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
             fail = cells.at[r.Index, f"test/{head}/failures"] if f"test/{head}/failures" in cells else nan
             row[f"{head} failures"] = "" if fail != fail else f"{fail:.0f}"
         for code, m in meta.items():
-            for name in (f"{d}/{code}".lstrip("/") for d in domains):
+            if m.get("pose"):
+                continue
+            for name in tracking.outputs([code], domains):
                 col = f"test/{name}/{m['headline']}"
-                if not m.get("pose") and col in cells:
+                if col in cells:
                     v = cells.at[r.Index, col]
                     row[f"{name} {m['headline']}"] = "" if v != v else f"{v:.3f}"
         weights = [

@@ -123,12 +123,20 @@ def data_domains(data_cfg) -> list[str]:
     return list(test) if isinstance(test, Mapping) else []
 
 
+def split_domains(tag: str) -> list[str]:
+    """The domains of a ``test_domains`` tag (comma-separated; "" or missing: none)."""
+    return [d for d in (tag or "").split(",") if d]
+
+
+def outputs(codes: Sequence[str], domains: Sequence[str] = ()) -> list[str]:
+    """How a run names the test metrics of each task code: ``<code>`` (``test/<code>/...``), or with
+    test domains ``<domain>/<code>`` (``test/<domain>/<code>/...``), the domains of one code side by side."""
+    return [f"{d}/{c}" for c in codes for d in domains] if domains else list(codes)
+
+
 def pose_outputs(meta: Mapping[str, Mapping], domains: Sequence[str] = ()) -> list[str]:
-    """What a run scores as pose: each pose task's code (``test/<code>/...``), or with test domains
-    ``<code>`` x ``<domain>`` as ``<domain>/<code>`` (``test/<domain>/<code>/...``), the domains of
-    one code side by side."""
-    codes = [c for c, m in meta.items() if m.get("pose")]
-    return [f"{d}/{c}" for c in codes for d in domains] if domains else codes
+    """:func:`outputs` of the tasks that produce a pose."""
+    return outputs([c for c, m in meta.items() if m.get("pose")], domains)
 
 
 def prior_key(output: str, metric: str = "speed_median") -> str:

@@ -74,9 +74,9 @@ def main() -> None:
         print(f"no sweep in experiment {name!r} of {uri} yet: open {ui_base(uri)}")
         return
     tags = client.get_run(parent).data.tags
-    sweep_id, domains = tags["sweep_id"], [d for d in tags.get("test_domains", "").split(",") if d]
-    key = share_view(client, exp.experiment_id, sweep_id, pose_heads(domains))
-    print(f"sweep {sweep_id}: {view_url(ui_base(uri), exp.experiment_id, key)}")
+    domains = tracking.split_domains(tags.get("test_domains", ""))
+    key = share_view(client, exp.experiment_id, tags["sweep_id"], pose_heads(domains))
+    print(f"sweep {tags['sweep_id']}: {view_url(ui_base(uri), exp.experiment_id, key)}")
 
 
 if __name__ == "__main__":

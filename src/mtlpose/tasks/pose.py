@@ -130,20 +130,20 @@ def decode_translation(
     """EfficientPose translation: projected centre = anchor centre + (dx, dy) * stride, back-projected.
 
     Args:
-        raw: (M, 3) raw (dx, dy, z) outputs.
-        centres: (M, 2) anchor centres, input pixels.
-        strides: (M,) anchor strides, pixels.
-        K: (M, 3, 3) intrinsics at the input resolution.
+        raw: (..., 3) raw (dx, dy, z) outputs.
+        centres: (..., 2) anchor centres, input pixels.
+        strides: (...) anchor strides, pixels.
+        K: (..., 3, 3) intrinsics at the input resolution.
         depth_offset_m, depth_scale_m: z = offset + scale * raw_z, metres.
-        dist: (M, n) lens distortion (OpenCV order) or None; the centre is undistorted before it
+        dist: (..., n) lens distortion (OpenCV order) or None; the centre is undistorted before it
             is back-projected, so the ray is the lens's.
 
     Returns:
-        (M, 3) translation in the camera frame, metres.
+        (..., 3) translation in the camera frame, metres.
     """
     c = centres + raw[..., :2] * strides[..., None]
     if dist is not None and bool(dist.ne(0).any()):
-        c = undistort_points(c[:, None], K, dist.to(c.dtype))[:, 0]
+        c = undistort_points(c[..., None, :], K, dist.to(c.dtype))[..., 0, :]
     z = depth_offset_m + depth_scale_m * raw[..., 2]
     x = (c[..., 0] - K[..., 0, 2]) * z / K[..., 0, 0]
     y = (c[..., 1] - K[..., 1, 2]) * z / K[..., 1, 1]

@@ -87,32 +87,26 @@ class References(L.Callback):
         self.out_dir, self.untrained = Path(out_dir), untrained
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        if not trainer.is_global_zero or _recorded(trainer, metric=_prior_keys(trainer.datamodule)[0]):
-            return
         dm = trainer.datamodule
+        # each test set's key prefix: "test" -> "", "test/<domain>" -> "<domain>/"
+        prefixes = [f"{d}/" if (d := s.partition("/")[2]) else "" for s in dm.test_splits]
+        if not trainer.is_global_zero or _recorded(trainer, metric=f"prior/{prefixes[0]}speed_median"):
+            return
         dm.setup("fit")
         dm.setup("test")
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        loaders = dm.test_dataloader()
-        loaders = loaders if isinstance(loaders, list) else [loaders]
         scores: dict[str, dict[str, float]] = {"prior": {}, **({"untrained": {}} if self.untrained else {})}
         train = dm.datasets["train"].records
-        for split, loader in zip(dm.test_splits, loaders, strict=True):
-            domain = split[len("test") :]  # "" or "/<domain>"
-            prior = prior_metrics(train, dm.datasets[split].records)
-            scores["prior"].update({f"{domain[1:]}/{k}".lstrip("/"): v for k, v in prior.items()})
+        for split, pre, loader in zip(dm.test_splits, prefixes, dm.test_loaders(), strict=True):
+            scores["prior"].update(
+                {pre + k: v for k, v in prior_metrics(train, dm.datasets[split].records).items()}
+            )
             if self.untrained:
-                untrained = pl_module.evaluate(loader)
-                scores["untrained"].update({f"{domain[1:]}/{k}".lstrip("/"): v for k, v in untrained.items()})
+                scores["untrained"].update({pre + k: v for k, v in pl_module.evaluate(loader).items()})
         for name, values in scores.items():
             (self.out_dir / f"{name}.json").write_text(json.dumps(values, indent=1))
             if trainer.logger is not None:
                 trainer.logger.log_metrics({f"{name}/{k}": v for k, v in values.items()}, step=0)
-
-
-def _prior_keys(dm) -> list[str]:
-    """The label prior's median SPEED key of each test set (``prior/speed_median`` for one)."""
-    return [f"prior{s[len('test') :]}/speed_median" for s in dm.test_splits]
 
 
 class EpochCurve(L.Callback):
@@ -170,8 +164,7 @@ class TestOutputs(L.Callback):
         write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
         (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
-        loaders = dm.test_dataloader()
-        batch = next(iter(loaders[0] if isinstance(loaders, list) else loaders))
+        batch = next(iter(dm.test_loaders()[0]))
         batch = {k: v.to(pl_module.device) for k, v in batch.items()}
         figure = prediction_figure(pl_module, batch, out / "figures" / "qualitative.png")
         client, run_id = _mlflow(trainer)

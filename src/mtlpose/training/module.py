@@ -86,6 +86,21 @@ def write_rows(path: Path, sets: Mapping[str, tuple[Sequence[Mapping], Sequence]
         w.writerows(rows)
 
 
+def read_rows(path: str | Path):
+    """The per-image test CSV of :func:`write_rows` as a DataFrame indexed by filename; with test
+    domains indexed by (domain, filename), each domain's columns prefixed ``<domain>/`` (so
+    ``lightbox/H/speed`` is H's SPEED on lightbox, NaN on the other domains' rows)."""
+    import pandas as pd
+
+    df = pd.read_csv(path)
+    if "domain" not in df:
+        return df.set_index("filename").sort_index()
+    parts = {
+        d: g.drop(columns="domain").set_index("filename").add_prefix(f"{d}/") for d, g in df.groupby("domain")
+    }
+    return pd.concat(parts, names=["domain"]).sort_index()
+
+
 class MTLModule(L.LightningModule):
     """Multi-task training, validation and test.
 
