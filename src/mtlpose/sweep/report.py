@@ -322,7 +322,8 @@ def _plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: f
         ax2.errorbar(x, sub["median"], yerr=np.nan_to_num(merr), fmt="o", ms=3, capsize=2, color=color)
     ax.axhline(0, color="k", lw=0.8)
     ax.set_ylabel(f"% change of {head} SPEED median\n(positive = better)")
-    ax.set_title(f"{head}: change vs single-task {head} (95 % intervals; hatched: contains 0)")
+    # two lines: a grid of one or two configurations gives a narrow figure
+    ax.set_title(f"{head}: change vs single-task {head}\n(95 % intervals; hatched: contains 0)")
     ax.legend(fontsize=8, ncols=min(len(strategies), 4))
     ax2.axhline(base, color="k", lw=1.0, label=f"single-task {head} {base:.3f}")
     if prior == prior:
