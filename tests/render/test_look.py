@@ -1,6 +1,5 @@
-"""The two looks: the simple look pinned byte for byte, the realistic look's camera and Earth."""
+"""The two looks: the simple look pinned to reference renders, the realistic look's camera and Earth."""
 
-import hashlib
 import json
 import math
 from pathlib import Path
@@ -18,82 +17,132 @@ from .test_cli import _compose
 
 pytestmark = pytest.mark.render
 
-# sha256 of the files of 4 images of preset=quick and preset=learn (num_images=4), recorded with the
-# renderer as it was before the looks existed (llvm_ad_rgb). ``render_settings.json`` is the
-# settings file as written before the merge.
-PINNED = {
-    "quick": {
-        "images/img000000.png": "584cd6442a49449289278099a0d14a33d1cd55423dfe9df6de190b61e86f958f",
-        "images/img000001.png": "676155e8d485f8a31fd31e51f9bd3195e8e6de7f14bc6c9e16ab0f18d068cf9b",
-        "images/img000002.png": "bdd1601be0fd59c5e01452f81f630e367fb99b308d626f6b19e6505d17c8be41",
-        "images/img000003.png": "05fb42477d3956f3bed2c6fa1fc3a28a74ed69f16fa4f0f6da9833120d125d0b",
-        "masks/img000000.png": "8c71cfa388e2b9147ad78232147a29648645ec40309865585c44d6dc5274e686",
-        "masks/img000001.png": "a8ae92a09cf0ecf9e6f97ef66635313228c369885195936d954f77473062b715",
-        "masks/img000002.png": "71b45074585d865a49cf05b0ab30ecc2a724f87b11323a34053cc662688f1101",
-        "masks/img000003.png": "5af0704581dfc86aaa1be1a8af142e6929403662c25f914d0380e63d8e71adc2",
-        "labels/img000000.json": "991351ddb2f8328d8f26b93884ddbbe75f9c23fe44440d27af03f4d7a8c1f522",
-        "labels/img000001.json": "02ac6ebb459db89ddac613bf0b9b69458ac63a4fece74d11bca83c5f4468188d",
-        "labels/img000002.json": "cbbf505bdb99e84c74671801805555b15d71e6d9b5b9637404354be3b463c6a1",
-        "labels/img000003.json": "a57feec6145608e20738bb9e51599b0faf2d05e33958cb793b2bd503310496a4",
-        "render_settings.json": "f8d3b981fcd82c1a989114803b4bb3aca3f1f7c267da6984ddece482269bebcb",
-    },
-    "learn": {
-        "images/img000000.png": "c705a987cef4853aa1b2880887387b65c490b4edc45dbdc4a7e077236e4c9545",
-        "images/img000001.png": "b4097c964aba559dfdd1a10414dd12cd73dd077b441d71b7fa06f9bfb6b88565",
-        "images/img000002.png": "e37b46fea1129e21775ab1d5fa6bb734d4da746c5703cf555aa1c0f818833594",
-        "images/img000003.png": "142f8568a8daa2dd1d7ffb1bfed4b93de82bcb1d0512cf4f120c38890a4b7218",
-        "masks/img000000.png": "57dbdfbfccd28d3873d4705d324a3ff951642a323d3473747230737bc9ee671b",
-        "masks/img000001.png": "d01bb547aa8cc552e553e7d058ca14f2ddece8bbe9537f709e205b95870c59eb",
-        "masks/img000002.png": "61dad4c179e2fb928aa265c5d873f42dd6b4e1e0543733b969908a806772b09b",
-        "masks/img000003.png": "90b870d5af7d15d97e15698591a819ea6131235c8e97ec96f7e79b26d719e952",
-        "labels/img000000.json": "0b5c2f0f792a0975dc8a329018ec35a32df171f941b83cec27053525779cd99b",
-        "labels/img000001.json": "7b334a79477bb70f29c634f46c9e67331ffaae1b9a233bf71288a14e88c26578",
-        "labels/img000002.json": "bc1b13dc6e68fcc7f51673ef9efde35e4388781d52814f2da82aebba3f90699e",
-        "labels/img000003.json": "473243a179ee490cc8b52e11f07344d5e123590a9f31f7670f8ce12ca408154a",
-        "render_settings.json": "469e3d6022daa88b57201ed14ee9f40045c6ff885ebc2727b186c55bd76665d3",
-    },
-}
+# The renders of 4 images of preset=quick and preset=learn (num_images=4) as the renderer wrote them
+# before the looks existed (llvm_ad_rgb), kept in tests/render/reference/<preset>/. They are compared by
+# value, not by hash: numpy picks its SIMD kernels by CPU, so the last digits of a float printed as
+# text differ between machines (an AVX-512 and an AVX2 CPU print different label files for the same
+# render), while a real change of the renderer moves a keypoint by far more than the tolerance.
+REFERENCE = Path(__file__).parent / "reference"
 
+# Tolerances, each far below what a renderer change produces and far above float rounding:
+# keypoints and box in pixels, the pose to float64 precision, other floats relative.
+TOL = {"keypoints_px": 1e-6, "bbox_xyxy": 1e-6, "q_vbs2tango_true": 1e-12, "r_Vo2To_vbs_true": 1e-12}
+REL = 1e-9
+IMAGE_LEVELS = 1  # an image pixel may differ by at most 1 of 255 levels ...
+IMAGE_SHARE = 0.005  # ... in at most 0.5 % of its values
+MASK_SHARE = 0.01  # a mask may flip at most 1 % as many pixels as the target covers (edge pixels)
 
-def _sha(b: bytes) -> str:
-    return hashlib.sha256(b).hexdigest()
-
-
-# The hashes were taken from the renderer before the looks existed, with these settings: "quick" is the
-# quick preset of that time (all attitudes, 1-25 m, written at 256 px), "learn" the learn preset.
+# "quick" is the quick preset of that time (all attitudes, 1-25 m, written at 256 px, the simple look),
+# "learn" the learn preset of that time.
 PINNED_SETTINGS = {
     "quick": [
         "preset=quick",
+        "look=simple",
         "resolution.write=256",
         "poses.range_m=[1.0,25.0]",
         "poses.center_margin=0.1",
         "poses.attitude_spread_deg=180",
         "poses.attitude_nominal=[1.0,0.0,0.0,0.0]",
     ],
-    "learn": ["preset=learn"],
+    "learn": ["preset=learn", "look=simple"],
 }
 
 
+def _value_differences(got, want, where: str, key: str = "") -> list[str]:
+    """Where two JSON values differ beyond the tolerances (``key`` picks a float's tolerance)."""
+    if isinstance(want, dict):
+        if not isinstance(got, dict) or set(got) != set(want):
+            return [f"{where}: keys {sorted(got) if isinstance(got, dict) else got} != {sorted(want)}"]
+        return [d for k in want for d in _value_differences(got[k], want[k], f"{where}.{k}", k)]
+    if isinstance(want, list):
+        if not isinstance(got, list) or len(got) != len(want):
+            return [f"{where}: {got} != {want}"]
+        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _value_differences(g, w, f"{where}[{i}]", key)]
+    if isinstance(want, float) and not isinstance(got, bool) and isinstance(got, int | float):
+        tol = TOL.get(key, REL * max(1.0, abs(want)))
+        return [] if abs(got - want) <= tol else [f"{where}: {got!r} != {want!r} (tolerance {tol:g})"]
+    return [] if type(got) is type(want) and got == want else [f"{where}: {got!r} != {want!r}"]
+
+
+def render_differences(got: Path, want: Path) -> list[str]:
+    """What differs between the dataset folder ``got`` and the reference ``want`` beyond the stated
+    tolerances: the settings, every label value, every image and mask pixel."""
+    from mtlpose.render.writer import read_png
+
+    diffs = []
+    for sub in ("images", "masks", "labels"):
+        names = sorted(p.name for p in (want / sub).iterdir())
+        if sorted(p.name for p in (got / sub).iterdir()) != names:
+            diffs.append(f"{sub}: other files than {names}")
+            continue
+        for name in names:
+            if sub == "labels":
+                g, w = (json.loads((d / sub / name).read_text()) for d in (got, want))
+                diffs += _value_differences(g, w, f"{sub}/{name}")
+                continue
+            g, w = (read_png(d / sub / name).astype(int) for d in (got, want))
+            if g.shape != w.shape:
+                diffs.append(f"{sub}/{name}: shape {g.shape} != {w.shape}")
+                continue
+            off = np.abs(g - w)
+            if sub == "masks" and (off > 0).sum() > max(2, MASK_SHARE * (w > 0).sum()):
+                diffs.append(f"{sub}/{name}: {(off > 0).sum()} pixels differ ({(w > 0).sum()} in the target)")
+            if sub == "images" and (off.max() > IMAGE_LEVELS or (off > 0).mean() > IMAGE_SHARE):
+                diffs.append(f"{sub}/{name}: up to {off.max()} levels, {(off > 0).mean():.2%} of values differ")
+    return diffs
+
+
 @pytest.mark.parametrize("preset", ["quick", "learn"])
-def test_simple_look_is_byte_identical_to_the_old_renderer(tmp_path, preset):
+def test_simple_look_renders_as_the_old_renderer(tmp_path, preset):
     from mtlpose.render.variant import find_llvm
 
     if not find_llvm():
-        pytest.skip("the pinned hashes are llvm_ad_rgb renders")
+        pytest.skip("the reference renders are llvm_ad_rgb renders")
     cfg = _compose(
         *PINNED_SETTINGS[preset], "num_images=4", f"out_dir={tmp_path}", "progress=false", "contact_sheet=0"
     )
     s = settings_from_config(cfg)
     assert s.look == "simple"
-    assert _sha(json.dumps(s.fingerprint(), indent=2).encode()) == PINNED[preset]["render_settings.json"]
+    want = json.loads((REFERENCE / preset / "render_settings.json").read_text())
+    assert _value_differences(json.loads(json.dumps(s.fingerprint())), want, "render_settings") == []
     DatasetRenderer(s).run()
-    got = {
-        f"{sub}/{p.name}": _sha(p.read_bytes())
-        for sub in ("images", "masks", "labels")
-        for p in sorted((tmp_path / sub).iterdir())
-    }
-    want = {k: v for k, v in PINNED[preset].items() if k != "render_settings.json"}
-    assert got == want
+    assert render_differences(tmp_path, REFERENCE / preset) == []
+
+
+def test_the_reference_comparison_catches_a_real_change(tmp_path):
+    """The comparison above is not blind: a keypoint moved by 1e-5 px, a pose component changed in
+    its 10th digit, one image pixel two levels brighter and a mask grown by one pixel each fail."""
+    import shutil
+
+    import cv2
+
+    from mtlpose.render.writer import read_png, write_png
+
+    ref = REFERENCE / "learn"
+    assert render_differences(ref, ref) == []
+    cases = {}
+    for case in ("keypoint", "pose", "image", "mask"):
+        d = tmp_path / case
+        shutil.copytree(ref, d)
+        cases[case] = d
+    label = cases["keypoint"] / "labels" / "img000002.json"
+    data = json.loads(label.read_text())
+    data["keypoints_px"][5][1] += 1e-5
+    label.write_text(json.dumps(data))
+    label = cases["pose"] / "labels" / "img000001.json"
+    data = json.loads(label.read_text())
+    data["r_Vo2To_vbs_true"][2] *= 1 + 1e-10
+    label.write_text(json.dumps(data))
+    image = read_png(ref / "images" / "img000003.png").copy()
+    image[10, 20, 1] = min(255, int(image[10, 20, 1]) + 2) if image[10, 20, 1] < 254 else 250
+    write_png(cases["image"] / "images" / "img000003.png", image)
+    mask = cv2.dilate(read_png(ref / "masks" / "img000000.png"), np.ones((3, 3), np.uint8))
+    write_png(cases["mask"] / "masks" / "img000000.png", mask)
+    where = {case: render_differences(d, ref) for case, d in cases.items()}
+    assert [w.split(":")[0] for w in where["keypoint"]] == ["labels/img000002.json.keypoints_px[5][1]"]
+    assert [w.split(":")[0] for w in where["pose"]] == ["labels/img000001.json.r_Vo2To_vbs_true[2]"]
+    assert [w.split(":")[0] for w in where["image"]] == ["images/img000003.png"]
+    assert [w.split(":")[0] for w in where["mask"]] == ["masks/img000000.png"]
 
 
 def _realistic(out_dir, *overrides, num_images=6, seed=3):
