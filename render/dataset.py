@@ -87,7 +87,7 @@ class RenderSettings:
         merge: write split files and contact sheet when the dataset is complete.
         png_compression: zlib level of the PNGs (0-9).
         contact_sheet: images on the contact sheet (0: none).
-        progress: show a progress bar.
+        progress: show a progress bar (on a terminal only).
         look: ``simple`` (flat-shaded boxes, images kept byte for byte) or ``realistic`` (detailed
             Tango, analytic Earth, camera model; see :mod:`mtlpose.render.look`).
         realism: settings of the realistic look.
@@ -497,7 +497,8 @@ class DatasetRenderer:
         lean = lean_pool() if self.scene.variant.startswith("llvm") else nullcontext()
         with lean, ThreadPoolExecutor(max_workers=1) as pool:
             pending = None
-            for i in tqdm(indices, unit="img", disable=not progress, smoothing=0.1):
+            # a bar on a terminal only (disable=None): a log file gets the render log's lines alone
+            for i in tqdm(indices, unit="img", disable=None if progress else True, smoothing=0.1):
                 out = self._render(i)
                 if pending is not None:
                     pending.result()

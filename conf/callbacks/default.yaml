@@ -28,14 +28,14 @@ timings:
 epochs:                      # epochs.csv: the epoch means and validation summaries, one row per epoch
   _target_: mtlpose.training.callbacks.EpochCurve
   path: ${paths.output_dir}/epochs.csv
-test_outputs:                # per-image CSV, metrics.json, qualitative figure, all as artifacts
+test_outputs:                # per-image CSV, metrics.json, qualitative figure, weights, all as artifacts
   _target_: mtlpose.training.callbacks.TestOutputs
   out_dir: ${paths.output_dir}
-  log_checkpoint: ${tracking.log_checkpoint}
-checkpoint:                  # last.ckpt (resume) and the last epoch's
+  log_model: ${tracking.log_model}
+checkpoint:                  # resume point: the last epoch's, once (last.ckpt links to it); deleted when the run FINISHED
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch{epoch:03d}"
   auto_insert_metric_name: false
-  save_last: true
+  save_last: link
   save_top_k: 1

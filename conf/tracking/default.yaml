@@ -1,7 +1,7 @@
 # MLflow: a local sqlite store by default; MLFLOW_TRACKING_URI (or tracking.uri=...) points at a server.
 uri: ${oc.env:MLFLOW_TRACKING_URI,sqlite:///${paths.output_root}/mlflow.db}
 experiment_name: mtlpose
-log_checkpoint: true
+log_model: true             # a finished run's weights (model/weights.pt) as its artifact, else in its folder
 logger:                      # Lightning's logger; the run itself is opened by mtlpose.sweep.tracking
   _target_: lightning.pytorch.loggers.MLFlowLogger
   experiment_name: ${tracking.experiment_name}

@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -128,3 +129,20 @@ def test_cli_rejects_a_lens_that_contradicts_the_fov(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert "6735.5 px" in proc.stderr and "1623.9 px" in proc.stderr
     assert not any(tmp_path.iterdir())
+
+
+def test_render_log_to_a_file_has_no_progress_frames(tmp_path):
+    """`mtlpose-render > log 2>&1`: no carriage-return frames of a bar, and the log still says how
+    long the render took (progress=true is the default: the bar is for terminals only)."""
+    log = tmp_path / "render.log"
+    with log.open("w") as f:
+        proc = subprocess.run(
+            [
+                sys.executable, "-m", "mtlpose.render.cli", f"out_dir={tmp_path / 'ds'}", "num_images=3",
+                "resolution.render=64", "resolution.write=32", "spp=2", "look=simple", "contact_sheet=0",
+            ],
+            stdout=f, stderr=subprocess.STDOUT, timeout=300,
+        )  # fmt: skip
+    text = log.read_text()
+    assert proc.returncode == 0, text[-2000:]
+    assert "\r" not in text and re.search(r"rendered 3 images in \d+\.\d s", text), text[-2000:]

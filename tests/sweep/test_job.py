@@ -110,3 +110,24 @@ def test_multirun_cell_fails_quietly_when_recording_and_status_file_fail(job_cfg
     messages = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
     assert any("could not mark run" in m for m in messages)
     assert any("could not write the cell status file" in m for m in messages)
+
+
+@pytest.mark.parametrize("multirun", [True, False])
+def test_a_finished_cell_started_again_in_its_folder_is_reused_not_retrained(
+    job_cfg, stores, tmp_path, multirun
+):
+    """A FINISHED run deletes its resume checkpoint; started again in the same folder (the id file
+    still there) it is found by its config and reused, never trained again from scratch."""
+    out = tmp_path / "cell"
+    cfg = job_cfg(stores[0], multirun=multirun)
+    assert job.run_cell(cfg, lambda cfg, run_id: {"test/P/speed_median": 0.5}) == 0.5
+    assert (out / tracking.RUN_ID_FILE).is_file() and not (out / "checkpoints").exists()
+
+    def must_not_train(cfg, run_id):
+        raise AssertionError("a finished cell was trained again")
+
+    job.run_cell(job_cfg(stores[0], multirun=multirun), must_not_train)
+    client = tracking.client_for(stores[0])
+    runs = client.search_runs([tracking.experiment_id(client, "jobs")])
+    assert sorted(r.info.status for r in runs) == ["FINISHED", "FINISHED"]
+    assert sum("reused_from" in r.data.tags for r in runs) == 1

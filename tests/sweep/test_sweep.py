@@ -19,7 +19,7 @@ TINY = [
     "trainer.max_epochs=1",
     "++trainer.limit_train_batches=2",
     "data.batch_size=4",
-    "tracking.log_checkpoint=false",
+    "tracking.log_model=false",
 ]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]

@@ -3,6 +3,7 @@
 import csv
 import json
 
+import lightning as L
 import mlflow
 import pytest
 import torch
@@ -36,7 +37,7 @@ def overrides(root, out, db, *extra):
 
 
 @pytest.mark.slow
-def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
+def test_train_end_to_end_keeps_the_weights_once(toy_root, tmp_path, make_cfg):
     out, db = tmp_path / "run", tmp_path / "mlflow.db"
     metrics = train(make_cfg(overrides(toy_root, out, db, "tasks=phbs", "eval_untrained=true")))
     for code in ("P", "H"):
@@ -77,25 +78,56 @@ def test_train_end_to_end_and_resume(toy_root, tmp_path, make_cfg):
     assert len(rows) == 8 and rows[0]["filename"].endswith(".png") and "H/speed" in rows[0]
     assert json.loads((out / "metrics.json").read_text()) == pytest.approx(metrics)
 
-    # a finished run rebuilds from its saved config with the trained weights
+    # a FINISHED run keeps its weights once, as the run's artifact, and no checkpoint
+    assert not list(out.rglob("*.ckpt")) and not (out / "checkpoints").exists()
+    assert [a.path for a in client.list_artifacts(run_id, "model")] == ["model/weights.pt"]
+    saved = torch.load(
+        client.download_artifacts(run_id, "model/weights.pt", str(tmp_path)), weights_only=False
+    )
+    assert not any("optimizer" in k for k in saved) and set(saved) == {"state_dict"}
+    # ... from which it rebuilds with its saved config and scores what the run scored
     cfg = make_cfg(overrides(toy_root, out, db, "tasks=phbs"))
     (out / ".hydra").mkdir()
     OmegaConf.save(cfg, out / ".hydra" / "config.yaml")
-    module, _ = load_run(out)
-    saved = torch.load(out / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
-    assert torch.equal(
-        module.state_dict()["net.heads.heatmap.head.out.conv_pw.weight"],
-        saved["net.heads.heatmap.head.out.conv_pw.weight"],
-    )
+    module, dm = load_run(out)
+    again = L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
+    again.test(module, datamodule=dm, verbose=False)
+    for key in ("test/H/speed_median", "test/P/speed_median", "test/S/iou_median"):
+        assert float(again.callback_metrics[key]) == pytest.approx(metrics[key], rel=1e-4), key
 
-    # a killed run restarted in the same folder resumes from last.ckpt, into the same MLflow run
-    assert (out / "checkpoints" / "last.ckpt").is_file()
-    train(make_cfg(overrides(toy_root, out, db, "tasks=phbs", "trainer.max_epochs=2")))
+
+class CrashAtEpoch(L.Callback):
+    """Raise when epoch ``epoch`` starts: a run stopped mid-training, its resume point kept."""
+
+    def __init__(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        if trainer.current_epoch == self.epoch:
+            raise RuntimeError(f"stopped at epoch {self.epoch}")
+
+
+CRASH = ["+callbacks.crash._target_=tests.training.test_train.CrashAtEpoch", "+callbacks.crash.epoch=1"]
+
+
+@pytest.mark.slow
+def test_a_stopped_run_resumes_into_the_same_run(toy_root, tmp_path, make_cfg):
+    """Stopped in epoch 1 of 2: the folder keeps its resume point (one checkpoint file, last.ckpt a
+    link to it); restarted in the same folder it resumes into the same MLflow run, then drops it."""
+    out, db = tmp_path / "run", tmp_path / "mlflow.db"
+    with pytest.raises(RuntimeError, match="stopped at epoch 1"):
+        train(make_cfg(overrides(toy_root, out, db, "trainer.max_epochs=2", *CRASH)))
+    ckpts = out / "checkpoints"
+    assert (ckpts / "last.ckpt").is_symlink() and len([p for p in ckpts.iterdir() if not p.is_symlink()]) == 1
+    run_id = (out / "mlflow_run_id.txt").read_text()
+    train(make_cfg(overrides(toy_root, out, db, "trainer.max_epochs=2")))
     assert (out / "mlflow_run_id.txt").read_text() == run_id
     epochs = [r["epoch"] for r in csv.DictReader((out / "epochs.csv").open())]
     assert epochs == ["0", "1"]
+    client = mlflow.MlflowClient(f"sqlite:///{db}")
     steps = [m.step for m in client.get_metric_history(run_id, "train/loss_P")]
     assert steps == sorted(steps) and len(steps) == 4
+    assert client.get_run(run_id).info.status == "FINISHED" and not ckpts.exists()
 
 
 def test_error_empty_task_set(toy_root, tmp_path, make_cfg):
@@ -119,7 +151,8 @@ def test_resume_into_another_store_records_params_and_prior_again(toy_root, tmp_
     """The run-id file names a run of another store: the checkpoint resumes into a new run, which
     gets the parameters and reference scores the resumed fit would otherwise skip."""
     out = tmp_path / "run"
-    train(make_cfg(overrides(toy_root, out, tmp_path / "a.db")))
+    with pytest.raises(RuntimeError, match="stopped at epoch 1"):
+        train(make_cfg(overrides(toy_root, out, tmp_path / "a.db", "trainer.max_epochs=2", *CRASH)))
     train(make_cfg(overrides(toy_root, out, tmp_path / "b.db", "trainer.max_epochs=2")))
     client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'b.db'}")
     (run,) = client.search_runs([client.get_experiment_by_name("mtlpose").experiment_id])

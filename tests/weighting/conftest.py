@@ -73,7 +73,7 @@ def train_config(toy_data, tmp_path):
                     "trainer.log_every_n_steps=1",
                     f"paths.output_dir={out}",
                     f"tracking.uri=sqlite:///{tmp_path}/mlflow.db",
-                    "tracking.log_checkpoint=false",
+                    "tracking.log_model=false",
                     *overrides,
                 ],
             )

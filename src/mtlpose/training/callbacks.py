@@ -16,13 +16,17 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import lightning as L
+import torch
 
 from mtlpose.data.format import describe
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.module import write_rows
 from mtlpose.training.prior import prior_metrics
 
-__all__ = ["EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
+__all__ = ["WEIGHTS", "EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
+
+# A finished run's weights, relative to its output folder and as its MLflow artifact path
+WEIGHTS = Path("model") / "weights.pt"
 
 log = logging.getLogger(__name__)
 
@@ -150,11 +154,15 @@ class EpochCurve(L.Callback):
 
 class TestOutputs(L.Callback):
     """After the test: the per-image CSV, ``metrics.json``, the steps trained, the qualitative figure
-    of the first test batch, and all of them (and the epoch curve, and the checkpoint with
-    ``log_checkpoint``) as MLflow artifacts of the run."""
+    of the first test batch, and all of them (and the epoch curve) as MLflow artifacts of the run.
 
-    def __init__(self, out_dir: str | Path, log_checkpoint: bool = False) -> None:
-        self.out_dir, self.log_checkpoint = Path(out_dir), log_checkpoint
+    The network's weights (``model/weights.pt``: the module's ``state_dict``, no optimiser state)
+    are kept once: with ``log_model`` as an artifact of the run (and not in the run folder), else in
+    the run folder. :func:`mtlpose.training.train.load_run` reads them from either place.
+    """
+
+    def __init__(self, out_dir: str | Path, log_model: bool = True) -> None:
+        self.out_dir, self.log_model = Path(out_dir), log_model
 
     def on_test_end(self, trainer, pl_module) -> None:
         if not trainer.is_global_zero:
@@ -167,6 +175,9 @@ class TestOutputs(L.Callback):
         batch = next(iter(dm.test_loaders()[0]))
         batch = {k: v.to(pl_module.device) for k, v in batch.items()}
         figure = prediction_figure(pl_module, batch, out / "figures" / "qualitative.png")
+        weights = out / WEIGHTS
+        weights.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({"state_dict": pl_module.state_dict()}, weights)
         client, run_id = _mlflow(trainer)
         if client is None:
             return
@@ -179,9 +190,9 @@ class TestOutputs(L.Callback):
         ):
             if path.is_file():
                 client.log_artifact(run_id, str(path), where)
-        last = out / "checkpoints" / "last.ckpt"
-        if self.log_checkpoint and last.exists():
-            client.log_artifact(run_id, str(last.resolve()), "checkpoints")
+        if self.log_model:
+            client.log_artifact(run_id, str(weights), str(WEIGHTS.parent))
+            weights.unlink()  # one copy: the run's artifact
 
 
 class Timings(L.Callback):

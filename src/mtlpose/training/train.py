@@ -13,6 +13,8 @@ MLflow run around it. A run whose output folder holds ``checkpoints/last.ckpt`` 
 from __future__ import annotations
 
 import logging
+import shutil
+import tempfile
 from pathlib import Path
 
 import hydra
@@ -25,6 +27,7 @@ from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.paths import CONF
 from mtlpose.sweep import tracking
 from mtlpose.sweep.job import run_cell
+from mtlpose.training.callbacks import WEIGHTS
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
@@ -51,8 +54,10 @@ def build(cfg: DictConfig) -> tuple[MTLModule, SpacecraftDataModule]:
     return module, dm
 
 
-def load_run(run_dir: str | Path, checkpoint: str = "last.ckpt") -> tuple[MTLModule, SpacecraftDataModule]:
-    """Rebuild a finished run from its saved config (``.hydra/config.yaml``) and load its checkpoint.
+def load_run(run_dir: str | Path) -> tuple[MTLModule, SpacecraftDataModule]:
+    """Rebuild a run from its saved config (``.hydra/config.yaml``) with its weights: a finished
+    run's ``model/weights.pt`` (the run's MLflow artifact, or the run folder's copy when it logged
+    none), or an unfinished run's resume checkpoint.
 
     Example (the qualitative figure of a run)::
 
@@ -64,9 +69,24 @@ def load_run(run_dir: str | Path, checkpoint: str = "last.ckpt") -> tuple[MTLMod
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     cfg.paths.output_dir = str(run_dir)
     module, dm = build(cfg)
-    state = torch.load(run_dir / "checkpoints" / checkpoint, map_location="cpu", weights_only=False)
-    module.load_state_dict(state["state_dict"])
+    module.load_state_dict(
+        torch.load(_weights_file(run_dir, cfg), map_location="cpu", weights_only=False)["state_dict"]
+    )
     return module.eval(), dm
+
+
+def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
+    for local in (run_dir / WEIGHTS, run_dir / "checkpoints" / "last.ckpt"):
+        if local.is_file():
+            return local
+    id_file = run_dir / tracking.RUN_ID_FILE
+    if not id_file.is_file():
+        raise FileNotFoundError(
+            f"{run_dir} holds no weights ({WEIGHTS}, checkpoints/last.ckpt) and no run id"
+        )
+    run_id = id_file.read_text().strip()
+    client = tracking.client_for(cfg.tracking.uri)
+    return Path(client.download_artifacts(run_id, WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-")))
 
 
 def _configure_torch(cfg: DictConfig) -> None:
@@ -101,6 +121,8 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.is_file() else None)
     trainer.test(module, datamodule=dm, verbose=False)
     logger.finalize("success")
+    # FINISHED: the weights are kept (callbacks.TestOutputs); the resume point is not needed again
+    shutil.rmtree(last.parent, ignore_errors=True)
     return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
 
 
