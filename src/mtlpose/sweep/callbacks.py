@@ -15,7 +15,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from mtlpose.sweep import console, report, tracking, ui
+from mtlpose.sweep import console, ray_check, report, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +42,7 @@ def refuse_subprocess_ddp(trainer_cfg, launcher_target: str) -> None:
 
 
 class SweepCallback(Callback):
-    """``on_multirun_start``: parent run (fails fast if the tracking store is unreachable);
+    """``on_multirun_start``: parent run (fails fast if the tracking store or a Ray head is unreachable);
     ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table."""
 
     def __init__(self) -> None:
@@ -57,6 +57,11 @@ class SweepCallback(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
+        try:
+            ray_check.check_ray_address(config.hydra.launcher)
+        except ray_check.RayUnreachable as e:
+            # Hydra turns a callback's Exception into a warning and goes on, here into ray.init's retries.
+            raise SystemExit(str(e)) from e
         uri = config.tracking.uri
         tracking.check_reachable(uri)
         client = tracking.client_for(uri)

@@ -1,0 +1,164 @@
+"""The Ray launcher: a tiny grid on a local Ray instance this module starts; a head that does not answer."""
+
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from omegaconf import OmegaConf
+
+from mtlpose.data.toy import write_toy_dataset
+from mtlpose.sweep import ray_check, tracking
+from tests.sweep.test_sweep import launch, sweep_runs
+
+RAY = str(Path(sys.executable).parent / "ray")
+
+
+def _free_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return write_toy_dataset(tmp_path_factory.mktemp("raydata"))
+
+
+@pytest.fixture(scope="module")
+def ray_head():
+    """``ray start --head`` on free ports with its own temp dir and token; its process group is stopped
+    after. Yields (address, token). The temp dir is short: Ray's unix sockets live below it (~107 chars)."""
+    gcs, client, agent, dashboard = _free_ports(4)
+    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp" if os.path.isdir("/tmp") else None)
+    token = secrets.token_hex(32)
+    # Nothing of the sweep's environment: Ray workers must get the tracking store from the launcher.
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "MTLPOSE_", "RAY_"))}
+    env["RAY_AUTH_TOKEN"] = token
+    cmd = [
+        RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={gcs}",
+        f"--ray-client-server-port={client}", f"--dashboard-agent-listen-port={agent}",
+        f"--dashboard-port={dashboard}", "--include-dashboard=false", "--num-cpus=2",
+        "--object-store-memory=78643200", f"--temp-dir={temp}", "--disable-usage-stats",
+    ]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        out, _ = proc.communicate(timeout=120)  # `ray start` returns once the node runs
+        assert proc.returncode == 0, out[-3000:]
+        yield f"127.0.0.1:{gcs}", token
+    finally:
+        _stop_group(proc.pid)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+def _stop_group(pgid: int, grace_s: float = 3.0) -> None:
+    """SIGTERM to the node's processes (they share `ray start`'s session), SIGKILL to what is left."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(pgid, sig)
+        except ProcessLookupError:
+            return
+        deadline = time.time() + grace_s
+        while time.time() < deadline:
+            try:
+                os.killpg(pgid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.2)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_grid_runs_on_a_ray_cluster(ray_head, toy, tmp_path, monkeypatch):
+    address, token = ray_head
+    monkeypatch.setenv("RAY_AUTH_TOKEN", token)
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    log = launch(
+        tmp_path / "s",
+        uri,
+        "tasks=h,ph",
+        "weighting=ew",
+        f"data.root={toy}",
+        "hydra/launcher=ray_cluster",
+        f"hydra.launcher.ray.init.address={address}",
+    )
+    assert "Connected to Ray cluster" in log
+    parent, kids = sweep_runs(tracking.client_for(uri), "s")
+    assert parent.info.status == "FINISHED" and sorted(kids) == ["h-ew", "ph-ew"]
+    for name, r in kids.items():
+        assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
+        assert "test/H/speed_median" in r.data.metrics and "test/H/speed_iqr" in r.data.metrics
+    assert "test/P/speed_median" in kids["ph-ew"].data.metrics
+    report = tmp_path / "s" / "report"
+    cells = pd.read_csv(report / "cells.csv")
+    assert sorted(cells.tasks + "-" + cells.weighting) == ["h-ew", "ph-ew"]
+    h = kids["h-ew"].data.metrics["test/H/speed_median"]
+    assert f"{h:.3f}" in (report / "report.md").read_text()
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_ray_head_that_does_not_answer_fails_in_seconds(tmp_path, monkeypatch):
+    """ray.init would retry for minutes; the sweep stops before its parent run, naming the setting."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))  # past the token check: to the address
+    with socket.socket() as closed:  # bound, never listening: refused, and no one else gets the port
+        closed.bind(("127.0.0.1", 0))
+        address = f"127.0.0.1:{closed.getsockname()[1]}"
+        t0 = time.time()
+        with pytest.raises(AssertionError) as failed:
+            launch(
+                tmp_path / "s",
+                uri,
+                "tasks=h,ph",
+                "weighting=ew",
+                f"data.root={tmp_path}",  # never read: the check comes first
+                "hydra/launcher=ray_cluster",
+                f"hydra.launcher.ray.init.address={address}",
+            )
+        wall = time.time() - t0
+    err = str(failed.value)
+    assert f"{ray_check.SETTING}={address}: no Ray cluster answers" in err
+    assert "Traceback" not in err and err.count("no Ray cluster answers") == 1
+    assert wall < 30, wall
+    exp = tracking.client_for(uri).get_experiment_by_name("it")
+    assert exp is None or not tracking.client_for(uri).search_runs([exp.experiment_id])
+
+
+def _launcher(address, temp_dir, target=ray_check.RAY_LAUNCHER):
+    return OmegaConf.create(
+        {"_target_": target, "ray": {"init": {"address": address, "_temp_dir": temp_dir}}}
+    )
+
+
+def test_which_ray_addresses_are_checked(tmp_path, monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    with socket.socket() as closed:
+        closed.bind(("127.0.0.1", 0))
+        port = closed.getsockname()[1]
+        # other launchers, and a local Ray that ray.init is to start (no cluster recorded), pass
+        ray_check.check_ray_address(_launcher(f"127.0.0.1:{port}", None, target="hydra.BasicLauncher"))
+        ray_check.check_ray_address(_launcher(None, str(tmp_path)))
+        for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+            with pytest.raises(ray_check.RayUnreachable, match=f"init.address={address}: no Ray cluster"):
+                ray_check.check_ray_address(_launcher(address, str(tmp_path)))
+        # null and auto join what RAY_ADDRESS names, as ray.init does
+        monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{port}")
+        for address in (None, "auto"):
+            with pytest.raises(ray_check.RayUnreachable, match=f"init.address={address}: no Ray"):
+                ray_check.check_ray_address(_launcher(address, str(tmp_path)))
