@@ -9,13 +9,16 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-from mtlpose.sweep import console, ray_check, report, tracking, ui
+from mtlpose.sweep import console, lifecycle, ray_check, report, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -50,10 +53,12 @@ class SweepCallback(Callback):
         self.t0 = 0.0
         self.progress: console.Progress | None = None
         self.url = ""
+        self._handlers: dict = {}  # the signal handlers this launch replaced
+        self._stopping = False
 
     def __getstate__(self) -> dict:
         # Launchers pickle the callbacks for their workers; the console belongs to this process.
-        return {**self.__dict__, "progress": None}
+        return {**self.__dict__, "progress": None, "_handlers": {}}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
@@ -89,6 +94,10 @@ class SweepCallback(Callback):
         self.t0 = time.time()
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
+        # Jobs write their status under this launch's parent and watch this process (lifecycle).
+        os.environ[lifecycle.PARENT_ENV] = self.parent_id
+        os.environ[lifecycle.LAUNCHER_ENV] = lifecycle.process_token()
+        self._install_signal_handlers()
         jobs = console.count_jobs(config.hydra.sweeper.get("params"), list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
         key = ui.share_view(client, exp_id, sweep_id, ui.pose_heads(domains))
@@ -100,24 +109,78 @@ class SweepCallback(Callback):
             f"  MLflow UI {self.url}",
             flush=True,
         )
-        self.progress = console.Progress(config.hydra.sweep.dir, jobs, parallel).start()
+        self.progress = console.Progress(
+            config.hydra.sweep.dir, jobs, parallel, launch=self.parent_id
+        ).start()
+
+    def _install_signal_handlers(self) -> None:
+        """SIGINT, SIGTERM and SIGHUP to this process stop the whole sweep (:meth:`_on_signal`)."""
+        if threading.current_thread() is not threading.main_thread():
+            return  # signal handlers can be set from the main thread only
+        self._stopping = False
+        for s in lifecycle.STOP_SIGNALS:
+            self._handlers[s] = signal.signal(s, self._on_signal)
+
+    def _restore_signal_handlers(self) -> None:
+        for s, handler in self._handlers.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        self._handlers = {}
+
+    def _on_signal(self, signum, frame) -> None:
+        """Stop every process this launch started (a job records its cell KILLED on SIGTERM; what
+        does not end within seconds is killed), then end this process as Ctrl-C does: the launcher
+        starts nothing more and :meth:`_close_interrupted` records the rest KILLED."""
+        if self._stopping:
+            return  # stopping already
+        self._stopping = True
+        name = signal.Signals(signum).name
+        print(f"sweep stopping ({name}): ending its jobs", file=sys.stderr, flush=True)
+        killed = lifecycle.stop_tree(grace_s=5.0)
+        if killed:
+            log.warning("killed %d processes that did not end on SIGTERM: %s", len(killed), killed)
+        raise KeyboardInterrupt(name)
 
     def _close_interrupted(self, uri: str, exp_name: str) -> None:
         if self.parent_id is None:
             return
+        if not self._stopping and threading.current_thread() is threading.main_thread():
+            lifecycle.stop_tree(grace_s=5.0)  # an exit on an error: no job outlives the launch
+        self._restore_signal_handlers()
         client = tracking.client_for(uri)
         # A cell in a worker process (joblib, submitit) may not see the signal the launcher got.
         exp_id = tracking.experiment_id(client, exp_name)
+        progress, self.progress = self.progress, None
+        if progress is not None:
+            progress.stop()
         for run in tracking.children(client, exp_id, self.parent_id):
             if run.info.status == "RUNNING":
                 client.set_tag(run.info.run_id, "error", "interrupted")
                 client.set_terminated(run.info.run_id, "KILLED")
+                if progress is not None:  # its job could not say so itself
+                    progress.add(
+                        {
+                            "name": run.data.tags.get("mlflow.runName"),
+                            "status": "KILLED",
+                            "note": "interrupted",
+                            "run_id": run.info.run_id,
+                            "wall_s": time.time() - run.info.start_time / 1000,
+                        }
+                    )
         client.set_terminated(self.parent_id, "KILLED")
         self.parent_id = None
+        if progress is not None:
+            cells, failed, what = console.summary(progress.counts())
+            print(
+                f"sweep stopped after {console.duration(time.time() - self.t0)}: "
+                f"{cells} cells, {failed} failed ({what}); the parent run and its unfinished cells "
+                "are KILLED",
+                flush=True,
+            )
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if self.parent_id is None:
             return
+        self._restore_signal_handlers()
         counts = self.progress.stop() if self.progress else {}
         client = tracking.client_for(config.tracking.uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
@@ -125,13 +188,19 @@ class SweepCallback(Callback):
         rep = report.build(client, exp_id, self.parent_id, out)
         wall = time.time() - self.t0
         client.log_metric(self.parent_id, "sweep/wall_s", wall)
-        n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
         client.set_terminated(self.parent_id, "FINISHED")
         parent, self.parent_id = self.parent_id, None
-        extra = ", ".join(f"{n} {s.lower()}" for s, n in sorted(counts.items()) if s not in ("FINISHED",))
+        # the counts of the lines printed; MLflow's when they disagree (a job that wrote no status)
+        cells, failed, what = console.summary(counts)
+        n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
+        differs = (len(rep.cells), n_bad) != (cells, failed)
         print(
-            f"sweep done in {console.duration(wall)}: {len(rep.cells)} cells, {n_bad} failed"
-            + (f" ({extra})" if extra else "")
+            f"sweep done in {console.duration(wall)}: {cells} cells, {failed} failed ({what})"
+            + (
+                f"; MLflow holds {len(rep.cells)} cells of this launch, {n_bad} not FINISHED"
+                if differs
+                else ""
+            )
             + f"\n  report    {out / 'report.md'}  (also on the parent run {parent}, folder report/)"
             + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,

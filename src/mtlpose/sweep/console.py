@@ -15,9 +15,29 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration"]
+__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration", "status_file", "summary"]
 
-CELLS_DIR = ".cells"  # <sweep dir>/.cells/<job number>.json: how each job ended
+CELLS_DIR = ".cells"  # <sweep dir>/.cells/<parent run>/<job number>.json: how each job of a launch ended
+
+# how a job ended (its status file) -> the word of the summary
+OUTCOMES = {
+    "FINISHED": "trained",
+    "REUSED": "reused",
+    "SKIPPED": "skipped",
+    "FAILED": "failed",
+    "KILLED": "killed",
+}
+
+
+def status_folder(sweep_dir: str | Path, launch: str | None) -> Path:
+    """Where the jobs of one launch (its parent run id) write how they ended: a relaunch into the same
+    sweep folder has its own, so an earlier launch's jobs are never shown as this one's."""
+    folder = Path(sweep_dir) / CELLS_DIR
+    return folder / launch if launch else folder
+
+
+def status_file(sweep_dir: str | Path, launch: str | None, job: int | str) -> Path:
+    return status_folder(sweep_dir, launch) / f"{job}.json"
 
 
 def duration(seconds: float) -> str:
@@ -48,20 +68,39 @@ def _line(done: int, total: int, cell: dict, eta: str) -> str:
             f"{h} {m:.3f} [{lo:.3f}, {hi:.3f}]" for h, (m, lo, hi) in sorted(cell.get("heads", {}).items())
         )
         body = f"{duration(cell.get('wall_s', 0)):>8}  {scores}"
-    elif status == "FAILED":
-        body = f"{'FAILED':>8}  after {duration(cell.get('wall_s', 0))}: {cell.get('note', '')}"
+    elif status in ("FAILED", "KILLED"):
+        body = f"{status:>8}  after {duration(cell.get('wall_s', 0))}: {cell.get('note', '')}"
     else:  # REUSED / SKIPPED
-        body = f"{status.lower():>8}  {cell.get('note', '')}"
+        body = f"{str(status).lower():>8}  {cell.get('note', '')}"
+    if cell.get("resumed_from_epoch") is not None:
+        body += f"  (resumed from epoch {cell['resumed_from_epoch']})"
     return f"{head} {body}" + (f"  — ETA {eta}" if eta else "")
+
+
+def summary(counts: dict[str, int]) -> tuple[int, int, str]:
+    """(cells, failed, what each job did) of a launch's jobs per status, as :meth:`Progress.stop`
+    counts them: cells are the jobs with a run of their own (all but the skipped), failed the FAILED
+    and KILLED ones."""
+    cells = sum(n for s, n in counts.items() if s != "SKIPPED")
+    failed = counts.get("FAILED", 0) + counts.get("KILLED", 0)
+    words = [f"{counts[s]} {w}" for s, w in OUTCOMES.items() if counts.get(s) or s == "FINISHED"]
+    words += [f"{n} {s.lower()}" for s, n in sorted(counts.items()) if s not in OUTCOMES]
+    return cells, failed, ", ".join(words)
 
 
 class Progress:
     """Polls the sweep folder for finished jobs and prints them (a daemon thread)."""
 
     def __init__(
-        self, sweep_dir: str | Path, total: int, parallel: int = 1, interval_s: float = 2.0, out=None
+        self,
+        sweep_dir: str | Path,
+        total: int,
+        parallel: int = 1,
+        interval_s: float = 2.0,
+        out=None,
+        launch: str | None = None,
     ) -> None:
-        self.folder = Path(sweep_dir) / CELLS_DIR
+        self.folder = status_folder(sweep_dir, launch)
         self.total, self.parallel, self.interval_s = total, max(1, parallel), interval_s
         self.out = out or sys.stdout
         self.seen: dict[str, dict] = {}
@@ -95,10 +134,20 @@ class Progress:
                 cell = json.loads(f.read_text())
             except (OSError, json.JSONDecodeError):
                 continue  # being written: the next poll reads it
-            self.seen[f.name] = cell
-            done = len(self.seen)
-            self.bar.write(_line(done, self.total, cell, self.eta()), file=self.out)
-            self.bar.update(1)
+            self.add(cell, f.name)
+
+    def add(self, cell: dict, key: str | None = None) -> None:
+        """Print the line of a job that ended (one the launching process recorded: ``key`` None)."""
+        self.seen[key or f"~{len(self.seen)}"] = cell
+        self.bar.write(_line(len(self.seen), self.total, cell, self.eta()), file=self.out)
+        self.bar.update(1)
+
+    def counts(self) -> dict[str, int]:
+        """The jobs per status of the lines printed."""
+        counts: dict[str, int] = {}
+        for cell in self.seen.values():
+            counts[cell.get("status", "?")] = counts.get(cell.get("status", "?"), 0) + 1
+        return counts
 
     def eta(self) -> str:
         """Jobs left x the mean wall time of the cells that trained / cells at a time (skipped and
@@ -116,7 +165,4 @@ class Progress:
             self._thread.join(timeout=10)
         self.poll()
         self.bar.close()
-        counts: dict[str, int] = {}
-        for cell in self.seen.values():
-            counts[cell.get("status", "?")] = counts.get(cell.get("status", "?"), 0) + 1
-        return counts
+        return self.counts()

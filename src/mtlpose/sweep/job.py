@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import signal
+import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -15,17 +16,38 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from mtlpose.sweep import tracking
+from mtlpose.sweep import lifecycle, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
-from mtlpose.sweep.console import CELLS_DIR
+from mtlpose.sweep.console import status_file
 
 log = logging.getLogger(__name__)
 
 TrainFn = Callable[[DictConfig, str], dict[str, float]]
 
 
-def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`: record KILLED like Ctrl-C
+INTERRUPTS = (signal.SIGTERM, signal.SIGHUP)  # SIGINT raises KeyboardInterrupt by itself
+
+
+def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`, a closed terminal: KILLED like Ctrl-C
+    for s in (*INTERRUPTS, signal.SIGINT):  # one interrupt: recording KILLED is not cut short
+        signal.signal(s, signal.SIG_IGN)
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+def resume_epoch(out: Path) -> int | None:
+    """The epoch an interrupted training goes on from (the epochs it had done): that of the
+    ``checkpoints/last.ckpt`` in its output folder, else None (a fresh start)."""
+    last = out / "checkpoints" / "last.ckpt"
+    if not last.is_file():
+        return None
+    try:
+        import torch
+
+        ckpt = torch.load(last, map_location="cpu", weights_only=False, mmap=True)
+        return int(ckpt["epoch"]) + 1  # saved at the end of that epoch: the next one starts
+    except Exception as e:  # noqa: BLE001 - an unreadable checkpoint is Lightning's error to raise
+        log.warning("cannot read the epoch of %s: %s", last, e)
+        return None
 
 
 def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
@@ -44,11 +66,22 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     choices = dict(hc.runtime.choices)
     out = Path(cfg.paths.output_dir)
     resume_run_id = tracking.saved_run_id(cfg)
-    old = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+    resumed = resume_epoch(out)
+    # the launch's parent run, named by the launching process (a Ray worker does not see it)
+    parent_id = os.environ.get(lifecycle.PARENT_ENV) if multirun else None
+    watch = lifecycle.watch_launcher() if multirun else None
+    old = {signal.SIGINT: signal.getsignal(signal.SIGINT)}
+    old.update({s: signal.signal(s, _sigterm_as_interrupt) for s in INTERRUPTS})
     if multirun:
         quiet_console()
     # hydra.job.num is set in a multirun only (a single run leaves it missing)
     t0, status = time.time(), {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
+    if resumed is not None:
+        status["resumed_from_epoch"] = resumed
+    if watch is not None:
+        watch.on_orphan = lambda: _close_orphan(cfg, status, parent_id)
+        watch.running = True
+    interrupted = False
     try:
         with tracking.cell_run(
             cfg,
@@ -58,10 +91,14 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             resume_run_id=resume_run_id,
             resume_file=out / tracking.RUN_ID_FILE,
             claim_dir=hc.sweep.dir if multirun else None,
+            parent_id=parent_id,
+            resumed_from_epoch=resumed,
         ) as cell:
+            parent_id = parent_id or cell.parent_id
             status.update(name=cell.cell.name, run_id=cell.run_id)
             if cell.skipped:
                 log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
+                status.pop("resumed_from_epoch", None)
                 status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
                 return None
             metrics = train_fn(cfg, cell.run_id)
@@ -70,11 +107,38 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             status.update(status="FINISHED", heads=_head_summaries(out, metrics, poses))
             # the sweepers' objective: the first pose head's median SPEED
             return next((float(metrics[f"test/{c}/speed_median"]) for c in poses), None)
+    except (KeyboardInterrupt, SystemExit):
+        status.update(status="KILLED", note="interrupted")
+        interrupted = True
+        raise
     finally:
-        signal.signal(signal.SIGTERM, old)
+        if watch is not None:
+            watch.running = False
+        for s, handler in old.items():
+            signal.signal(s, handler)
         if multirun:
             status["wall_s"] = round(time.time() - t0, 1)
-            _write_status(Path(hc.sweep.dir) / CELLS_DIR / f"{hc.job.num}.json", status, cfg)
+            _write_status(status_file(hc.sweep.dir, parent_id, hc.job.num), status, cfg)
+        if watch is not None and watch.orphaned:
+            _close_orphan(cfg, status, parent_id)
+        if interrupted and lifecycle.in_worker():
+            # A job process of a stopping sweep: its cell is recorded, nothing more runs here.
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
+
+
+def _close_orphan(cfg: DictConfig, status: dict, parent_id: str | None) -> None:
+    """The launching process died without closing the sweep: mark this job's cell (when it is still
+    RUNNING) and the parent run KILLED."""
+    try:
+        client = tracking.client_for(cfg.tracking.uri)
+        for run_id in (status.get("run_id"), parent_id):
+            if run_id and client.get_run(run_id).info.status == "RUNNING":
+                client.set_tag(run_id, "error", "the sweep's launching process died")
+                client.set_terminated(run_id, "KILLED")
+    except Exception as e:  # noqa: BLE001 - the job ends either way
+        log.error("could not record the orphaned sweep KILLED: %s", e)
 
 
 def _write_status(path: Path, status: dict, cfg: DictConfig) -> None:

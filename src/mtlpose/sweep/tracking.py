@@ -21,6 +21,7 @@ import json
 import logging
 import os
 import subprocess
+import time
 import traceback
 import urllib.error
 import urllib.request
@@ -192,11 +193,22 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> Cell:
 
 
 def client_for(uri: str):
+    """An MLflow client of ``uri``. A sqlite store is created and migrated under a file lock: jobs
+    that start side by side on a new database would otherwise run its migrations at once (and fail
+    with alembic or sqlalchemy errors)."""
+    import fcntl
+
     import mlflow
     from mlflow.tracking import MlflowClient
 
     mlflow.set_tracking_uri(uri)
-    return MlflowClient(tracking_uri=uri)
+    if not uri.startswith("sqlite:///"):
+        return MlflowClient(tracking_uri=uri)
+    db = Path(uri[len("sqlite:///") :])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        return MlflowClient(tracking_uri=uri)  # opens the store: creates and migrates a new one
 
 
 def artifact_location(uri: str) -> str | None:
@@ -214,10 +226,16 @@ def experiment_id(client, name: str) -> str:
 
 
 def find_parent(client, exp_id: str, sweep_id: str) -> str | None:
+    """The parent run of sweep ``sweep_id``: a launch relaunched into the same folder shares its id,
+    so the newest RUNNING one, else the newest."""
     runs = client.search_runs(
-        [exp_id], filter_string=f"tags.sweep_id = '{sweep_id}' and tags.kind = '{SWEEP_KIND}'", max_results=1
+        [exp_id],
+        filter_string=f"tags.sweep_id = '{sweep_id}' and tags.kind = '{SWEEP_KIND}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=50,
     )
-    return runs[0].info.run_id if runs else None
+    running = [r for r in runs if r.info.status == "RUNNING"]
+    return (running or runs)[0].info.run_id if runs else None
 
 
 def finished_runs(client, exp_id: str, config_hash: str):
@@ -300,6 +318,7 @@ class CellRun:
     run_id: str | None
     cell: Cell
     skipped: str | None = None  # None: train; otherwise the reason the cell needs no training
+    parent_id: str | None = None  # the sweep's parent run
 
 
 @contextmanager
@@ -312,6 +331,8 @@ def cell_run(
     resume_run_id: str | None = None,
     resume_file: str | Path | None = None,
     claim_dir: str | Path | None = None,
+    parent_id: str | None = None,
+    resumed_from_epoch: int | None = None,
 ):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
@@ -327,13 +348,19 @@ def cell_run(
     ``claim_dir`` (the sweep's folder): a cell first claims its config hash there, atomically, so that
     identical cells of one sweep (a single-task configuration under every strategy) train once even
     when a parallel launcher starts them at the same moment; the others are skipped.
+
+    ``parent_id``: the sweep's parent run when the launching process names it (else the parent is
+    found by ``sweep_id``). A cell of a sweep whose parent is no longer RUNNING (stopped) is skipped.
+    A reused cell copies every metric and parameter of the run that trained it. A resumed run moves
+    to this launch's parent and gets the tag ``resumed_from_epoch`` (``resumed_from_epoch``: the
+    epoch its training goes on from, for a new run too).
     """
     uri = cfg.tracking.uri
     check_reachable(uri)
     client = client_for(uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     cell = cell_of(cfg, choices)
-    parent = find_parent(client, exp_id, sweep_id) if sweep_id else None
+    parent = parent_id or (find_parent(client, exp_id, sweep_id) if sweep_id else None)
     if sweep_id and parent is None:
         log.warning(
             "no parent run for sweep %s (launched without a sweep= grid?): a standalone run", sweep_id
@@ -342,26 +369,25 @@ def cell_run(
     if parent:
         tags.update({"mlflow.parentRunId": parent, "sweep_id": sweep_id})
 
+    if parent and client.get_run(parent).info.status != "RUNNING":
+        yield CellRun(None, cell, skipped="the sweep was stopped", parent_id=parent)
+        return
     if parent and claim_dir is not None and not claim(Path(claim_dir), parent, cell.config_hash):
         # A single-task cell under another strategy name: another job of this sweep trains it.
-        yield CellRun(None, cell, skipped="the same cell runs in this sweep under another name")
+        yield CellRun(
+            None, cell, skipped="the same cell runs in this sweep under another name", parent_id=parent
+        )
         return
     done = finished_runs(client, exp_id, cell.config_hash)
     if parent and any(r.data.tags.get("mlflow.parentRunId") == parent for r in done):
-        yield CellRun(None, cell, skipped="already run in this sweep")
+        yield CellRun(None, cell, skipped="already run in this sweep", parent_id=parent)
         return
     if done:
         src = done[0]
         origin = src.data.tags.get("reused_from", src.info.run_id)  # always point at the run that trained
-        run = client.create_run(exp_id, tags={**tags, "reused_from": origin})
-        for key, value in src.data.metrics.items():
-            if key.startswith(("test/", "n_params", "prior/", "untrained/")):
-                client.log_metric(run.info.run_id, key, value)
-        for key, value in src.data.params.items():
-            client.log_param(run.info.run_id, key, value)
-        client.set_terminated(run.info.run_id, "FINISHED")
+        run_id = reuse(client, exp_id, client.get_run(origin) if origin != src.info.run_id else src, tags)
         log.info("cell %s: finished before as run %s, reused", cell.name, origin)
-        yield CellRun(run.info.run_id, cell, skipped=f"reused run {origin}")
+        yield CellRun(run_id, cell, skipped=f"reused run {origin}", parent_id=parent)
         return
 
     if resume_run_id and not _resumable(client, exp_id, resume_run_id):
@@ -378,11 +404,16 @@ def cell_run(
         client.update_run(resume_run_id, status="RUNNING")
         if "error" in client.get_run(resume_run_id).data.tags:
             client.delete_tag(resume_run_id, "error")
+        if parent:  # this launch finishes it: it is this launch's cell (and in its report)
+            client.set_tag(resume_run_id, "mlflow.parentRunId", parent)
+            client.set_tag(resume_run_id, "sweep_id", sweep_id)
         run_id = resume_run_id
     else:
         run_id = start_run(client, exp_id, cfg, tags)
+    if resumed_from_epoch is not None:
+        client.set_tag(run_id, "resumed_from_epoch", str(resumed_from_epoch))
     try:
-        yield CellRun(run_id, cell)
+        yield CellRun(run_id, cell, parent_id=parent)
     except (KeyboardInterrupt, SystemExit):
         _record_end(client, run_id, "KILLED", error="interrupted")
         raise
@@ -394,6 +425,26 @@ def cell_run(
     else:
         if not _record_end(client, run_id, "FINISHED") and not swallow_errors:
             raise TrackingRecordError(f"run {run_id} trained but could not be marked FINISHED in {uri}")
+
+
+def reuse(client, exp_id: str, origin, tags: dict[str, str]) -> str:
+    """A FINISHED run recording ``origin`` (the run that trained, an MLflow ``Run``) as this cell:
+    tag ``reused_from``, every final metric and every parameter of the original (the report reads
+    test scores, references, strategy weights, steps and times from the cell's own run)."""
+    from mlflow.entities import Metric, Param
+
+    run_id = client.create_run(exp_id, tags={**tags, "reused_from": origin.info.run_id}).info.run_id
+    now = int(time.time() * 1000)
+    metrics = [Metric(k, v, now, 0) for k, v in origin.data.metrics.items()]
+    params = [Param(k, v) for k, v in origin.data.params.items()]
+    for i in range(0, len(metrics), 1000):  # MLflow's limits per batch
+        client.log_batch(run_id, metrics=metrics[i : i + 1000])
+    for i in range(0, len(params), 100):
+        client.log_batch(run_id, params=params[i : i + 100])
+    if "resumed_from_epoch" in origin.data.tags:
+        client.set_tag(run_id, "resumed_from_epoch", origin.data.tags["resumed_from_epoch"])
+    client.set_terminated(run_id, "FINISHED")
+    return run_id
 
 
 def _resumable(client, exp_id: str, run_id: str) -> bool:
