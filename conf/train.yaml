@@ -16,10 +16,12 @@ defaults:
   - optional local: default
 
 seed: 0
-run_name: ${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}-s${seed}   # the MLflow run name
+run_name: ${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}-s${seed}${mtlpose.early:${stop_after}}   # the MLflow run name
 torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
 profile_note: null       # what the profile cannot show (the report's header), set by the profiles
 eval_untrained: false    # also test the untrained network first (untrained/...); the label prior is always scored
+stop_after: null         # a share of trainer.max_epochs: train only that much of the same LR schedule (the
+                         # grids' early-stopped check cell, whose known loss the report must detect)
 # Universal settings every group may read.
 image_size: ???          # network input (square), set by the experiment profile
 paths:

@@ -34,6 +34,8 @@ def test_presets():
     assert s.out_dir == Path(REPO) / "data" / "quick"
     assert s.num_images == 2400 and s.render_resolution == (256, 256) and s.write_resolution == (128, 128)
     assert s.poses.range_m == (3.0, 6.0) and s.poses.attitude_spread_deg == 60  # the learn distribution
+    # the main job trains on the physically based look, the Earth in about half of the frames
+    assert s.look == "realistic" and s.background.earth and s.background.earth_probability == 0.5
     s = settings_from_config(_compose("preset=learn"))
     assert s.out_dir == Path(REPO) / "data" / "learn" and s.num_images == 6000
     assert s.render_resolution == (256, 256) and s.write_resolution == (128, 128)

@@ -32,11 +32,12 @@ IMAGE_LEVELS = 1  # an image pixel may differ by at most 1 of 255 levels ...
 IMAGE_SHARE = 0.005  # ... in at most 0.5 % of its values
 MASK_SHARE = 0.01  # a mask may flip at most 1 % as many pixels as the target covers (edge pixels)
 
-# "quick" is the quick preset of that time (all attitudes, 1-25 m, written at 256 px, the simple look),
-# "learn" the learn preset of that time.
+# "quick" is the quick preset of that time (all attitudes, 1-25 m, written at 256 px, the simple look:
+# today's learn preset with those poses; the quick preset now renders the realistic look), "learn"
+# the learn preset of that time.
 PINNED_SETTINGS = {
     "quick": [
-        "preset=quick",
+        "preset=learn",
         "look=simple",
         "resolution.write=256",
         "poses.range_m=[1.0,25.0]",
@@ -57,7 +58,8 @@ def _value_differences(got, want, where: str, key: str = "") -> list[str]:
     if isinstance(want, list):
         if not isinstance(got, list) or len(got) != len(want):
             return [f"{where}: {got} != {want}"]
-        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _value_differences(g, w, f"{where}[{i}]", key)]
+        pairs = enumerate(zip(got, want, strict=True))
+        return [d for i, (g, w) in pairs for d in _value_differences(g, w, f"{where}[{i}]", key)]
     if isinstance(want, float) and not isinstance(got, bool) and isinstance(got, int | float):
         tol = TOL.get(key, REL * max(1.0, abs(want)))
         return [] if abs(got - want) <= tol else [f"{where}: {got!r} != {want!r} (tolerance {tol:g})"]
@@ -88,7 +90,8 @@ def render_differences(got: Path, want: Path) -> list[str]:
             if sub == "masks" and (off > 0).sum() > max(2, MASK_SHARE * (w > 0).sum()):
                 diffs.append(f"{sub}/{name}: {(off > 0).sum()} pixels differ ({(w > 0).sum()} in the target)")
             if sub == "images" and (off.max() > IMAGE_LEVELS or (off > 0).mean() > IMAGE_SHARE):
-                diffs.append(f"{sub}/{name}: up to {off.max()} levels, {(off > 0).mean():.2%} of values differ")
+                share = (off > 0).mean()
+                diffs.append(f"{sub}/{name}: up to {off.max()} levels, {share:.2%} of values differ")
     return diffs
 
 

@@ -7,11 +7,15 @@ from mtlpose.sweep import console
 
 
 def test_job_count_is_the_grid_narrowed_by_the_command_line():
-    grid = {"tasks": "p,h,phbs,pbs,phs,phb,ph,pb,ps,hb,hs,hsb", "weighting": "ew,rlw,dwa,gradnorm"}
+    params = {"tasks": "p,h,phbs,pbs,phs,phb,ph,pb,ps,hb,hs,hsb", "weighting": "ew,rlw,dwa,gradnorm"}
+    grid = {"params": params}
     assert console.count_jobs(grid, []) == 48
     assert console.count_jobs(grid, ["tasks=p,ph", "weighting=ew,dwa"]) == 4
     assert console.count_jobs(grid, ["seed=0,1,2"]) == 144
     assert console.count_jobs({}, ["tasks=ph"]) == 1
+    extra = [{"match": {"tasks": "ph", "weighting": "ew"}, "set": ["seed=1"]}]
+    assert console.count_jobs({"params": params, "extra": extra}, []) == 49
+    assert console.count_jobs({"params": params, "extra": extra}, ["tasks=p,h"]) == 8  # no ph: no extra
 
 
 def _cell(folder, job, **fields):

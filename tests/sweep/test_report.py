@@ -119,24 +119,36 @@ def test_report_flags_medians_that_are_the_failure_value(tmp_path, store):
 
 
 def test_seeds_give_intervals_and_mark_changes_indistinguishable_from_zero(tmp_path, store):
+    """Three seeds of every configuration, no per-image scores: the seed spread is the pooled
+    within-configuration variance of the log medians, and a change is the difference of the mean
+    log medians with a t interval on it (hand computation)."""
     _, client = store
     exp_id, parent = _sweep(client, "seeds", seeds=(0, 1, 2))
     rep = report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
     p = rep.changes["P"].set_index(["tasks", "weighting"])
-    base = np.array([0.20, 0.21, 0.22])
-    for w, vals, sig in (("ew", [0.10, 0.12, 0.14], True), ("dwa", [0.19, 0.16, 0.25], False)):
-        pct = 100 * (base - np.array(vals)) / base
-        half = stats.t.ppf(0.975, 2) * pct.std(ddof=1) / np.sqrt(3)
+    base = np.log([0.20, 0.21, 0.22])
+    cells = {"ew": np.log([0.10, 0.12, 0.14]), "dwa": np.log([0.19, 0.16, 0.25])}
+    groups = [base, *cells.values()]
+    var = sum(((g - g.mean()) ** 2).sum() for g in groups) / (2 * len(groups))
+    q = stats.t.ppf(0.975, 2 * len(groups))
+    for w, sig in (("ew", True), ("dwa", False)):
+        d, half = base.mean() - cells[w].mean(), q * np.sqrt(var * 2 / 3)
         row = p.loc[("ph", w)]
-        assert row.change_pct == pytest.approx(pct.mean())
-        assert (row.lo, row.hi) == pytest.approx((pct.mean() - half, pct.mean() + half))
+        assert row.change_pct == pytest.approx(100 * (1 - np.exp(-d)))
+        assert (row.lo, row.hi) == pytest.approx(
+            (100 * (1 - np.exp(-(d - half))), 100 * (1 - np.exp(-(d + half))))
+        )
         assert row.seeds == 3 and bool(row.significant) is sig
     md = (tmp_path / "report.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| PH |") and "[" in line)
     ew, dwa = row.split("|")[2:4]  # the strategy columns in the grid's order: EW then DWA
     assert ew.strip().endswith("*") and not dwa.strip().endswith("*")
-    assert rep.table3.set_index("model").loc["P", "seeds"] == 3
+    t3 = rep.table3.set_index("model").loc["P"]
+    assert t3.seeds == 3 and t3["median"] == pytest.approx(np.exp(base.mean()))
+    assert t3.hi == pytest.approx(np.exp(base.mean() + q * np.sqrt(var / 3)))
     assert isinstance(rep.cells, pd.DataFrame) and len(rep.cells) == 13
+    aa = pd.read_csv(tmp_path / "aa.csv")  # seeds 0 and 1 of each configuration, per head
+    assert len(aa) == 6 and set(aa.config) == {"P", "H", "PH-EW", "PH-DWA"}
 
 
 def test_cli_rebuilds_the_latest_sweep(tmp_path):
@@ -168,8 +180,8 @@ def test_cli_rebuilds_the_latest_sweep(tmp_path):
 
 def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path, store):
     """Table 3 and the % changes get their intervals from the per-image CSVs: the baseline's median
-    interval, and a paired interval that is exactly 0 for an identical cell and exactly the scale for
-    a uniformly scaled one; the label prior appears beside them."""
+    interval from the bootstrap variance of its log, and a paired interval that is exactly 0 for an
+    identical cell and exactly the scale for a uniformly scaled one; the label prior beside them."""
     _, client = store
     exp_id = tracking.experiment_id(client, "boot")
     parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "boot"}).info.run_id
@@ -186,7 +198,9 @@ def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path,
     cell("hs", "ew", 0.8 * h)
     rep = report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
     t3 = rep.table3.set_index("model").loc["H"]
-    expect = boot.bootstrap_median(h)
+    # no configuration has several seeds: the interval is the test images' alone (normal quantile)
+    half = stats.norm.ppf(0.975) * np.sqrt(boot.log_median_var(h))
+    expect = boot.Interval(np.median(h), np.median(h) * np.exp(-half), np.median(h) * np.exp(half))
     assert (t3["median"], t3.lo, t3.hi) == pytest.approx(tuple(expect))
     assert t3.prior == pytest.approx(1.0)
     ch = rep.changes["H"].set_index("tasks")
@@ -245,10 +259,13 @@ def test_test_domains_are_reported_side_by_side(tmp_path, store):
     rep = report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
     t3 = rep.table3.set_index("model")
     assert list(t3.index) == ["lightbox/H", "sunlamp/H"]
+    z = stats.norm.ppf(0.975)  # one seed each: the domain's test images alone
     assert (t3.loc["lightbox/H", "median"], t3.loc["lightbox/H", "lo"]) == pytest.approx(
-        tuple(boot.bootstrap_median(light))[:2]
+        (np.median(light), np.median(light) * np.exp(-z * np.sqrt(boot.log_median_var(light))))
     )
-    assert t3.loc["sunlamp/H", "hi"] == pytest.approx(boot.bootstrap_median(sun).hi)
+    assert t3.loc["sunlamp/H", "hi"] == pytest.approx(
+        np.median(sun) * np.exp(z * np.sqrt(boot.log_median_var(sun)))
+    )
     assert t3.loc["lightbox/H", "prior"] == 1.0 and t3.loc["sunlamp/H", "prior"] == 2.0
     for head in ("lightbox/H", "sunlamp/H"):  # halved scores: +50 %, paired on that domain's images
         ch = rep.changes[head].set_index("tasks").loc["hb"]

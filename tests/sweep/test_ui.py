@@ -32,8 +32,10 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
     assert heads == ["lightbox/H", "sunlamp/H", "lightbox/P", "sunlamp/P"]
     key = ui.share_view(client, exp_id, "d", heads)
     state = json.loads(client.get_experiment(exp_id).tags[f"mlflow.sharedViewState.{key}"])
-    assert state["selectedColumns"][:2] == [
+    assert state["selectedColumns"][:4] == [
         "metrics.`test/lightbox/H/speed_median`",
+        "metrics.`test/lightbox/H/speed_median_lo`",  # the interval the report logs on each cell
+        "metrics.`test/lightbox/H/speed_median_hi`",
         "metrics.`test/lightbox/H/speed_iqr`",
     ]
     assert state["orderByKey"] == "metrics.`test/sunlamp/P/speed_median`"

@@ -98,7 +98,7 @@ class SweepCallback(Callback):
         os.environ[lifecycle.PARENT_ENV] = self.parent_id
         os.environ[lifecycle.LAUNCHER_ENV] = lifecycle.process_token()
         self._install_signal_handlers()
-        jobs = console.count_jobs(config.hydra.sweeper.get("params"), list(config.hydra.overrides.task))
+        jobs = console.count_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
         key = ui.share_view(client, exp_id, sweep_id, ui.pose_heads(domains))
         self.url = ui.view_url(ui.ui_base(uri), exp_id, key)

@@ -11,6 +11,7 @@ import json
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 from tqdm import tqdm
@@ -48,15 +49,12 @@ def duration(seconds: float) -> str:
     return f"{m} min {s:02d} s" if m < 60 else f"{m // 60} h {m % 60:02d} min"
 
 
-def count_jobs(sweeper_params: dict, cli_overrides: list[str]) -> int:
-    """The number of jobs Hydra's basic sweeper makes of the grid's params and the command line."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-    from hydra.core.override_parser.overrides_parser import OverridesParser
+def count_jobs(sweeper: Mapping | None, cli_overrides: list[str]) -> int:
+    """The number of jobs the grid's sweeper makes of its params, ``extra`` cells and the command line."""
+    from mtlpose.sweep.sweeper import expand
 
-    args = [f"{k}={v}" for k, v in (sweeper_params or {}).items()] + list(cli_overrides)
-    parsed = OverridesParser.create().parse_overrides(args)
-    batches = BasicSweeper.split_arguments(parsed, None)
-    return len(batches[0]) if batches else 1
+    sweeper = sweeper or {}
+    return len(expand(sweeper.get("params"), cli_overrides, sweeper.get("extra"))) or 1
 
 
 def _line(done: int, total: int, cell: dict, eta: str) -> str:

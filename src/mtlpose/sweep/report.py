@@ -38,7 +38,9 @@ import pandas as pd
 from omegaconf import DictConfig
 
 from mtlpose.paths import CONF
-from mtlpose.sweep import stats, tracking
+from mtlpose.sweep import tracking
+from mtlpose.sweep.claims import PAPER_TABLE3, RULES, claims_table
+from mtlpose.sweep.estimates import Estimates, aa_pairs, grid_cells, power_checks
 
 log = logging.getLogger(__name__)
 
@@ -119,12 +121,13 @@ def cells_frame(client, exp_id: str, parent_id: str) -> pd.DataFrame:
                 "error": t.get("error", ""),
                 "task_meta": t.get("task_meta", "{}"),
                 "test_domains": t.get("test_domains", ""),
+                "stop_after": t.get("stop_after", ""),
                 "wall_s": 0.0 if t.get("reused_from") else (end - r.info.start_time) / 1000.0,
                 **{
                     k: v
                     for k, v in m.items()
                     if k.startswith(("test/", "prior/", "untrained/", "train/steps"))
-                    or (k.startswith("weight/") and k.endswith("_epoch"))
+                    or (k.startswith("weight/") and k.endswith(("_epoch", "acting_share")))
                 },
             }
         )
@@ -157,12 +160,6 @@ def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
     return out
 
 
-def _scores(images: dict[str, pd.DataFrame], run_id: str, head: str) -> pd.Series | None:
-    df = images.get(run_id)
-    col = f"{head}/speed"
-    return None if df is None or col not in df else df[col].dropna()
-
-
 def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     """What the sweep trained, from the params of its first trained cell (the header of the report)."""
     if cells.empty:
@@ -192,93 +189,61 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     return out
 
 
-def table3(cells: pd.DataFrame, images: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
-    """Each single-task pose head: median SPEED with its interval, IQR, failures and the references.
-
-    One seed: the interval is the bootstrap over test images; several: the t-interval of the
-    per-seed medians across seeds.
-    """
-    images = images or {}
+def table3(estimates: dict[str, Estimates], cells: pd.DataFrame) -> pd.DataFrame:
+    """Each single-task pose head: median SPEED (the geometric mean over its seeds) with its interval
+    (seeds and test images), IQR, failures, the references and the paper's Table 3 beside it."""
     rows = []
-    if cells.empty:
-        return pd.DataFrame(rows)
-    ok = cells[(cells.status == "FINISHED") & cells.single_task]
-    for head in pose_heads(cells):
-        col = f"test/{head}/speed_median"
-        if col not in ok:
+    grid = grid_cells(cells)
+    for head, est in estimates.items():
+        key = est.baseline()
+        if key is None:
             continue
-        base = ok[ok[col].notna()].drop_duplicates("seed")
-        if base.empty:
-            continue
-        if len(base) == 1 and _scores(images, base.run_id.iloc[0], head) is not None:
-            ci = stats.bootstrap_median(_scores(images, base.run_id.iloc[0], head).to_numpy())
-        else:
-            ci = stats.t_interval(base[col].to_numpy()) if len(base) > 1 else (base[col].iloc[0], nan, nan)
-        row = {
-            "model": head,
-            "median": float(base[col].mean()),
-            "lo": ci[1],
-            "hi": ci[2],
-            "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
-            "failures": float(base.get(f"test/{head}/failures", pd.Series([nan])).mean()),
-            "prior": float(base[pk].mean()) if (pk := tracking.prior_key(head)) in base else nan,
-            "untrained": float(base[f"untrained/{head}/speed_median"].mean())
-            if f"untrained/{head}/speed_median" in base
-            else nan,
-            "seeds": len(base),
-        }
-        rows.append(row)
+        ci = est.interval(key)
+        base = grid[grid.single_task & (grid.tasks == key[0])]
+        base = base[base[f"test/{head}/speed_median"].notna()].drop_duplicates("seed")
+        paper = PAPER_TABLE3.get(head.rpartition("/")[2], (nan, nan))
+        rows.append(
+            {
+                "model": head,
+                "median": ci.estimate,
+                "lo": ci.lo,
+                "hi": ci.hi,
+                "iqr": float(base[f"test/{head}/speed_iqr"].mean()),
+                "failures": float(base.get(f"test/{head}/failures", pd.Series([nan])).mean()),
+                "prior": float(base[pk].mean()) if (pk := tracking.prior_key(head)) in base else nan,
+                "untrained": float(base[f"untrained/{head}/speed_median"].mean())
+                if f"untrained/{head}/speed_median" in base
+                else nan,
+                "seeds": len(base),
+                "paper_median": paper[0],
+                "paper_iqr": paper[1],
+            }
+        )
     return pd.DataFrame(rows)
 
 
-def changes(cells: pd.DataFrame, head: str, images: dict[str, pd.DataFrame] | None = None) -> pd.DataFrame:
-    """% change of ``head``'s SPEED median vs its single-task baseline, per (tasks, weighting).
-
-    One seed: a paired bootstrap over the test images both were scored on (NaN bounds when a
-    per-image CSV is missing); several seeds: mean and t-interval of the per-seed changes.
-    ``significant``: the interval excludes 0. Also the cell's median and its bootstrap interval.
-    """
-    images = images or {}
-    col = f"test/{head}/speed_median"
-    if cells.empty or col not in cells:
-        return pd.DataFrame()
-    ok = cells[(cells.status == "FINISHED") & cells[col].notna()]
-    base = ok[ok.single_task].drop_duplicates("seed").set_index("seed")
+def changes(est: Estimates) -> pd.DataFrame:
+    """% change of the head's SPEED median vs its single-task baseline, per (tasks, weighting), with
+    the interval of :meth:`Estimates.change` (seeds and the paired test images). ``significant``: the
+    interval excludes 0. Also the configuration's median and its interval."""
+    base = est.baseline()
     rows = []
-    for (tasks, weighting), g in ok[~ok.single_task].groupby(["tasks", "weighting"]):
-        g = g[g.seed.isin(base.index)]
-        if g.empty:
-            continue
-        if len(g) > 1:
-            pct = (
-                100.0
-                * (base.loc[g.seed, col].to_numpy() - g[col].to_numpy())
-                / base.loc[g.seed, col].to_numpy()
-            )
-            ci = stats.t_interval(pct)
-            med = (float(g[col].mean()), nan, nan)
-        else:
-            row = g.iloc[0]
-            b = _scores(images, base.loc[row.seed, "run_id"], head)
-            c = _scores(images, row.run_id, head)
-            if b is not None and c is not None and b.index.equals(c.index):
-                ci = stats.paired_change(c.to_numpy(), b.to_numpy())
-                med = stats.bootstrap_median(c.to_numpy())
-            else:
-                ci = (100.0 * (base.loc[row.seed, col] - row[col]) / base.loc[row.seed, col], nan, nan)
-                med = (float(row[col]), nan, nan)
+    if base is None:
+        return pd.DataFrame(rows)
+    for key, c in est.configs[~est.configs.single_task.astype(bool)].iterrows():
+        ci, med = est.change(key, base), est.interval(key)
         rows.append(
             {
-                "tasks": tasks,
-                "weighting": weighting,
-                "change_pct": float(ci[0]),
-                "lo": float(ci[1]),
-                "hi": float(ci[2]),
-                "seeds": len(g),
-                "significant": bool(ci[1] > 0 or ci[2] < 0),  # NaN bounds: not shown to differ
-                "median": med[0],
-                "median_lo": med[1],
-                "median_hi": med[2],
+                "tasks": key[0],
+                "weighting": key[1],
+                "change_pct": ci.estimate,
+                "lo": ci.lo,
+                "hi": ci.hi,
+                "seeds": int(c.n),
+                "significant": ci.excludes(0.0),
+                "median": med.estimate,
+                "median_lo": med.lo,
+                "median_hi": med.hi,
             }
         )
     return pd.DataFrame(rows)
@@ -384,13 +349,16 @@ def _table3_md(t3: pd.DataFrame) -> pd.DataFrame:
             "/ prior": (t3["median"] / t3.prior).map(lambda v: "" if v != v else f"{v:.2f}"),
             "untrained": t3.untrained.map(lambda v: "" if v != v else f"{v:.3f}"),
             "seeds": t3.seeds,
+            "paper median": t3.paper_median.map(lambda v: "" if v != v else f"{v:.3f}"),
+            "paper IQR": t3.paper_iqr.map(lambda v: "" if v != v else f"{v:.3f}"),
         }
     )
 
 
-def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFrame:
-    """Every cell: status, each pose head's median [CI], / label prior and failures, the other tasks'
-    headline metrics, the last epoch's mean weights."""
+def _cells_md(cells: pd.DataFrame, estimates: dict[str, Estimates]) -> pd.DataFrame:
+    """Every cell: status, each pose head's median [CI] (a one-seed interval: seeds and test images),
+    / label prior and failures, the other tasks' headline metrics, the last epoch's mean weights and
+    the share of steps at which the strategy acted."""
     meta = task_meta(cells)
     heads = pose_heads(cells)
     domains = domains_of(cells)
@@ -398,14 +366,14 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
     for r in cells.itertuples():
         # a single-task cell is the same under every strategy: it trained under whichever came first
         weighting = "(any)" if r.single_task else r.weighting
-        row = {"tasks": r.tasks, "weighting": weighting, "seed": r.seed, "status": r.status}
+        check = f" (stopped at {r.stop_after})" if str(r.stop_after or "") else ""
+        row = {"tasks": r.tasks + check, "weighting": weighting, "seed": r.seed, "status": r.status}
         for head in heads:
             pk = tracking.prior_key(head)
             prior = cells.at[r.Index, pk] if pk in cells else nan
             col = f"test/{head}/speed_median"
             v = cells.at[r.Index, col] if col in cells else nan
-            sc = _scores(images, r.run_id, head)
-            ci = stats.bootstrap_median(sc.to_numpy()) if sc is not None and v == v else (v, nan, nan)
+            ci = estimates[head].run_interval(r.run_id, v) if v == v and head in estimates else (v, nan, nan)
             row[head] = _with_interval(float(v), ci[1], ci[2]) if v == v else ""
             row[f"{head} / prior"] = f"{v / prior:.2f}" if v == v and prior == prior else ""
             fail = cells.at[r.Index, f"test/{head}/failures"] if f"test/{head}/failures" in cells else nan
@@ -425,6 +393,8 @@ def _cells_md(cells: pd.DataFrame, images: dict[str, pd.DataFrame]) -> pd.DataFr
             and cells.at[r.Index, f"weight/{code}_epoch"] == cells.at[r.Index, f"weight/{code}_epoch"]
         ]
         row["weights (last epoch)"] = " ".join(weights) if len(weights) > 1 else ""
+        acting = cells.at[r.Index, "weight/acting_share"] if "weight/acting_share" in cells else nan
+        row["acting"] = "" if acting != acting or r.single_task else f"{acting:.0%}"
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -434,7 +404,7 @@ def _signal(cells: pd.DataFrame) -> list[str]:
     lines = []
     if cells.empty:
         return lines
-    ok = cells[cells.status == "FINISHED"]
+    ok = grid_cells(cells)
     for head in pose_heads(cells):
         col, pk = f"test/{head}/speed_median", tracking.prior_key(head)
         if col not in ok or pk not in ok or ok[col].notna().sum() == 0:
@@ -453,7 +423,7 @@ def _signal(cells: pd.DataFrame) -> list[str]:
 
 def qualitative_cell(cells: pd.DataFrame, order) -> pd.Series | None:
     """The finished cell with the most tasks under the first strategy of the grid (PHBS-EW)."""
-    done = cells[cells.status == "FINISHED"] if not cells.empty else cells
+    done = grid_cells(cells)
     if done.empty:
         return None
     key = done.apply(lambda r: (-len(r.tasks), order(r.weighting), r.tasks, r.seed), axis=1)
@@ -489,15 +459,16 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     grid = client.get_run(parent_id).data.tags.get("grid/weighting", "")
     order = strategy_order([w for w in grid.split(",") if w])
     heads = pose_heads(cells)
-    t3 = table3(cells, images)
-    ch = {head: changes(cells, head, images) for head in heads}
-    files = []
-    cells.to_csv(out / "cells.csv", index=False)
-    t3.to_csv(out / "table3.csv", index=False)
-    files += [out / "cells.csv", out / "table3.csv"]
+    est = {head: Estimates.of(cells, images, head) for head in heads}
+    t3 = table3(est, cells)
+    ch = {head: changes(est[head]) for head in heads}
+    checks = {"aa": aa_pairs(cells, images, heads), "power": power_checks(cells, images, heads)}
+    claims = _claims(est, domains_of(cells))
+    files = _write_csv(out, cells=cells, table3=t3, aa=checks["aa"], power=checks["power"], claims=claims)
     parts = ["# Sweep report\n", f"Parent run `{parent_id}`; {len(cells)} cells.\n"]
     if profile:
         parts += ["## What was trained\n", "\n".join(f"- **{k}**: {v}" for k, v in profile.items()) + "\n"]
+    parts += _claims_md(claims)
     signal = _signal(cells)
     if signal:
         parts += ["## Against the floor\n", "\n".join(signal) + "\n"]
@@ -507,27 +478,123 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
             f"π + 1 = {FAILURE_SPEED:.4f}: more than half of their test images are failures (no pose), "
             f"so {head}'s medians and its % changes there say nothing about the methods.\n"
         )
-    n_test = max((len(v) for v in images.values()), default=0)
-    parts += [
-        "## Table 3: single-task SPEED score (test set)\n",
-        (
-            f"Intervals: 95 %, bootstrap over the {n_test} test images (one seed) or t across seeds.\n"
-            if not domains_of(cells)
-            else "Intervals: 95 %, bootstrap over each domain's test images (one seed) or t across seeds.\n"
-        ),
-        _md(_table3_md(t3)),
+    parts += _intervals_md(est, checks, max((len(v) for v in images.values()), default=0))
+    parts += ["## Table 3: single-task SPEED score (test set)\n", _md(_table3_md(t3))]
+    parts += _figures_md(out, ch, t3, order, files)
+    parts += _strategies_md(cells, order)
+    if not cells.empty:
+        parts += ["\n## All cells (test median SPEED [95 % CI])\n", _md(_cells_md(cells, est))]
+    q = _fetch_qualitative(client, cells, out, order)
+    if q:
+        files.append(q)
+        cell = q.stem.removeprefix("qualitative_").replace("_", "-", 1).upper()
+        parts += [f"\n## Qualitative: {cell} on a test image\n", f"![{cell}]({q.name})\n"]
+    parts += _status_md(cells)
+    (out / "report.md").write_text("\n".join(parts))
+    write_html(out / "report.md", out / "report.html")
+    files[:0] = [out / "report.md", out / "report.html"]
+    if log_to_parent:
+        for f in files:
+            client.log_artifact(parent_id, str(f), "report")
+        _log_bounds(client, cells, est)
+    return Report(cells, t3, ch, files, profile)
+
+
+def _write_csv(out: Path, **frames: pd.DataFrame) -> list[Path]:
+    files = []
+    for name, df in frames.items():
+        df.to_csv(out / f"{name}.csv", index=False)
+        files.append(out / f"{name}.csv")
+    return files
+
+
+def _claims(est: dict[str, Estimates], domains: list[str]) -> pd.DataFrame:
+    """The claims table of the P and H outputs (with test domains: one block per domain)."""
+    blocks = []
+    for domain in domains or [""]:
+        prefix = f"{domain}/" if domain else ""
+        mine = {code: est[prefix + code] for code in ("P", "H") if prefix + code in est}
+        if mine:
+            df = claims_table(mine)
+            if domain:
+                df.insert(0, "domain", domain)
+            blocks.append(df)
+    return pd.concat(blocks, ignore_index=True) if blocks else pd.DataFrame()
+
+
+def _claims_md(claims: pd.DataFrame) -> list[str]:
+    if claims.empty:
+        return []
+    view = claims.assign(effect=[_with_interval(r.effect, r.lo, r.hi, "+.1f") for r in claims.itertuples()])
+    view = view.drop(columns=["lo", "hi"])
+    counts = claims.verdict.value_counts()
+    rules = "; ".join(f"**{k}**: {v}" for k, v in RULES.items())
+    return [
+        "## The paper's claims: what this grid says\n",
+        f"{counts.get('reproduced', 0)} reproduced, {counts.get('contradicted', 0)} contradicted, "
+        f"{counts.get('inconclusive', 0)} inconclusive (`claims.csv`). Effect: % change of the median SPEED, "
+        "positive = the configuration the claim names scores lower (better), with its 95 % interval "
+        "(seeds and test images, see *Intervals*). Rules: " + rules + ".\n",
+        _md(view),
     ]
+
+
+def _intervals_md(est: dict[str, Estimates], checks: dict[str, pd.DataFrame], n_test: int) -> list[str]:
+    """How the intervals are made, the seed spread per head, and their check: A/A pairs and power."""
+    lines = []
+    for head, e in est.items():
+        n = int((e.configs.n > 1).sum()) if not e.configs.empty else 0
+        sd = float(np.sqrt(e.spread.var))
+        lines.append(
+            f"- {head}: seed spread σ = {sd:.3f} on the log median SPEED (a factor ×{np.exp(sd):.3f}), "
+            f"from {n} configurations with several seeds ({e.spread.df} degrees of freedom; "
+            f"t quantile {e.q:.2f})"
+        )
+    aa, power = checks["aa"], checks["power"]
+    parts = [
+        "## Intervals: seeds and test images\n",
+        f"Every interval is 95 % and holds two sources: the {n_test} test images (bootstrap; paired for a "
+        "change) and seed-to-seed training variation (another seed is another network). The seed spread "
+        "is pooled over the configurations the grid trains with several seeds and assumed equal for every "
+        "configuration of a head — the A/A check below tests that. A cell with one seed gets the whole "
+        "spread; a change of two one-seed cells gets it twice.\n",
+        "\n".join(lines) + "\n" if lines else "_no pose head_\n",
+    ]
+    if any(e.spread.df == 0 for e in est.values()):
+        parts.append(
+            "> **One seed per configuration:** none was trained with several seeds: the intervals hold "
+            "test-image resampling alone and understate what a re-run with another seed gives.\n"
+        )
+    if not aa.empty:
+        parts += [
+            f"\n**A/A check** (`aa.csv`): two seeds of one configuration, scored as any comparison with "
+            f"the seed spread of the *other* configurations: {int(aa.declared.sum())} of {len(aa)} declared "
+            "different (expected about 1 in 20).\n",
+            _md(aa.drop(columns=["spread_df"]), ".1f"),
+        ]
+    if not power.empty:
+        parts += [
+            f"\n**Power** (`power.csv`): the same network stopped early against the finished one, a loss "
+            f"known to be real: {int(power.declared.sum())} of {len(power)} declared.\n",
+            _md(power.drop(columns=["spread_df"]), ".1f"),
+        ]
+    return parts
+
+
+def _figures_md(
+    out: Path, ch: dict[str, pd.DataFrame], t3: pd.DataFrame, order, files: list[Path]
+) -> list[str]:
+    parts = []
     t3i = t3.set_index("model") if not t3.empty else t3
-    for fig_no, head in enumerate(heads, start=3):
-        df = ch[head]
+    for fig_no, (head, df) in enumerate(ch.items(), start=3):
         stem = f"fig{fig_no}_{head.replace('/', '-')}_change"  # lightbox/H -> lightbox-H
         df.to_csv(out / f"{stem}.csv", index=False)
         files.append(out / f"{stem}.csv")
         parts += [
             f"\n## Fig. {fig_no}: % change of the {head} SPEED median vs single-task {head} "
             "(positive = better)\n",
-            "95 % intervals: paired bootstrap over the same test images (one seed) or t across seeds; "
-            "`*`: the interval excludes 0.\n",
+            "95 % intervals: seeds and the paired test images (see *Intervals*); `*`: the interval "
+            "excludes 0.\n",
             _md(_change_table(df, order), ".1f"),
         ]
         if not df.empty and head in t3i.index:
@@ -535,30 +602,64 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
             _plot_changes(df, head, out / f"{stem}.png", base, prior, order)
             files.append(out / f"{stem}.png")
             parts.append(f"\n![Fig. {fig_no}]({stem}.png)\n")
-    if not cells.empty:
-        parts += ["\n## All cells (test median SPEED [95 % CI])\n", _md(_cells_md(cells, images))]
-    q = _fetch_qualitative(client, cells, out, order)
-    if q:
-        files.append(q)
-        cell = q.stem.removeprefix("qualitative_").replace("_", "-", 1).upper()
-        parts += [f"\n## Qualitative: {cell} on a test image\n", f"![{cell}]({q.name})\n"]
-    if not cells.empty:
-        bad = cells[cells.status != "FINISHED"][["tasks", "weighting", "seed", "status", "error"]]
-        parts += ["\n## Failed or unfinished cells\n", _md(bad)]
-        timing = cells[["tasks", "weighting", "seed", "status", "wall_s", "reused_from"]].copy()
-        parts += [
-            "\n## Timing (wall seconds per cell; reused cells cost 0)\n",
-            _md(timing, ".1f"),
-            f"\nTotal training wall time: {cells.wall_s.sum():.1f} s over "
-            f"{int((cells.reused_from == '').sum())} trained cells.\n",
-        ]
-    (out / "report.md").write_text("\n".join(parts))
-    write_html(out / "report.md", out / "report.html")
-    files[:0] = [out / "report.md", out / "report.html"]
-    if log_to_parent:
-        for f in files:
-            client.log_artifact(parent_id, str(f), "report")
-    return Report(cells, t3, ch, files, profile)
+    return parts
+
+
+def _strategies_md(cells: pd.DataFrame, order) -> list[str]:
+    """How often each strategy acted: the share of its training steps whose weights were not uniform."""
+    col = "weight/acting_share"
+    if cells.empty or col not in cells:
+        return []
+    multi = grid_cells(cells)
+    multi = multi[~multi.single_task & multi[col].notna()]
+    if multi.empty:
+        return []
+    g = multi.groupby("weighting")[col]
+    df = pd.DataFrame({"cells": g.size(), "min": g.min(), "median": g.median(), "max": g.max()})
+    df = df.reindex(sorted(df.index, key=order)).reset_index(names="strategy")
+    for c in ("min", "median", "max"):
+        df[c] = df[c].map("{:.0%}".format)
+    return [
+        "\n## What each strategy did\n",
+        "Share of a cell's training steps at which the strategy's task weights differ from uniform (EW) "
+        "by more than 1 % (`weight/acting_share`; every step's weights are logged as `weight/<code>`).\n",
+        _md(df),
+    ]
+
+
+def _status_md(cells: pd.DataFrame) -> list[str]:
+    if cells.empty:
+        return []
+    bad = cells[cells.status != "FINISHED"][["tasks", "weighting", "seed", "status", "error"]]
+    timing = cells[["tasks", "weighting", "seed", "status", "wall_s", "reused_from"]].copy()
+    return [
+        "\n## Failed or unfinished cells\n",
+        _md(bad),
+        "\n## Timing (wall seconds per cell; reused cells cost 0)\n",
+        _md(timing, ".1f"),
+        f"\nTotal training wall time: {cells.wall_s.sum():.1f} s over "
+        f"{int((cells.reused_from == '').sum())} trained cells.\n",
+    ]
+
+
+def _log_bounds(client, cells: pd.DataFrame, est: dict[str, Estimates]) -> None:
+    """Each cell's interval as metrics beside its median (``test/<head>/speed_median_lo``, ``_hi``,
+    3 digits), for the MLflow runs table; a store that refuses is logged, not raised."""
+    for r in cells[cells.status == "FINISHED"].itertuples():
+        for head, e in est.items():
+            v = (
+                cells.at[r.Index, f"test/{head}/speed_median"]
+                if f"test/{head}/speed_median" in cells
+                else nan
+            )
+            if v != v:
+                continue
+            ci = e.run_interval(r.run_id, float(v))
+            try:
+                client.log_metric(r.run_id, f"test/{head}/speed_median_lo", round(ci.lo, 3))
+                client.log_metric(r.run_id, f"test/{head}/speed_median_hi", round(ci.hi, 3))
+            except Exception as ex:  # noqa: BLE001
+                log.warning("could not log the interval of run %s: %s", r.run_id, ex)
 
 
 _CSS = """

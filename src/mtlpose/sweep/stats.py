@@ -1,9 +1,13 @@
-"""Intervals of the report: bootstrap over test images (one seed), t-intervals across seeds.
+"""Intervals of the report: test-image resampling and seed-to-seed training variation together.
 
-With one seed, a cell's median SPEED is uncertain because the test set is a sample: the percentile
-bootstrap resamples the test images. A % change against the single-task baseline is *paired*: both
-networks are scored on the same resampled images in every replicate, so image difficulty (which
-the two share) cancels and the interval measures the difference between the networks.
+A cell's median SPEED varies for two reasons: the test set is a sample of images (the bootstrap
+resamples them), and a network trained with another seed is another network (head and neck
+initialisation, data order, a strategy's own draws). Both are measured on the log of the median,
+where they add: the image part by the bootstrap, the seed part by the pooled spread of the
+configurations the grid trains with several seeds (:class:`SeedSpread`). A % change against a
+baseline is *paired* over images (both networks scored on the same resampled images, so image
+difficulty cancels) and adds the seed variance of both sides. A/A pairs, two seeds of one
+configuration scored as any comparison, check the result (:mod:`mtlpose.sweep.report`).
 """
 
 from __future__ import annotations
@@ -12,7 +16,16 @@ import math
 
 import numpy as np
 
-__all__ = ["Interval", "bootstrap_median", "paired_change", "t_interval"]
+__all__ = [
+    "Interval",
+    "SeedSpread",
+    "bootstrap_median",
+    "change_interval",
+    "log_median_var",
+    "paired_change",
+    "paired_log_ratio_var",
+    "t_interval",
+]
 
 N_BOOT = 2000
 LEVEL = 0.95
@@ -78,3 +91,62 @@ def t_interval(values, level: float = LEVEL) -> Interval:
         return Interval(mean, mean, mean)
     half = float(stats.t.ppf(0.5 + level / 2.0, v.size - 1) * np.std(v, ddof=1) / math.sqrt(v.size))
     return Interval(mean, mean - half, mean + half)
+
+
+def log_median_var(x, *, n_boot: int | None = None, seed: int = 0) -> float:
+    """Bootstrap variance of ``log(median(x))`` (resampling the values: the test images)."""
+    x = np.asarray(x, dtype=float)
+    return float(np.var(np.log(np.median(x[_indices(x.size, n_boot or N_BOOT, seed)], axis=1)), ddof=1))
+
+
+def paired_log_ratio_var(cell, baseline, *, n_boot: int | None = None, seed: int = 0) -> float:
+    """Bootstrap variance of ``log(median(baseline) / median(cell))``, both on the same resampled images."""
+    c, b = np.asarray(cell, dtype=float), np.asarray(baseline, dtype=float)
+    if c.shape != b.shape or c.size == 0:
+        raise ValueError(f"paired samples must be non-empty and of equal length, got {c.size} and {b.size}")
+    idx = _indices(c.size, n_boot or N_BOOT, seed)
+    return float(np.var(np.log(np.median(b[idx], axis=1)) - np.log(np.median(c[idx], axis=1)), ddof=1))
+
+
+class SeedSpread:
+    """The seed-to-seed variance of a log median, pooled over configurations trained with several
+    seeds (each contributes its within-configuration sum of squares and n - 1 degrees of freedom).
+
+    Two seeds' medians on the same test images differ by the networks' seed-level shift and by
+    where on the images each network errs; the paired bootstrap already measures the latter
+    (``interaction``: half the paired variance of two seeds, per configuration), so it is taken out
+    of the pooled variance and ``var`` is the seed-level part alone. The assumption, stated in the
+    report and checked by its A/A pairs: that part is the same for every configuration of a head.
+    With no replicated configuration ``var`` and ``df`` are 0 and the intervals hold test-image
+    resampling alone (the report says so).
+    """
+
+    def __init__(self, groups, interaction=None) -> None:
+        groups = [np.log(np.asarray(g, dtype=float)) for g in groups]
+        interaction = list(interaction) if interaction is not None else [0.0] * len(groups)
+        kept = [(g, v) for g, v in zip(groups, interaction, strict=True) if g.size > 1]
+        self.df = int(sum(g.size - 1 for g, _ in kept))
+        if not self.df:
+            self.pooled = self.interaction = self.var = 0.0
+            return
+        self.pooled = float(sum(((g - g.mean()) ** 2).sum() for g, _ in kept) / self.df)
+        self.interaction = float(sum((g.size - 1) * v for g, v in kept) / self.df)
+        self.var = max(self.pooled - self.interaction, 0.0)
+
+    def quantile(self, level: float = LEVEL) -> float:
+        """The two-sided t quantile of ``df`` (the normal's without replicates)."""
+        from scipy import stats
+
+        p = 0.5 + level / 2.0
+        return float(stats.t.ppf(p, self.df) if self.df else stats.norm.ppf(p))
+
+
+def change_interval(log_ratio: float, var: float, q: float) -> Interval:
+    """% change ``100 (1 - exp(-d))`` of a log ratio ``d = log(baseline / cell)`` (positive = the cell
+    scores lower, i.e. better) with the interval ``d +- q sqrt(var)`` mapped the same way."""
+    half = q * math.sqrt(max(var, 0.0))
+
+    def pct(d: float) -> float:
+        return 100.0 * (1.0 - math.exp(-d))
+
+    return Interval(pct(log_ratio), pct(log_ratio - half), pct(log_ratio + half))

@@ -99,6 +99,7 @@ class Cell:
     task_meta: str = "{}"
     note: str = ""
     test_domains: str = ""  # comma-separated, when the test has named domains (SPEED+)
+    stop_after: str = ""  # a check cell: the share of the schedule it trains (cfg.stop_after)
 
     def tags(self) -> dict[str, str]:
         tags = {
@@ -115,6 +116,8 @@ class Cell:
             tags["profile_note"] = self.note
         if self.test_domains:
             tags["test_domains"] = self.test_domains
+        if self.stop_after:
+            tags["stop_after"] = self.stop_after
         return tags
 
 
@@ -189,6 +192,7 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> Cell:
         task_meta=json.dumps(task_meta(cfg.get("tasks"))),
         note=str(cfg.get("profile_note") or ""),
         test_domains=",".join(data_domains(cfg.get("data"))),
+        stop_after=str(cfg.get("stop_after") or ""),
     )
 
 

@@ -33,10 +33,12 @@ def pose_heads(domains=()) -> list[str]:
 
 
 def columns(heads: list[str]) -> list[str]:
-    """The runs table's columns: each head's median and IQR, then the cell's tags (the UI orders
-    metrics alphabetically itself; two heads' four metrics fit on a laptop)."""
+    """The runs table's columns: each head's median, the bounds of its 95 % interval (seeds and test
+    images, logged by the report) and its IQR, then the cell's tags (the UI orders metrics
+    alphabetically itself: median, _hi, _lo)."""
+    metrics = ("speed_median", "speed_median_lo", "speed_median_hi", "speed_iqr")
     return [
-        *(f"metrics.`test/{h}/{m}`" for h in heads for m in ("speed_median", "speed_iqr")),
+        *(f"metrics.`test/{h}/{m}`" for h in heads for m in metrics),
         "tags.`tasks`",
         "tags.`weighting`",
     ]

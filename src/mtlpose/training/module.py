@@ -27,6 +27,9 @@ from mtlpose.paths import CONF
 from mtlpose.tasks.base import Task
 from mtlpose.weighting.base import StepContext, Weighting, world_size
 
+# relative deviation from uniform weights above which a strategy counts as acting at a step
+ACTING_TOL = 0.01
+
 __all__ = ["MTLModule", "build_tasks"]
 
 log = logging.getLogger(__name__)
@@ -146,6 +149,7 @@ class MTLModule(L.LightningModule):
         self.make_optimizer = optimizer or torch.optim.AdamW
         self._epoch_losses: list[Tensor] = []
         self._epoch_weights: list[Tensor] = []
+        self._acting = [0, 0]  # steps whose weights are not uniform, steps (this process's fit)
         self._per_image: dict[str, dict[str, list]] = {}
         # the test sets as their metrics are prefixed (the data module's test_splits): "test", or
         # "test/<domain>" for each domain; the Lightning test loader i is test set i
@@ -202,6 +206,9 @@ class MTLModule(L.LightningModule):
         self.weighting.on_after_optimizer_step(losses.detach(), ctx)
         self._epoch_losses.append(losses.detach())
         self._epoch_weights.append(weights)
+        # the strategy acts at a step when its weights are not uniform (EW's direction) within 1 %
+        self._acting[0] += int(bool(((weights / weights.mean()) - 1).abs().max() > ACTING_TOL))
+        self._acting[1] += 1
         B = batch["image"].shape[0]
         logs = {"train/loss": (weights * losses.detach()).sum()}
         for k, c in enumerate(self.codes):
@@ -233,6 +240,8 @@ class MTLModule(L.LightningModule):
             for k, c in enumerate(self.codes):
                 logs[f"train/loss_{c}_epoch"] = mean_losses[k]
                 logs[f"weight/{c}_epoch"] = mean_weights[k]
+            if len(self.codes) > 1:  # the share of the steps so far at which the strategy acted
+                logs["weight/acting_share"] = self._acting[0] / max(self._acting[1], 1)
             self.log_dict(logs, on_step=False, on_epoch=True)
 
     def on_train_epoch_end(self) -> None:

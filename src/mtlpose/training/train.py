@@ -25,7 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.paths import CONF
-from mtlpose.sweep import tracking
+from mtlpose.sweep import sweeper, tracking
 from mtlpose.sweep.job import run_cell
 from mtlpose.training.callbacks import WEIGHTS
 from mtlpose.training.guards import check_tasks, require_accelerator
@@ -112,8 +112,11 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
     logger = instantiate(cfg.tracking.logger, run_id=run_id or tracking.open_run(cfg))
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
+    trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
+    if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
+        trainer_args["max_epochs"] = max(1, round(float(cfg.stop_after) * cfg.trainer.max_epochs))
     trainer = L.Trainer(
-        **OmegaConf.to_container(cfg.trainer, resolve=True),
+        **trainer_args,
         logger=logger,
         callbacks=callbacks,
         default_root_dir=cfg.paths.output_dir,
@@ -124,6 +127,9 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     # FINISHED: the weights are kept (callbacks.TestOutputs); the resume point is not needed again
     shutil.rmtree(last.parent, ignore_errors=True)
     return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+
+
+sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
 
 
 @hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")

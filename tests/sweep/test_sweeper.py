@@ -1,0 +1,34 @@
+"""The grid's sweeper: the product of the params, then the extra cells, as Hydra launches them."""
+
+from mtlpose.sweep.sweeper import expand, with_extra
+
+
+def test_extra_cells_copy_the_first_matching_job_and_replace_keys():
+    jobs = expand({"tasks": "p,ph", "weighting": "ew,dwa"}, ["seed=0", "trainer.max_epochs=2"])
+    assert len(jobs) == 4 and jobs[0] == ["tasks=p", "weighting=ew", "seed=0", "trainer.max_epochs=2"]
+    extra = [
+        {"match": {"tasks": "ph", "weighting": "dwa"}, "set": ["seed=1"]},
+        {"match": {"tasks": "ph"}, "set": ["+stop_after=0.34"]},
+        {"match": {"tasks": "hsb"}, "set": ["seed=1"]},  # not in this grid: dropped
+        {"match": {"tasks": "ph", "weighting": "dwa"}, "set": ["seed=1"]},  # a duplicate: once
+    ]
+    out = with_extra(jobs, extra)
+    assert out[:4] == jobs and len(out) == 6
+    assert out[4] == ["tasks=ph", "weighting=dwa", "trainer.max_epochs=2", "seed=1"]
+    assert out[5] == ["tasks=ph", "weighting=ew", "seed=0", "trainer.max_epochs=2", "+stop_after=0.34"]
+
+
+def test_the_grids_use_the_sweeper_with_seed_replicates_and_an_early_check():
+    from tests.conftest import compose_config
+
+    for grid in ("quick", "paper"):
+        cfg = compose_config("train", [f"sweep={grid}"])
+        from hydra.core.hydra_config import HydraConfig
+
+        sweeper = HydraConfig.get().sweeper
+        assert sweeper._target_ == "hydra_plugins.mtlpose_grid_sweeper.grid_sweeper.GridSweeper"
+        jobs = expand(sweeper.params, [], sweeper.extra)
+        seeds = [j for j in jobs if "seed=1" in j]
+        early = [j for j in jobs if any(o.startswith("stop_after=") for o in j)]
+        assert len(jobs) == 48 + len(seeds) + len(early) and len(seeds) >= 6 and len(early) == 1, grid
+        assert cfg.stop_after is None  # a grid cell trains the whole schedule
