@@ -7,6 +7,8 @@ GRID ?= quick
 # the dataset a grid trains on: the paper grid renders the paper preset, every other grid the quick one
 DATA ?= $(if $(filter paper,$(GRID)),paper,quick)
 ARGS ?=
+# test processes side by side (pytest-xdist); worksteal keeps both busy when a few tests are long
+TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
 .PHONY: help install data sweep learn report ui test bench clean
@@ -44,8 +46,8 @@ ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store; print
 	@$(PY) -m mtlpose.sweep.ui sqlite:///$(CURDIR)/outputs/mlflow.db quick
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/outputs/mlflow.db --host 127.0.0.1 --port 5000
 
-test: $(STAMP) ## run the test suite
-	$(PY) -m pytest -q $(ARGS)
+test: $(STAMP) ## run the test suite (two processes; the 15 slowest tests listed at the end)
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15 $(ARGS)
 
 bench: $(STAMP) ## benchmarks: ratios measured side by side in one run
 	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

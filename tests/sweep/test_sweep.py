@@ -20,6 +20,7 @@ TINY = [
     "++trainer.limit_train_batches=2",
     "data.batch_size=4",
     "tracking.log_model=false",
+    "hydra.sweeper.extra=[]",  # the grid alone; test_the_grid_trains_its_seed_and_check_cells runs them
 ]
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -134,6 +135,42 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     assert (report_dir / "fig4_H_change.png").stat().st_size > 0
     html = (report_dir / "report.html").read_text()  # one page: the figure inlined
     assert "data:image/png;base64," in html and 'src="fig4_H_change.png"' not in html
+
+
+def test_the_grid_trains_its_seed_and_check_cells(toy, tmp_path):
+    """The quick grid's extra cells: a second seed of P and PH-EW, PH-EW stopped after a third of the
+    schedule; the report's A/A pairs, power check and claims come from them, and every cell carries
+    its interval's bounds for the MLflow view."""
+    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    extra = [o for o in TINY if not o.startswith("hydra.sweeper.extra")]
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    env.pop("MTLPOSE_SWEEP_ID", None)
+    cmd = [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tracking.experiment_name=it"]
+    cmd += [*extra, "trainer.max_epochs=3", "tasks=p,ph", "weighting=ew", f"data.root={toy['masks']}"]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "5 jobs" in out.stdout and "ph-ew-s0-early" in out.stdout
+    client = tracking.client_for(uri)
+    _, kids = sweep_runs(client, "s")
+    runs = tracking.children(client, tracking.experiment_id(client, "it"), _.info.run_id)
+    names = sorted(r.info.run_name for r in runs)
+    assert names == ["p-ew-s0", "p-ew-s1", "ph-ew-s0", "ph-ew-s0-early", "ph-ew-s1"]
+    early = next(r for r in runs if r.info.run_name.endswith("early"))
+    assert early.data.tags["stop_after"] == "0.34" and early.data.metrics["train/steps"] == 2  # 1 of 3 epochs
+    full = next(r for r in runs if r.info.run_name == "ph-ew-s0")
+    assert full.data.metrics["train/steps"] == 6 and "weight/acting_share" in full.data.metrics
+    assert {"test/P/speed_median_lo", "test/P/speed_median_hi", "test/H/speed_median_lo"} <= set(
+        full.data.metrics
+    )
+    rep = tmp_path / "s" / "report"
+    aa = pd.read_csv(rep / "aa.csv")
+    assert sorted(zip(aa.config, aa["head"], strict=True)) == [("P", "P"), ("PH-EW", "H"), ("PH-EW", "P")]
+    power = pd.read_csv(rep / "power.csv")
+    assert sorted(power["head"]) == ["H", "P"]
+    claims = pd.read_csv(rep / "claims.csv")
+    assert claims.loc[claims.claim == "H helps P", "evidence"].iloc[0].startswith("P; PH vs P")
+    md = (rep / "report.md").read_text()
+    assert "A/A check" in md and "Power" in md and "The paper's claims" in md
 
 
 @pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])

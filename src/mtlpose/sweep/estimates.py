@@ -15,7 +15,7 @@ of the power check, have it). Everything here takes DataFrames and never touches
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -51,6 +51,11 @@ def _interaction(xs: list[np.ndarray | None]) -> float:
     return float(np.mean([stats.paired_log_ratio_var(a, b) for a, b in pairs])) / 2 if pairs else 0.0
 
 
+def _spread(configs: pd.DataFrame, exclude=()) -> stats.SeedSpread:
+    kept = [r for k, r in configs.iterrows() if k not in set(exclude)] if not configs.empty else []
+    return stats.SeedSpread([list(r["medians"].values()) for r in kept], [r["v_int"] for r in kept])
+
+
 @dataclass
 class Estimates:
     """One head's configurations (index: (tasks, weighting)) and its seed spread."""
@@ -59,6 +64,7 @@ class Estimates:
     configs: pd.DataFrame  # single_task, n, y, v_img, runs ({seed: run_id}), medians ({seed: median})
     spread: stats.SeedSpread
     images: dict[str, pd.DataFrame]
+    _run_var: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def of(cls, cells: pd.DataFrame, images: dict[str, pd.DataFrame], head: str, exclude=()) -> Estimates:
@@ -83,9 +89,11 @@ class Estimates:
                     "v_int": _interaction(xs),
                 }
         configs = pd.DataFrame.from_dict(rows, orient="index")
-        kept = [r for k, r in rows.items() if k not in set(exclude)]
-        spread = stats.SeedSpread([list(r["medians"].values()) for r in kept], [r["v_int"] for r in kept])
-        return cls(head, configs, spread, images)
+        return cls(head, configs, _spread(configs, exclude), images)
+
+    def without(self, key) -> Estimates:
+        """The same estimates with the seed spread of the other configurations (leave ``key`` out)."""
+        return Estimates(self.head, self.configs, _spread(self.configs, [key]), self.images)
 
     @property
     def q(self) -> float:
@@ -99,8 +107,10 @@ class Estimates:
 
     def run_interval(self, run_id: str, median: float) -> stats.Interval:
         """One run's median with the interval of a one-seed configuration (seed and test images)."""
-        x = _scores(self.images, run_id, self.head)
-        var = self.spread.var + (stats.log_median_var(x) if x is not None else 0.0)
+        if run_id not in self._run_var:  # the cell table and the MLflow bounds ask for the same runs
+            x = _scores(self.images, run_id, self.head)
+            self._run_var[run_id] = stats.log_median_var(x) if x is not None else 0.0
+        var = self.spread.var + self._run_var[run_id]
         half = self.q * math.sqrt(var)
         return stats.Interval(median, median * math.exp(-half), median * math.exp(half))
 
@@ -151,7 +161,7 @@ def aa_pairs(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) -> pd.
     for head in heads:
         full = Estimates.of(cells, images, head)
         for key, c in full.configs[full.configs.n > 1].iterrows() if not full.configs.empty else ():
-            est = Estimates.of(cells, images, head, exclude=[key])
+            est = full.without(key)
             seeds = sorted(c.runs)[:2]
             rows.append(_pair_row(est, _name(key), seeds, c.runs, c.medians))
     return pd.DataFrame(rows)

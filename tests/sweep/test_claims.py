@@ -1,0 +1,110 @@
+"""The claims table on recorded stores whose answers are known, and the verdict rules themselves."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mtlpose.sweep import report, tracking
+from mtlpose.sweep.claims import verdict
+from mtlpose.sweep.stats import Interval
+from tests.sweep.test_report import _child
+
+GRID = ("p", "h", "phbs", "pbs", "phs", "phb", "ph", "pb", "ps", "hb", "hs", "hsb")
+STRATEGIES = {"ew": 0.9, "dwa": 0.9, "rlw": 1.0, "gradnorm": 1.2}  # EW and DWA best, GradNorm worst
+REPLICATED = (
+    ("p", "ew"),
+    ("h", "ew"),
+    ("ph", "ew"),
+    ("ph", "gradnorm"),
+    ("phbs", "ew"),
+    ("phbs", "gradnorm"),
+)
+
+
+def _factor(tasks: str, head: str, s_on_p: float) -> float:
+    """The paper's findings as score factors: H helps P, S hurts P and H, P helps H, B does nothing."""
+    f = 1.0
+    if head == "P":
+        f *= (0.7 if "h" in tasks else 1.0) * (s_on_p if "s" in tasks else 1.0)
+    else:
+        f *= 0.8 * (0.8 if "p" in tasks else 1.0) * (1.3 if "s" in tasks else 1.0)  # single-task H < P
+    return f
+
+
+def _record(client, name: str, s_on_p: float) -> tuple[str, str]:
+    """A grid whose per-image scores are a shared image difficulty times each cell's factor, times a
+    seed shift of 1 % and per-image noise of 2 % (so every effect above is far outside the noise)."""
+    rng = np.random.default_rng(0)
+    difficulty = rng.lognormal(-1.5, 0.5, 80)
+    exp_id = tracking.experiment_id(client, name)
+    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": name, "grid/weighting": ",".join(STRATEGIES)}
+    parent = client.create_run(exp_id, tags=tags).info.run_id
+    for tasks in GRID:
+        for w, fw in STRATEGIES.items():
+            if len(tasks) == 1 and w != "ew":
+                continue  # a single-task cell trains once
+            for seed in (0, 1) if (tasks, w) in REPLICATED else (0,):
+                metrics, per_image = {}, {}
+                for head in ("P", "H"):
+                    if head.lower() not in tasks:
+                        continue
+                    strategy = fw if len(tasks) > 1 else 1.0
+                    shift = np.exp(rng.normal(0, 0.01))
+                    scores = difficulty * _factor(tasks, head, s_on_p) * strategy * shift
+                    scores = scores * rng.lognormal(0, 0.02, difficulty.size)
+                    per_image[f"{head}/speed"] = scores
+                    metrics[f"test/{head}/speed_median"] = float(np.median(scores))
+                    metrics[f"test/{head}/speed_iqr"] = 0.1
+                _child(client, exp_id, parent, tasks, w, seed, metrics, per_image=per_image)
+    return exp_id, parent
+
+
+@pytest.mark.slow
+def test_a_grid_that_agrees_with_the_paper_reproduces_its_claims(tmp_path, store):
+    _, client = store
+    exp_id, parent = _record(client, "agrees", s_on_p=1.3)
+    report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
+    claims = pd.read_csv(tmp_path / "claims.csv").set_index("claim")
+    assert len(claims) >= 8 and {"evidence", "effect", "lo", "hi", "verdict"} <= set(claims.columns)
+    assert (claims.verdict == "reproduced").all(), claims[claims.verdict != "reproduced"][
+        ["effect", "lo", "hi"]
+    ]
+    assert claims.loc["H helps P", "effect"] == pytest.approx(30.0, abs=2.0)  # P x 0.7 with H
+    assert claims.loc["S hurts P", "effect"] == pytest.approx(-30.0, abs=2.0)  # P x 1.3 with S
+    assert abs(claims.loc["B does not significantly change P", "effect"]) < 2.0
+    assert claims.loc["PH with DWA is the smallest best P model", "effect"] == pytest.approx(37.0, abs=2.0)
+    md = (tmp_path / "report.md").read_text()
+    assert "The paper's claims" in md and "11 reproduced, 0 contradicted, 0 inconclusive" in md
+    t3 = pd.read_csv(tmp_path / "table3.csv").set_index("model")
+    assert t3.loc["P", "paper_median"] == 0.052 and t3.loc["H", "paper_iqr"] == 0.035
+
+
+@pytest.mark.slow
+def test_a_grid_where_s_helps_p_contradicts_that_claim_alone(tmp_path, store):
+    _, client = store
+    exp_id, parent = _record(client, "against", s_on_p=0.75)
+    report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
+    claims = pd.read_csv(tmp_path / "claims.csv").set_index("claim")
+    assert claims.loc["S hurts P", "verdict"] == "contradicted"
+    assert claims.loc["S hurts P", "lo"] > 0  # S makes P better here
+    for claim in ("H helps P", "S hurts H", "P helps H (the one task that does)", "B does not help H"):
+        assert claims.loc[claim, "verdict"] == "reproduced", claim
+
+
+@pytest.mark.parametrize(
+    "kind, interval, expected",
+    [
+        ("better", (5, 1, 9), "reproduced"),
+        ("better", (-5, -9, -1), "contradicted"),
+        ("better", (1, -3, 5), "inconclusive"),
+        ("worse", (-5, -9, -1), "reproduced"),
+        ("none", (1, -4, 6), "reproduced"),  # within +-10 %
+        ("none", (1, -14, 16), "inconclusive"),  # contains 0 but too wide to say "no change"
+        ("none", (15, 11, 19), "contradicted"),
+        ("not_better", (3, -4, 9), "reproduced"),
+        ("not_better", (15, 11, 19), "contradicted"),
+        ("better", (float("nan"),) * 3, "inconclusive"),
+    ],
+)
+def test_verdict_rules(kind, interval, expected):
+    assert verdict(kind, Interval(*interval)) == expected
