@@ -59,16 +59,19 @@ def _record(client, name: str, s_on_p: float) -> tuple[str, str]:
     return exp_id, parent
 
 
+def _claims(client, tmp_path, name: str, s_on_p: float) -> pd.DataFrame:
+    """The claims.csv of the report of a recorded grid."""
+    exp_id, parent = _record(client, name, s_on_p=s_on_p)
+    report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
+    return pd.read_csv(tmp_path / "claims.csv").set_index("claim")
+
+
 @pytest.mark.slow
 def test_a_grid_that_agrees_with_the_paper_reproduces_its_claims(tmp_path, store):
-    _, client = store
-    exp_id, parent = _record(client, "agrees", s_on_p=1.3)
-    report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
-    claims = pd.read_csv(tmp_path / "claims.csv").set_index("claim")
+    claims = _claims(store[1], tmp_path, "agrees", s_on_p=1.3)
     assert len(claims) >= 8 and {"evidence", "effect", "lo", "hi", "verdict"} <= set(claims.columns)
-    assert (claims.verdict == "reproduced").all(), claims[claims.verdict != "reproduced"][
-        ["effect", "lo", "hi"]
-    ]
+    off = claims[claims.verdict != "reproduced"]
+    assert off.empty, off[["effect", "lo", "hi", "verdict"]]
     assert claims.loc["H helps P", "effect"] == pytest.approx(30.0, abs=2.0)  # P x 0.7 with H
     assert claims.loc["S hurts P", "effect"] == pytest.approx(-30.0, abs=2.0)  # P x 1.3 with S
     assert abs(claims.loc["B does not significantly change P", "effect"]) < 2.0
@@ -81,10 +84,7 @@ def test_a_grid_that_agrees_with_the_paper_reproduces_its_claims(tmp_path, store
 
 @pytest.mark.slow
 def test_a_grid_where_s_helps_p_contradicts_that_claim_alone(tmp_path, store):
-    _, client = store
-    exp_id, parent = _record(client, "against", s_on_p=0.75)
-    report.build(client, exp_id, parent, tmp_path, log_to_parent=False)
-    claims = pd.read_csv(tmp_path / "claims.csv").set_index("claim")
+    claims = _claims(store[1], tmp_path, "against", s_on_p=0.75)
     assert claims.loc["S hurts P", "verdict"] == "contradicted"
     assert claims.loc["S hurts P", "lo"] > 0  # S makes P better here
     for claim in ("H helps P", "S hurts H", "P helps H (the one task that does)", "B does not help H"):
