@@ -299,7 +299,8 @@ def test_bloom_spreads_light_above_full_scale():
 
 
 def test_configs_choose_the_look():
-    assert settings_from_config(_compose("preset=quick")).look == "simple"
+    quick = settings_from_config(_compose("preset=quick"))  # the main job's data: the paper's look
+    assert quick.look == "realistic" and quick.background.earth and quick.background.earth_probability == 0.5
     assert settings_from_config(_compose("preset=learn")).look == "simple"
     paper = settings_from_config(_compose("preset=paper"))
     assert paper.look == "realistic" and paper.background.earth and paper.background.earth_probability == 0.5

@@ -40,3 +40,9 @@ def test_lines_say_what_each_job_did_and_the_eta_counts_trained_cells(tmp_path):
     assert "ETA 32 s" in lines[2]  # 2 left x mean(60, 3) / 2 = 31.5 s
     assert progress.stop() == {"FINISHED": 1, "SKIPPED": 1, "FAILED": 1}
     assert len(out.getvalue().splitlines()) == 3  # nothing printed twice
+
+
+def test_summary_counts_a_launch_without_a_finished_cell():
+    """A sweep stopped before any cell finished: every job killed, none trained (no KeyError)."""
+    assert console.summary({"KILLED": 2}) == (2, 2, "0 trained, 2 killed")
+    assert console.summary({"FINISHED": 3, "REUSED": 1, "SKIPPED": 2})[:2] == (4, 0)

@@ -81,7 +81,7 @@ def summary(counts: dict[str, int]) -> tuple[int, int, str]:
     and KILLED ones."""
     cells = sum(n for s, n in counts.items() if s != "SKIPPED")
     failed = counts.get("FAILED", 0) + counts.get("KILLED", 0)
-    words = [f"{counts[s]} {w}" for s, w in OUTCOMES.items() if counts.get(s) or s == "FINISHED"]
+    words = [f"{counts.get(s, 0)} {w}" for s, w in OUTCOMES.items() if counts.get(s) or s == "FINISHED"]
     words += [f"{n} {s.lower()}" for s, n in sorted(counts.items()) if s not in OUTCOMES]
     return cells, failed, ", ".join(words)
 
