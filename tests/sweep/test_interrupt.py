@@ -118,11 +118,15 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
     parent, kids = sweep_runs(client, "s")
     assert parent.info.status == "KILLED"
     assert {r.info.status for r in kids.values()} == {"KILLED"}, {n: r.info.status for n, r in kids.items()}
-    assert len(kids) == (2 if parallel else 1)  # nothing started after the signal
     log = (tmp_path / "console.log").read_text()
     lines = _job_lines(log)
-    assert len(lines) == len(kids) and all("KILLED" in x for x in lines), log[-3000:]
-    assert f"{len(kids)} cells, {len(kids)} failed (0 trained, {len(kids)} killed)" in log
+    assert all("KILLED" in x for x in lines), log[-3000:]
+    if launcher == "submitit_local_test":  # submitit starts every job at once: one may die before its run
+        assert len(kids) <= len(lines) == 3
+    else:  # nothing started after the signal
+        assert len(kids) == len(lines) == (2 if parallel else 1), log[-3000:]
+    n = len(lines)
+    assert f"{n} cells, {n} failed (0 trained, {n} killed)" in log
 
 
 def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):  # noqa: F811
@@ -185,7 +189,9 @@ def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):  # noqa:
     # the reused row is the original's: metrics (all of them), and the interval from its CSV
     reused, orig = kids["h-ew"], first["h"]
     assert reused.data.tags["reused_from"] == orig.info.run_id
-    assert reused.data.metrics == pytest.approx(orig.data.metrics)
+    # ... less the bounds of its interval, which each launch's report logs on its own cells
+    trained = {k: v for k, v in reused.data.metrics.items() if not k.endswith(("_lo", "_hi"))}
+    assert trained == pytest.approx(orig.data.metrics)
     assert {"train/steps", "time/fit_s", "test/H/speed_iqr"} <= set(reused.data.metrics)
     cells = pd.read_csv(tmp_path / "s" / "report" / "cells.csv").set_index("tasks")
     assert cells.loc["h", "test/H/speed_median"] == pytest.approx(orig.data.metrics["test/H/speed_median"])

@@ -17,6 +17,7 @@ TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
 TINY = [
     *TINY_MODEL,
     "trainer.max_epochs=1",
+    "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
     "++trainer.limit_train_batches=2",
     "data.batch_size=4",
     "tracking.log_model=false",

@@ -105,6 +105,7 @@ def test_value_new_task_trains_tracks_and_reports(new_task, toy_root, tmp_path, 
             f"tracking.uri=sqlite:///{db}",
             "tracking.experiment_name=ext",
             "trainer.max_epochs=1",
+            "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
             "data.batch_size=4",
         ]
     )

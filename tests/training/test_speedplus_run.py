@@ -26,6 +26,7 @@ def test_speedplus_run_logs_every_domain(speedplus_root, tmp_path, make_cfg):
             f"tracking.uri=sqlite:///{db}",
             "tasks=ph",
             "trainer.max_epochs=1",
+            "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
             "trainer.limit_train_batches=2",
             "data.batch_size=4",
             "eval_untrained=true",

@@ -29,6 +29,7 @@ def overrides(root, out, db, *extra):
         "experiment=quick",
         *TINY,
         "trainer.max_epochs=1",
+        "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
         "trainer.limit_train_batches=2",
         "data.batch_size=4",
         "trainer.log_every_n_steps=1",

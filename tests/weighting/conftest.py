@@ -66,6 +66,7 @@ def train_config(toy_data, tmp_path):
                     "model.backbone.pretrained=false",
                     "model.backbone.freeze=0",
                     "trainer.max_epochs=2",
+                    "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
                     "data.batch_size=16",
                     "model.optim.lr=1e-3",
                     f"data.root={toy_data}",
