@@ -1,4 +1,4 @@
-"""Bootstrap and t-intervals against cases with known answers."""
+"""The bootstrap and the paired change against cases with known answers."""
 
 import numpy as np
 import pytest
@@ -24,19 +24,23 @@ def test_median_interval_brackets_the_estimate_and_shrinks_with_more_images():
     assert (large.hi - large.lo) < 0.5 * (small.hi - small.lo)
 
 
+def _paired_change(cell, base):
+    """The report's change of ``cell`` against ``base`` from their paired bootstrap alone (no seed term)."""
+    d = float(np.log(np.median(base)) - np.log(np.median(cell)))
+    return stats.change_interval(d, stats.paired_log_ratio_var(cell, base), 1.96)
+
+
 def test_identical_cells_change_by_zero_and_the_interval_contains_it():
     x = np.random.default_rng(3).exponential(size=240)
-    ci = stats.paired_change(x, x)
+    ci = _paired_change(x, x)
     assert (ci.estimate, ci.lo, ci.hi) == (0.0, 0.0, 0.0)
     assert not ci.excludes(0)
 
 
 def test_a_scaled_copy_changes_by_the_scale_in_every_replicate():
     b = np.random.default_rng(4).exponential(size=240)
-    ci = stats.paired_change(0.8 * b, b)  # 20 % lower everywhere: 20 % better, exactly
-    assert (
-        ci.estimate == pytest.approx(20.0) and ci.lo == pytest.approx(20.0) and ci.hi == pytest.approx(20.0)
-    )
+    ci = _paired_change(0.8 * b, b)  # 20 % lower everywhere: 20 % better, exactly
+    assert tuple(ci) == pytest.approx((20.0, 20.0, 20.0))
 
 
 def test_pairing_removes_the_shared_image_difficulty():
@@ -44,26 +48,16 @@ def test_pairing_removes_the_shared_image_difficulty():
     difficulty = rng.exponential(size=240)
     b = difficulty * (1 + 0.05 * rng.standard_normal(240))
     c = 0.9 * difficulty * (1 + 0.05 * rng.standard_normal(240))  # 10 % better on the same images
-    paired = stats.paired_change(c, b)
+    paired = _paired_change(c, b)
     assert paired.lo < 10.0 < paired.hi and paired.excludes(0)
     # The same cells scored on independent resamples would not tell the 10 % apart from 0:
-    unpaired = stats.paired_change(c, rng.permutation(b))
+    unpaired = _paired_change(c, rng.permutation(b))
     assert unpaired.estimate == pytest.approx(paired.estimate)
     assert (paired.hi - paired.lo) < 0.5 * (unpaired.hi - unpaired.lo)
 
 
 def test_unequal_or_empty_samples_are_refused():
     with pytest.raises(ValueError, match="equal length"):
-        stats.paired_change([1.0, 2.0], [1.0])
+        stats.paired_log_ratio_var([1.0, 2.0], [1.0])
     with pytest.raises(ValueError, match="empty"):
         stats.bootstrap_median([])
-
-
-def test_t_interval_matches_scipy_and_collapses_for_one_value():
-    from scipy import stats as st
-
-    v = np.array([1.0, 2.0, 4.0])
-    ci = stats.t_interval(v)
-    lo, hi = st.t.interval(0.95, 2, loc=v.mean(), scale=st.sem(v))
-    assert (ci.lo, ci.hi) == (pytest.approx(lo), pytest.approx(hi))
-    assert tuple(stats.t_interval([3.0])) == (3.0, 3.0, 3.0)

@@ -67,8 +67,8 @@ class Estimates:
     _run_var: dict = field(default_factory=dict, repr=False)
 
     @classmethod
-    def of(cls, cells: pd.DataFrame, images: dict[str, pd.DataFrame], head: str, exclude=()) -> Estimates:
-        """From the grid cells; ``exclude``: configurations left out of the seed spread (leave-one-out)."""
+    def of(cls, cells: pd.DataFrame, images: dict[str, pd.DataFrame], head: str) -> Estimates:
+        """From the grid cells (:meth:`without` leaves a configuration out of the seed spread)."""
         col = f"test/{head}/speed_median"
         grid = grid_cells(cells)
         rows = {}
@@ -89,7 +89,7 @@ class Estimates:
                     "v_int": _interaction(xs),
                 }
         configs = pd.DataFrame.from_dict(rows, orient="index")
-        return cls(head, configs, _spread(configs, exclude), images)
+        return cls(head, configs, _spread(configs), images)
 
     def without(self, key) -> Estimates:
         """The same estimates with the seed spread of the other configurations (leave ``key`` out)."""

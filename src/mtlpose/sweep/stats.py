@@ -22,9 +22,7 @@ __all__ = [
     "bootstrap_median",
     "change_interval",
     "log_median_var",
-    "paired_change",
     "paired_log_ratio_var",
-    "t_interval",
 ]
 
 N_BOOT = 2000
@@ -62,35 +60,6 @@ def bootstrap_median(x, *, n_boot: int = N_BOOT, level: float = LEVEL, seed: int
         raise ValueError("bootstrap of an empty sample")
     meds = np.median(x[_indices(x.size, n_boot, seed)], axis=1)
     return Interval(np.median(x), *_percentiles(meds, level))
-
-
-def paired_change(cell, baseline, *, n_boot: int = N_BOOT, level: float = LEVEL, seed: int = 0) -> Interval:
-    """% change of the median, ``100 (median(baseline) - median(cell)) / median(baseline)``
-    (positive = the cell scores lower, i.e. better), with a paired bootstrap interval.
-
-    Args:
-        cell, baseline: per-image scores of the same test images, in the same order.
-    """
-    c, b = np.asarray(cell, dtype=float), np.asarray(baseline, dtype=float)
-    if c.shape != b.shape or c.size == 0:
-        raise ValueError(f"paired samples must be non-empty and of equal length, got {c.size} and {b.size}")
-    idx = _indices(c.size, n_boot, seed)
-    mb, mc = np.median(b[idx], axis=1), np.median(c[idx], axis=1)
-    pct = 100.0 * (mb - mc) / mb
-    est = 100.0 * (np.median(b) - np.median(c)) / np.median(b)
-    return Interval(est, *_percentiles(pct, level))
-
-
-def t_interval(values, level: float = LEVEL) -> Interval:
-    """Mean and t-interval across seeds (it collapses to the mean for one value)."""
-    from scipy import stats
-
-    v = np.asarray(values, dtype=float)
-    mean = float(np.mean(v))
-    if v.size < 2:
-        return Interval(mean, mean, mean)
-    half = float(stats.t.ppf(0.5 + level / 2.0, v.size - 1) * np.std(v, ddof=1) / math.sqrt(v.size))
-    return Interval(mean, mean - half, mean + half)
 
 
 def log_median_var(x, *, n_boot: int | None = None, seed: int = 0) -> float:
