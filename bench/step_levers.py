@@ -1,13 +1,14 @@
-"""What the quick profile's cheaper training step is made of: memory format and frozen stages.
+"""What the quick profile's cheaper training step is made of: memory format, frozen stages, fused AdamW.
 
     python bench/step_levers.py                   # 96 px, batch 8, PHBS, 1 thread (about a minute)
     python bench/step_levers.py --size 128 --threads 2
 
 Times one training step (forward, the four task losses, backward, clipping, AdamW) of the quick
 profile's network (EfficientNet-Lite0 with ImageNet weights + BiFPN width 32) for every variant of
-``channels_last`` x ``freeze``, the variants interleaved round by round so that drift on a shared
+``channels_last`` x ``freeze`` x ``fused`` (AdamW's one-kernel update of every tensor against
+its per-tensor loop), the variants interleaved round by round so that drift on a shared
 CPU hits all alike, and prints each variant's median step time and its ratio to the NCHW,
-nothing-frozen step.
+nothing-frozen, per-tensor-AdamW step.
 """
 
 from __future__ import annotations
@@ -57,14 +58,14 @@ def main() -> None:
         dm.setup("fit")
         batch = next(iter(dm.train_dataloader()))
 
-    def variant(channels_last: bool, freeze: int):
+    def variant(channels_last: bool, freeze: int, fused: bool):
         net = build_network(
             tasks,
             backbone={"name": "tf_efficientnet_lite0", "pretrained": "lite0", "freeze": freeze},
             neck={"width": 32, "depth": 3},
             channels_last=channels_last,
         )
-        opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-3)
+        opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-3, fused=fused)
 
         def step() -> float:
             t0 = time.perf_counter()
@@ -79,24 +80,31 @@ def main() -> None:
         step()  # warm-up
         return step
 
-    names = list(itertools.product((False, True), args.freeze))
+    names = list(itertools.product((False, True), args.freeze, (False, True)))
     steps = {n: variant(*n) for n in names}
     times = {n: [] for n in names}
     for _ in range(args.rounds):
         for n in names:
             times[n].append(steps[n]())
-    ref = statistics.median(times[(False, args.freeze[0])])
+    ref = statistics.median(times[(False, args.freeze[0], False)])
     rows = []
-    for (cl, fr), ts in times.items():
+    for (cl, fr, fu), ts in times.items():
         med = statistics.median(ts)
         rows.append(
-            {"channels_last": cl, "freeze": fr, "step_s": round(med, 4), "x_ref": round(med / ref, 3)}
+            {
+                "channels_last": cl,
+                "freeze": fr,
+                "fused": fu,
+                "step_s": round(med, 4),
+                "x_ref": round(med / ref, 3),
+            }
         )
     print(f"{args.size} px, batch {args.batch}, PHBS, {args.threads} thread(s), {args.rounds} rounds")
-    print(f"{'layout':<8} {'freeze':>6} {'step s':>8} {'x NCHW/0':>9}")
+    print(f"{'layout':<8} {'freeze':>6} {'AdamW':>9} {'step s':>8} {'x ref':>7}")
     for r in rows:
         layout = "NHWC" if r["channels_last"] else "NCHW"
-        print(f"{layout:<8} {r['freeze']:>6} {r['step_s']:>8.3f} {r['x_ref']:>9.3f}")
+        adam = "fused" if r["fused"] else "per-tensor"
+        print(f"{layout:<8} {r['freeze']:>6} {adam:>9} {r['step_s']:>8.3f} {r['x_ref']:>7.3f}")
     print(json.dumps(rows))
 
 

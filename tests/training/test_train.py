@@ -161,3 +161,34 @@ def test_resume_into_another_store_records_params_and_prior_again(toy_root, tmp_
     assert "prior/speed_median" in run.data.metrics and "test/H/speed_median" in run.data.metrics
     epochs = [r["epoch"] for r in csv.DictReader((out / "epochs.csv").open())]
     assert epochs == ["0", "1"]  # resumed: epoch 0 was not trained again
+
+
+def test_the_optimiser_is_fused_adamw_with_the_per_tensor_update(toy_root, tmp_path, make_cfg):
+    """The profiles' AdamW runs fused (one kernel over all tensors, the cheaper CPU step); the update
+    is AdamW's: one step of the configured optimiser moves every weight as the per-tensor loop does."""
+    from mtlpose.training.train import build
+
+    cfg = make_cfg(overrides(toy_root, tmp_path / "o", tmp_path / "m.db", "tasks=ph"))
+    module, _ = build(cfg)
+    (opt,), _ = module.configure_optimizers()
+    assert isinstance(opt, torch.optim.AdamW) and opt.defaults["fused"]
+    params = [p for g in opt.param_groups for p in g["params"]]
+    hyper = ("lr", "betas", "eps", "weight_decay", "amsgrad")
+    ref = torch.optim.AdamW(
+        [
+            {"params": [p.detach().clone().requires_grad_() for p in g["params"]], **{k: g[k] for k in hyper}}
+            for g in opt.param_groups
+        ],
+        foreach=False,
+        fused=False,
+    )
+    assert not ref.defaults["fused"] and not ref.param_groups[0]["fused"]
+    copies = [p for g in ref.param_groups for p in g["params"]]
+    torch.manual_seed(0)
+    for p, q in zip(params, copies, strict=True):
+        p.grad = torch.randn_like(p)  # the parameter's strides (NHWC convs), as autograd writes them
+        q.grad = p.grad.clone()
+    opt.step()
+    ref.step()
+    moved = max((p - q).abs().max().item() for p, q in zip(params, copies, strict=True))
+    assert moved < 1e-6
