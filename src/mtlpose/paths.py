@@ -1,4 +1,5 @@
-"""Where the project lives: the repository, its config folder, and the ``mtlpose.*`` resolvers.
+"""Where the project lives: the repository, its config folder, the ``mtlpose.*`` resolvers, and
+the composition of one of its configs outside an entry point.
 
 The root is computed here once. Configs read it as ``${mtlpose.root:}`` (registered on import of
 ``mtlpose``), so no environment variable carries it; ``paths.root=...`` on the command line moves
@@ -7,11 +8,13 @@ data and outputs elsewhere.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["CONF", "ROOT"]
+__all__ = ["CONF", "ROOT", "compose", "hydra_on_conf", "task_config"]
 
 ROOT = Path(__file__).resolve().parents[2]  # src/mtlpose/paths.py -> the repository (editable install)
 CONF = ROOT / "conf"
@@ -21,3 +24,32 @@ OmegaConf.register_new_resolver("mtlpose.root", lambda: str(ROOT), replace=True)
 OmegaConf.register_new_resolver(
     "mtlpose.early", lambda share: "" if share is None else "-early", replace=True
 )  # noqa: E501
+
+
+@contextlib.contextmanager
+def hydra_on_conf() -> Iterator[None]:
+    """Hydra's global state for the compose API: the running app's (its config search path, e.g.
+    in a sweep's callback), or else one initialised on :data:`CONF` for the block."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():
+        yield
+        return
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        yield
+
+
+def compose(name: str | None, overrides: Sequence[str] = (), *, hydra: bool = False) -> DictConfig:
+    """``conf/<name>.yaml`` as Hydra composes it (defaults lists applied, interpolations unresolved);
+    ``hydra`` keeps the ``hydra`` node."""
+    from hydra import compose as hydra_compose
+
+    with hydra_on_conf():
+        return hydra_compose(name, overrides=list(overrides), return_hydra_config=hydra)
+
+
+def task_config(name: str) -> DictConfig:
+    """``conf/task/<name>.yaml`` composed, with what it shares with other tasks (P's and B's anchors),
+    as a plain config of its own (as ``OmegaConf.load`` of a file without a defaults list gives)."""
+    return OmegaConf.create(OmegaConf.to_container(compose(f"task/{name}").task))

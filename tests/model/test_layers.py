@@ -1,6 +1,7 @@
+import pytest
 import torch
 
-from mtlpose.model.layers import LevelConvs, MapHead, SeparableConv
+from mtlpose.model.layers import LevelConvs, MapHead, P2Head, SeparableConv
 
 
 def n(m):
@@ -15,6 +16,17 @@ def test_value_separable_conv_params():
 def test_value_map_head_formula():
     for k in (1, 11, 18):
         assert n(MapHead(64, k)) == 45_760 + 129 * k
+
+
+def test_p2_head_is_a_map_head_on_the_finest_level():
+    head = P2Head(8, 3, stride=4, strides=[4, 8], what="maps")
+    feats = [torch.rand(2, 8, 6, 6), torch.rand(2, 8, 3, 3)]
+    with torch.no_grad():
+        assert torch.equal(head.eval()(feats), head.head(feats[0]))
+    assert head(feats).shape == (2, 3, 6, 6) and n(head) == n(MapHead(8, 3))
+    assert all(k.startswith("head.") for k in head.state_dict())  # H's and S's saved weights load by key
+    with pytest.raises(ValueError, match="maps at stride 4, but the finest neck level has stride 8"):
+        P2Head(8, 3, stride=4, strides=[8, 16], what="maps")
 
 
 def test_level_convs_share_convs_not_norms():

@@ -3,14 +3,14 @@
 import pytest
 from omegaconf import OmegaConf
 
-from mtlpose.paths import CONF
+from mtlpose.paths import task_config
 from mtlpose.sweep import tracking
 
 
 def _cfg(uri, tmp_path, tasks=("pose", "heatmap"), weighting="ew", seed=0, lr=1e-3, exp="t"):
     return OmegaConf.create(
         {
-            "tasks": {t: OmegaConf.load(CONF / "task" / f"{t}.yaml") for t in tasks},
+            "tasks": {t: task_config(t) for t in tasks},
             "weighting": {"_target_": f"w.{weighting}"},
             "seed": seed,
             "model": {"lr": lr},

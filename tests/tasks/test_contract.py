@@ -2,19 +2,18 @@
 values: the head output that minimises the loss decodes to the labels (the loss is lowest at the
 ground truth, decoding inverts what the targets encode)."""
 
-from pathlib import Path
-
 import pytest
 import torch
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch.utils._pytree import tree_map
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import build_network
+from mtlpose.paths import CONF, task_config
 from mtlpose.tasks.base import Task
+from mtlpose.training.module import load_tasks
 
-TASK_DIR = Path(__file__).resolve().parents[2] / "conf" / "task"
+TASK_DIR = CONF / "task"
 TASK_FILES = sorted(TASK_DIR.glob("*.yaml"))
 
 
@@ -24,7 +23,7 @@ def batch_and_info(toy_root):
         root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
     )
     info = dm.info()
-    tasks = [instantiate(OmegaConf.load(f)) for f in TASK_FILES]
+    tasks = load_tasks([f.stem for f in TASK_FILES])
     for t in tasks:
         t.setup(info)
     dm.set_tasks(tasks)
@@ -35,9 +34,8 @@ def batch_and_info(toy_root):
 @pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: p.stem)
 def test_contract(path, batch_and_info):
     batch, info = batch_and_info
-    task = instantiate(OmegaConf.load(path))
+    (task,) = load_tasks([path.stem])
     assert isinstance(task, Task) and len(task.code) == 1
-    task.name = path.stem
     task.setup(info)
     net = build_network(
         [task], backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
@@ -80,8 +78,7 @@ def _fit_outputs(task, pred, batch, steps=400):
 @pytest.mark.parametrize("path", TASK_FILES, ids=lambda p: p.stem)
 def test_value_loss_minimiser_decodes_to_the_labels(path, batch_and_info):
     batch, info = batch_and_info
-    task = instantiate(OmegaConf.load(path))
-    task.name = path.stem
+    (task,) = load_tasks([path.stem])
     task.setup(info)
     net = build_network(
         [task], backbone={"name": "test_efficientnet", "pretrained": False}, neck={"width": 16, "depth": 1}
@@ -98,17 +95,16 @@ def test_value_loss_minimiser_decodes_to_the_labels(path, batch_and_info):
         assert after < 0.05 and after < before, (before, after)  # SPEED of the decoded pose
 
 
-def test_anchor_settings_shared():
-    """P and B must use the same anchors (their yaml files repeat the settings)."""
-    p, b = OmegaConf.load(TASK_DIR / "pose.yaml"), OmegaConf.load(TASK_DIR / "bbox.yaml")
-    for key in (
-        "num_anchors",
-        "depth",
-        "anchor_scale",
-        "anchor_scales",
-        "anchor_ratios",
-        "pos_iou",
-        "neg_iou",
-        "match_best",
-    ):
-        assert p[key] == b[key], key
+def test_anchors_come_from_their_one_definition(batch_and_info):
+    """P and B take their anchors and assignment from conf/task/anchors/ (neither yaml spells them),
+    so both build the same grid."""
+    _, info = batch_and_info
+    shared = OmegaConf.load(TASK_DIR / "anchors" / "efficientdet.yaml")
+    for name in ("pose", "bbox"):
+        assert not set(shared) & set(OmegaConf.load(TASK_DIR / f"{name}.yaml")), name
+        assert OmegaConf.masked_copy(task_config(name), list(shared)) == shared, name
+    pose, bbox = load_tasks(["pose", "bbox"])
+    for t in (pose, bbox):
+        t.setup(info)
+    assert torch.equal(pose.grid.boxes, bbox.grid.boxes) and torch.equal(pose.grid.strides, bbox.grid.strides)
+    assert (pose.pos_iou, pose.neg_iou, pose.match_best) == (bbox.pos_iou, bbox.neg_iou, bbox.match_best)

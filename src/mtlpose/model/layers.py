@@ -7,9 +7,11 @@ the blocks reproduce SPNv2's parameter counts exactly (see ``docs``/tests for th
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from torch import Tensor, nn
 
-__all__ = ["ConvNorm", "LevelConvs", "MapHead", "SeparableConv", "get_act"]
+__all__ = ["ConvNorm", "LevelConvs", "MapHead", "P2Head", "SeparableConv", "get_act"]
 
 _ACTS = {"silu": nn.SiLU, "relu": nn.ReLU, "identity": nn.Identity}
 
@@ -173,3 +175,27 @@ class MapHead(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return self.out(self.body(x))
+
+
+class P2Head(nn.Module):
+    """A :class:`MapHead` on the neck's finest level (stride 4): the head of the dense tasks (H, S).
+
+    Args:
+        channels: neck channels C.
+        out_channels: output maps.
+        stride: the task's map stride in input pixels; must be the finest neck stride.
+        strides: the neck's level strides (finest first).
+        what: what the maps are, for the error message (``heatmaps``, ``masks``).
+
+    Shape:
+        list of 6 maps (B, C, H/s, W/s), s = 4..128 -> (B, out_channels, H/4, W/4).
+    """
+
+    def __init__(self, channels: int, out_channels: int, *, stride: int, strides: Sequence[int], what: str):
+        super().__init__()
+        if strides[0] != stride:
+            raise ValueError(f"{what} at stride {stride}, but the finest neck level has stride {strides[0]}")
+        self.head = MapHead(channels, out_channels)
+
+    def forward(self, feats: list[Tensor]) -> Tensor:
+        return self.head(feats[0])

@@ -24,11 +24,9 @@ SHARED_VIEW_TAG = "mlflow.sharedViewState."
 def pose_heads(domains=()) -> list[str]:
     """The pose outputs of the tasks in ``conf/task/`` (from the task objects): their codes, or
     ``<domain>/<code>`` for each test domain (SPEED+)."""
-    from omegaconf import OmegaConf
+    from mtlpose.paths import CONF, task_config
 
-    from mtlpose.paths import CONF
-
-    tasks = {p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))}
+    tasks = {p.stem: task_config(p.stem) for p in sorted((CONF / "task").glob("*.yaml"))}
     return tracking.pose_outputs(tracking.task_meta(tasks), list(domains))
 
 

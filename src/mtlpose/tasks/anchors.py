@@ -122,8 +122,11 @@ class AnchoredTask(Task):
     Args:
         num_anchors: anchors per cell; must equal len(anchor_scales) * len(anchor_ratios) (9).
         anchor_scale, anchor_scales, anchor_ratios: see :func:`make_anchors` (4; 2^0, 2^(1/3),
-            2^(2/3); 1:1, 1.4:0.7, 0.7:1.4). Keep them equal across tasks so all share the anchors.
+            2^(2/3); 1:1, 1.4:0.7, 0.7:1.4).
         pos_iou, neg_iou, match_best: see :func:`assign_anchors`.
+
+    These come from ``conf/task/anchors/``, which the yaml of every anchored task names in its
+    defaults list, so all such tasks share one grid.
     """
 
     anchor_strides = (8, 16, 32, 64, 128)

@@ -118,8 +118,7 @@ class BBoxTask(AnchoredTask):
 
     Args:
         depth: box-net depth (3).
-        **anchor_args: anchor geometry and assignment, see :class:`AnchoredTask` (keep them equal
-            to P's so both use the same anchors).
+        **anchor_args: anchor geometry and assignment, see :class:`AnchoredTask` (P's).
     """
 
     code = "B"

@@ -27,21 +27,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mtlpose.data.targets import map_size
-from mtlpose.model.layers import MapHead
+from mtlpose.model.layers import P2Head
 from mtlpose.tasks.base import Task, pose_metrics, summarize_pose
 
 __all__ = ["HeatmapTask", "build_heatmaps", "decode_heatmaps", "heatmap_loss", "solve_pnp"]
-
-
-class _P2Head(nn.Module):
-    """A :class:`MapHead` applied to the neck's stride-4 level."""
-
-    def __init__(self, channels: int, out_channels: int):
-        super().__init__()
-        self.head = MapHead(channels, out_channels)
-
-    def forward(self, feats: list[Tensor]) -> Tensor:
-        return self.head(feats[0])
 
 
 def build_heatmaps(
@@ -230,11 +219,7 @@ class HeatmapTask(Task):
         return {"heatmaps": build_heatmaps(labels.keypoints, labels.visible, size, self.stride, self.sigma)}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
-        if strides[0] != self.stride:
-            raise ValueError(
-                f"heatmaps at stride {self.stride}, but the finest neck level has stride {strides[0]}"
-            )
-        return _P2Head(channels, self.info.num_keypoints)
+        return P2Head(channels, self.info.num_keypoints, stride=self.stride, strides=strides, what="heatmaps")
 
     def loss(self, pred, batch) -> Tensor:
         return heatmap_loss(pred, batch["heatmaps"], self.reduction)

@@ -15,19 +15,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from mtlpose.data.targets import map_size
-from mtlpose.model.layers import MapHead
+from mtlpose.model.layers import P2Head
 from mtlpose.tasks.base import Task
 
 __all__ = ["SegmentationTask", "build_mask", "mask_iou", "segmentation_loss"]
-
-
-class _P2Head(nn.Module):
-    def __init__(self, channels: int):
-        super().__init__()
-        self.head = MapHead(channels, 1)
-
-    def forward(self, feats: list[Tensor]) -> Tensor:
-        return self.head(feats[0])
 
 
 def build_mask(mask: np.ndarray) -> np.ndarray:
@@ -75,11 +66,7 @@ class SegmentationTask(Task):
         return {"mask": build_mask(labels.mask(map_size(*labels.size, self.stride)))}
 
     def build_head(self, channels: int, strides: Sequence[int]) -> nn.Module:
-        if strides[0] != self.stride:
-            raise ValueError(
-                f"masks at stride {self.stride}, but the finest neck level has stride {strides[0]}"
-            )
-        return _P2Head(channels)
+        return P2Head(channels, 1, stride=self.stride, strides=strides, what="masks")
 
     def loss(self, pred, batch) -> Tensor:
         return segmentation_loss(pred, batch["mask"], self.kind)

@@ -23,7 +23,7 @@ from omegaconf import OmegaConf
 from torch import Tensor
 
 from mtlpose.model.network import MultiTaskNet
-from mtlpose.paths import CONF
+from mtlpose.paths import task_config
 from mtlpose.tasks.base import Task
 from mtlpose.weighting.base import StepContext, Weighting, world_size
 
@@ -57,11 +57,8 @@ def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = N
         names: task names in order, e.g. ``["pose", "heatmap"]``.
         overrides: per task name, keyword values that replace the yaml's.
     """
-    conf = CONF / "task"
     overrides = overrides or {}
-    return build_tasks(
-        {n: OmegaConf.merge(OmegaConf.load(conf / f"{n}.yaml"), overrides.get(n, {})) for n in names}
-    )
+    return build_tasks({n: OmegaConf.merge(task_config(n), overrides.get(n, {})) for n in names})
 
 
 def write_rows(path: Path, sets: Mapping[str, tuple[Sequence[Mapping], Sequence]]) -> None:
