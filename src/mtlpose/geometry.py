@@ -153,17 +153,20 @@ def project_body_points(points_body, q, t, K, dist=None) -> torch.Tensor:
     return uv if batched else uv[0]
 
 
-def rotation_error(R_pred: torch.Tensor, R_true: torch.Tensor) -> torch.Tensor:
+def rotation_error(R_pred: torch.Tensor, R_true: torch.Tensor, eps: float = 0.0) -> torch.Tensor:
     """Geodesic angle ``arccos((tr(R_pred R_true^T) - 1) / 2)`` in radians.
 
     Args:
         R_pred, R_true: (..., 3, 3) rotation matrices.
+        eps: the cosine is clamped to ``[-1 + eps, 1 - eps]``. 0 for the metric (exact at 0 and pi);
+            a loss needs eps > 0, since arccos has an infinite slope at +-1 (an exact prediction
+            would give a NaN gradient).
 
     Returns:
         (...) angles in [0, pi]. Equal to Kelvins' ``2 arccos|<q_pred, q_true>|``.
     """
     tr = torch.einsum("...ij,...ij->...", R_pred, R_true)
-    cos = ((tr - 1.0) / 2.0).clamp(-1.0, 1.0)
+    cos = ((tr - 1.0) / 2.0).clamp(-1.0 + eps, 1.0 - eps)
     return torch.arccos(cos)
 
 
@@ -172,16 +175,20 @@ def translation_error(t_pred: torch.Tensor, t_true: torch.Tensor) -> torch.Tenso
     return torch.linalg.vector_norm(t_pred - t_true, dim=-1)
 
 
-def speed_score(R_pred, t_pred, R_true, t_true) -> dict[str, torch.Tensor]:
+def speed_score(R_pred, t_pred, R_true, t_true, eps: float = 0.0) -> dict[str, torch.Tensor]:
     """Per-image SPEED errors (the paper's and the Kelvins challenge's, without thresholds).
+
+    Args:
+        eps: 0 for the metric; > 0 for a loss: the rotation's cosine clamped as in
+            :func:`rotation_error` and ``||t_true||`` to at least ``eps``, so gradients stay finite.
 
     Returns:
         dict of (...) tensors: ``rot_rad``, ``rot_deg``, ``trans_m``, ``trans_rel`` (E_T / ||t||)
         and ``speed`` (rot_rad + trans_rel).
     """
-    rot = rotation_error(R_pred, R_true)
+    rot = rotation_error(R_pred, R_true, eps)
     trans = translation_error(t_pred, t_true)
-    rel = trans / torch.linalg.vector_norm(t_true, dim=-1)
+    rel = trans / torch.linalg.vector_norm(t_true, dim=-1).clamp(min=eps)
     return {
         "rot_rad": rot,
         "rot_deg": torch.rad2deg(rot),

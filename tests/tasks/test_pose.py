@@ -2,13 +2,14 @@ import math
 
 import pytest
 import torch
+import torch.nn.functional as F
 from hydra.errors import InstantiationException
 from kornia.geometry.conversions import axis_angle_to_quaternion
 
 from mtlpose.data.dataset import DataInfo
 from mtlpose.data.toy import TOY_KEYPOINTS
-from mtlpose.geometry import Camera, quaternion_to_rotation_matrix
-from mtlpose.tasks.pose import decode_translation, focal_loss, geodesic_angle, rot6d_to_matrix
+from mtlpose.geometry import Camera, quaternion_to_rotation_matrix, rotation_error
+from mtlpose.tasks.pose import decode_translation, focal_loss, rot6d_to_matrix, speed_loss
 from mtlpose.training.module import load_tasks
 
 
@@ -53,9 +54,56 @@ def test_value_decode_translation_undoes_the_lens():
     assert not torch.allclose(decode_translation(*args), torch.from_numpy(t)[None], atol=1e-2)
 
 
-def test_value_geodesic_angle():
+def _rotations(n, seed):
+    g = torch.Generator().manual_seed(seed)
+    return quaternion_to_rotation_matrix(axis_angle_to_quaternion(torch.randn(n, 3, generator=g)))
+
+
+def test_value_speed_loss_is_the_score_with_bounded_gradients():
+    """The loss is the metric with the cosine clamped to 1 - 1e-6: the metric stays exact, while the
+    loss's gradient stays bounded near an exact rotation, where arccos's slope 1/sin(angle) grows
+    without bound (the reason for the eps of :func:`rotation_error`)."""
     R = quaternion_to_rotation_matrix(axis_angle_to_quaternion(torch.tensor([[0.0, 0.0, 0.3]])))
-    assert geodesic_angle(R, torch.eye(3)[None]).item() == pytest.approx(0.3, abs=1e-5)
+    t = torch.tensor([[0.0, 0.0, 5.0]])
+    assert speed_loss(R, t, torch.eye(3)[None], t).item() == pytest.approx(0.3, abs=1e-5)
+    angles = torch.logspace(-5, -1, 9, dtype=torch.float64)
+    axes = torch.zeros(9, 3, dtype=torch.float64)
+    axes[:, 2] = angles
+    R_true = torch.eye(3, dtype=torch.float64).expand(9, 3, 3)
+    t = torch.tensor([[0.0, 0.0, 5.0]], dtype=torch.float64).expand(9, 3)
+    norms = {}
+    for name, f in (("metric", rotation_error), ("loss", lambda R, Rt: speed_loss(R, t, Rt, t))):
+        R_pred = quaternion_to_rotation_matrix(axis_angle_to_quaternion(axes)).requires_grad_(True)
+        value = f(R_pred, R_true)
+        value.sum().backward()
+        norms[name] = R_pred.grad.flatten(1).norm(dim=1)
+        if name == "metric":
+            torch.testing.assert_close(value, angles)  # exact down to 1e-5 rad
+    assert norms["metric"].max() > 5e4 and norms["loss"].max() < 1e3
+
+
+def test_value_speed_loss_equals_the_former_formula():
+    """``speed_loss`` (now :func:`mtlpose.geometry.speed_score` with eps) gives the values and
+    gradients of the former hand-written loss (kept here as the reference)."""
+
+    def former(R_pred, t_pred, R_true, t_true, eps=1e-6):
+        tr = torch.einsum("...ij,...ij->...", R_pred, R_true)
+        angle = torch.arccos(((tr - 1) / 2).clamp(-1 + eps, 1 - eps))
+        return angle + (t_pred - t_true).norm(dim=-1) / t_true.norm(dim=-1).clamp(min=1e-6)
+
+    g = torch.Generator().manual_seed(1)
+    R_true = _rotations(32, 2)
+    R_pred = torch.cat([_rotations(31, 3), R_true[:1]])  # one exact: the clamp
+    t_true = torch.randn(32, 3, generator=g) + torch.tensor([0.0, 0.0, 8.0])
+    t_pred = t_true + 0.3 * torch.randn(32, 3, generator=g)
+    grads = []
+    for f in (speed_loss, former):
+        R, t = R_pred.clone().requires_grad_(True), t_pred.clone().requires_grad_(True)
+        value = f(R, t, R_true, t_true)
+        value.sum().backward()
+        grads.append((value.detach(), R.grad, t.grad))
+    for new, old in zip(*grads, strict=True):
+        torch.testing.assert_close(new, old, rtol=1e-6, atol=1e-6)
 
 
 def test_value_focal_hand_made():
@@ -66,6 +114,33 @@ def test_value_focal_hand_made():
     assert focal_loss(logits, torch.tensor([[0, 0, -1]])).item() == pytest.approx(
         2 * 0.75 * 0.25 * math.log(2)
     )
+
+
+@pytest.mark.parametrize(("alpha", "gamma"), [(0.25, 2.0), (0.5, 1.0)])
+def test_value_focal_loss_equals_the_former_formula(alpha, gamma):
+    """``focal_loss`` (now torchvision's ``sigmoid_focal_loss``) gives the values and gradients of
+    the former hand-written loss (kept here as the reference)."""
+
+    def former(logits, state, alpha, gamma):
+        target = (state == 1).to(logits.dtype)
+        ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+        p = torch.sigmoid(logits)
+        p_t = p * target + (1 - p) * (1 - target)
+        a_t = alpha * target + (1 - alpha) * (1 - target)
+        loss = a_t * (1 - p_t) ** gamma * ce * (state >= 0)
+        return loss.sum() / target.sum().clamp(min=1.0)
+
+    g = torch.Generator().manual_seed(0)
+    logits = 4 * torch.randn(4, 200, generator=g)
+    state = torch.randint(-1, 2, (4, 200), generator=g)
+    results = []
+    for f in (focal_loss, former):
+        x = logits.clone().requires_grad_(True)
+        value = f(x, state, alpha, gamma)
+        value.backward()
+        results.append((value.detach(), x.grad))
+    for new, old in zip(*results, strict=True):
+        torch.testing.assert_close(new, old, rtol=1e-6, atol=1e-7)
 
 
 def test_value_loss_without_positives_is_finite():

@@ -2,8 +2,8 @@
 
 Method: EfficientDet's box net (Tan et al. 2020) as in SPNv2: three separable convs shared across
 levels with a BN per level, then a separable conv to 4 values per anchor (18,852 parameters at width
-64 with 9 anchors), decoded RetinaNet-style; loss: Complete IoU (Zheng et al. 2020) on positive
-anchors, summed and divided by max(#positives, 1).
+64 with 9 anchors), decoded RetinaNet-style; loss: Complete IoU (Zheng et al. 2020; its aspect
+term only where IoU > 0.5) on positive anchors, summed and divided by max(#positives, 1).
 
 Deviations: SPNv2's box net shares its anchor classifier with the pose net; here B has none and
 reads no other head (a task is self-contained), so its decoded box averages the boxes of the anchors
@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torchvision.ops import box_iou
+from torchvision.ops import box_iou, clip_boxes_to_image, complete_box_iou_loss, distance_box_iou_loss
 
 from mtlpose.model.layers import LevelConvs, SeparableConv
 from mtlpose.tasks.anchors import AnchoredTask
@@ -70,47 +70,30 @@ def decode_boxes(raw: Tensor, anchors: Tensor, image_size: tuple[int, int] | Non
     box = torch.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], dim=-1)
     if image_size is not None:
         W, H = image_size
-        box = torch.stack(
-            [
-                box[..., 0].clamp(0, W),
-                box[..., 1].clamp(0, H),
-                box[..., 2].clamp(0, W),
-                box[..., 3].clamp(0, H),
-            ],
-            dim=-1,
-        )
+        box = clip_boxes_to_image(box, (H, W))
     return box
 
 
-def ciou_loss(pred: Tensor, target: Tensor, eps: float = 1e-7) -> Tensor:
-    """Per-box Complete-IoU loss ``1 - CIoU`` with CIoU clamped to [-1, 1].
+def ciou_loss(pred: Tensor, target: Tensor) -> Tensor:
+    """Per-box Complete-IoU loss ``1 - CIoU`` (torchvision's), its aspect-ratio term only where
+    IoU > 0.5: below, the Distance-IoU loss.
 
-    CIoU = IoU - rho^2 / c^2 - alpha v, with v the aspect-ratio term (atan form) and alpha active only
-    where IoU > 0.5, as in SPNv2.
+    The gate is deliberate, SPNv2's (after Zheng et al.'s extended CIoU, alpha = 0 below IoU 0.5):
+    while the boxes overlap little, the aspect term would pull on the shape before the position.
 
     Args:
-        pred, target: (N, 4) xyxy boxes.
+        pred, target: (N, 4) xyxy boxes of positive size (``decode_boxes`` gives such).
 
     Returns:
-        (N,) losses in [0, 2].
+        (N,) losses, 0 for equal boxes.
     """
-    px1, py1, px2, py2 = pred.unbind(-1)
-    tx1, ty1, tx2, ty2 = target.unbind(-1)
-    pw, ph = (px2 - px1).clamp(min=eps), (py2 - py1).clamp(min=eps)
-    tw, th = (tx2 - tx1).clamp(min=eps), (ty2 - ty1).clamp(min=eps)
-    iw = (torch.minimum(px2, tx2) - torch.maximum(px1, tx1)).clamp(min=0)
-    ih = (torch.minimum(py2, ty2) - torch.maximum(py1, ty1)).clamp(min=0)
-    inter = iw * ih
-    iou = inter / (pw * ph + tw * th - inter + eps)
-    cw = torch.maximum(px2, tx2) - torch.minimum(px1, tx1)
-    ch = torch.maximum(py2, ty2) - torch.minimum(py1, ty1)
-    c2 = cw**2 + ch**2 + eps
-    rho2 = ((px1 + px2 - tx1 - tx2) ** 2 + (py1 + py2 - ty1 - ty2) ** 2) / 4
-    v = (4 / math.pi**2) * (torch.atan2(tw, th) - torch.atan2(pw, ph)) ** 2
     with torch.no_grad():
-        alpha = torch.where(iou > 0.5, v / (1 - iou + v + eps), torch.zeros_like(v))
-    ciou = (iou - rho2 / c2 - alpha * v).clamp(-1.0, 1.0)
-    return 1 - ciou
+        iou = box_iou(pred, target).diagonal()  # (N, N) for the N positive anchors of a batch
+    return torch.where(
+        iou > 0.5,
+        complete_box_iou_loss(pred, target, reduction="none"),
+        distance_box_iou_loss(pred, target, reduction="none"),
+    )
 
 
 class BBoxTask(AnchoredTask):

@@ -26,8 +26,14 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.calibration import undistort_points
 from torch import Tensor, nn
+from torchvision.ops import sigmoid_focal_loss
 
-from mtlpose.geometry import project_body_points, quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
+from mtlpose.geometry import (
+    project_body_points,
+    quaternion_to_rotation_matrix,
+    rotation_matrix_to_quaternion,
+    speed_score,
+)
 from mtlpose.model.layers import LevelConvs, SeparableConv
 from mtlpose.tasks.anchors import AnchoredTask
 from mtlpose.tasks.base import pose_metrics, summarize_pose
@@ -37,7 +43,6 @@ __all__ = [
     "PoseTask",
     "decode_translation",
     "focal_loss",
-    "geodesic_angle",
     "rot6d_to_matrix",
     "speed_loss",
 ]
@@ -150,20 +155,13 @@ def decode_translation(
     return torch.stack([x, y, z], dim=-1)
 
 
-def geodesic_angle(R_pred: Tensor, R_true: Tensor, eps: float = 1e-6) -> Tensor:
-    """arccos((tr(R_pred R_true^T) - 1) / 2), argument clamped to +-(1 - eps) for finite gradients. (...)"""
-    tr = torch.einsum("...ij,...ij->...", R_pred, R_true)
-    return torch.arccos(((tr - 1) / 2).clamp(-1 + eps, 1 - eps))
-
-
 def speed_loss(R_pred: Tensor, t_pred: Tensor, R_true: Tensor, t_true: Tensor) -> Tensor:
-    """Per-sample SPEED loss: geodesic angle (rad) + ||t_pred - t_true|| / ||t_true||.
+    """Per-sample SPEED score as a loss: :func:`mtlpose.geometry.speed_score` with ``eps`` 1e-6 (the
+    rotation's cosine clamped to +-(1 - 1e-6), ``||t_true||`` to 1e-6), so gradients stay finite.
 
     Shapes: R (..., 3, 3), t (..., 3) -> (...).
     """
-    return geodesic_angle(R_pred, R_true) + (t_pred - t_true).norm(dim=-1) / t_true.norm(dim=-1).clamp(
-        min=1e-6
-    )
+    return speed_score(R_pred, t_pred, R_true, t_true, eps=1e-6)["speed"]
 
 
 def focal_loss(logits: Tensor, state: Tensor, alpha: float = 0.25, gamma: float = 2.0) -> Tensor:
@@ -174,11 +172,7 @@ def focal_loss(logits: Tensor, state: Tensor, alpha: float = 0.25, gamma: float 
         state: (B, N) 1 positive, 0 negative, -1 ignored (zero loss).
     """
     target = (state == 1).to(logits.dtype)
-    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
-    p = torch.sigmoid(logits)
-    p_t = p * target + (1 - p) * (1 - target)
-    a_t = alpha * target + (1 - alpha) * (1 - target)
-    loss = a_t * (1 - p_t) ** gamma * ce * (state >= 0)
+    loss = sigmoid_focal_loss(logits, target, alpha, gamma) * (state >= 0)
     return loss.sum() / target.sum().clamp(min=1.0)
 
 
