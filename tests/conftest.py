@@ -1,15 +1,15 @@
-"""Fixtures every test folder shares: the generated toy dataset and the real config composer."""
+"""Fixtures every test folder shares: the generated toy dataset (one a session) and the real config
+composer (the one place tests compose ``conf/``)."""
 
 from __future__ import annotations
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
 from mtlpose.data.toy import write_toy_dataset
-from mtlpose.paths import CONF
+from mtlpose.paths import compose, hydra_on_conf
 
 
 @pytest.fixture(scope="session")
@@ -41,16 +41,26 @@ def speedplus_keypoints(root):
     return root.parent / "keypoints.json"
 
 
-def compose_config(name: str, overrides=(), conf_dir=CONF):
-    """Compose ``conf/<name>.yaml`` as its entry point would (``${hydra:...}`` values resolve as in a
-    run: the Hydra config is installed, then dropped from the returned config)."""
+def compose_config(name: str | None, overrides=(), *, hydra: bool = False):
+    """``conf/<name>.yaml`` composed as its entry point would: ``${hydra:...}`` values resolve as in a
+    run (the Hydra config is installed, then dropped from the returned config). ``hydra``: the config
+    with its ``hydra`` node instead, not installed (what a job's start sets is the caller's). With
+    ``name`` None, only what the overrides add (``+weighting=ew``)."""
     GlobalHydra.instance().clear()
-    with initialize_config_dir(str(conf_dir), version_base="1.3"):
-        cfg = compose(name, overrides=list(overrides), return_hydra_config=True)
+    cfg = compose(name, overrides, hydra=True)
+    if hydra:
+        return cfg
     HydraConfig.instance().set_config(cfg)
     with open_dict(cfg):
         del cfg["hydra"]
     return cfg
+
+
+def group_options(group: str, overrides=()) -> list[str]:
+    """The options of a config group of ``train``, as a sweep's ``glob(*)`` lists them."""
+    GlobalHydra.instance().clear()
+    with hydra_on_conf() as gh:
+        return gh.config_loader().get_group_options(group, config_name="train", overrides=list(overrides))
 
 
 @pytest.fixture

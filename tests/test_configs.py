@@ -12,12 +12,11 @@ import importlib.util
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf, open_dict
 
-REPO = Path(__file__).resolve().parents[1]
-CONF = REPO / "conf"
+from mtlpose.paths import CONF, ROOT
+from tests.conftest import compose_config
 
 # Folders of conf/ that are not option groups of conf/train.yaml: Hydra's own groups (below, with
 # hydra/), mtlpose-render's presets (below, with render.yaml), and machine-local settings (git-ignored).
@@ -63,8 +62,7 @@ TRAIN_DEFAULTS = _defaults_groups(CONF / "train.yaml")
 
 def _compose(config_name: str, overrides: list[str], out: Path):
     """Compose and resolve a primary config as a job sees it; returns the config (hydra node kept)."""
-    with initialize_config_dir(str(CONF), version_base="1.3"):
-        cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+    cfg = compose_config(config_name, overrides, hydra=True)
     with open_dict(cfg):  # what Hydra sets when the job starts
         cfg.hydra.runtime.output_dir = str(out)
         cfg.hydra.job.num = 0
@@ -126,7 +124,7 @@ PRESETS = [*_options(CONF / "render" / "preset"), None]
 def test_every_render_preset_composes_and_resolves(preset, tmp_path):
     cfg = _compose("render", [f"preset={preset}" if preset else "~preset"], tmp_path)
     assert cfg.hydra.runtime.choices.get("preset") == preset
-    assert cfg.num_images > 0 and cfg.out_dir.startswith(str(REPO))
+    assert cfg.num_images > 0 and cfg.out_dir.startswith(str(ROOT))
 
 
 def test_report_config_composes_and_resolves(tmp_path):

@@ -11,8 +11,12 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from omegaconf import DictConfig, OmegaConf
+
+if TYPE_CHECKING:
+    from hydra.core.global_hydra import GlobalHydra
 
 __all__ = ["CONF", "ROOT", "compose", "hydra_on_conf", "task_config"]
 
@@ -27,17 +31,17 @@ OmegaConf.register_new_resolver(
 
 
 @contextlib.contextmanager
-def hydra_on_conf() -> Iterator[None]:
+def hydra_on_conf() -> Iterator[GlobalHydra]:
     """Hydra's global state for the compose API: the running app's (its config search path, e.g.
     in a sweep's callback), or else one initialised on :data:`CONF` for the block."""
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     if GlobalHydra.instance().is_initialized():
-        yield
+        yield GlobalHydra.instance()
         return
     with initialize_config_dir(str(CONF), version_base="1.3"):
-        yield
+        yield GlobalHydra.instance()
 
 
 def compose(name: str | None, overrides: Sequence[str] = (), *, hydra: bool = False) -> DictConfig:

@@ -4,9 +4,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 
 from mtlpose.render.dataset import RenderConfigError, settings_from_config
+from tests.conftest import compose_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -16,9 +16,7 @@ def _compose(*overrides):
 
     import mtlpose.render.cli  # noqa: F401  (the app module, as mtlpose-render imports it)
 
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("render", overrides=list(overrides))
-    return OmegaConf.to_container(cfg, resolve=True)
+    return OmegaConf.to_container(compose_config("render", overrides), resolve=True)
 
 
 def test_default_is_paper_setup():

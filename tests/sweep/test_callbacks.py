@@ -1,19 +1,14 @@
 """Launcher configs compose; subprocess DDP is refused inside a multirun."""
 
-from pathlib import Path
-
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from mtlpose.sweep.callbacks import refuse_subprocess_ddp
-
-CONF = str(Path(__file__).resolve().parents[2] / "conf")
+from tests.conftest import compose_config
 
 
 def _compose(*overrides):
-    with initialize_config_dir(CONF, version_base="1.3"):
-        return compose("train", overrides=list(overrides), return_hydra_config=True)
+    return compose_config("train", overrides, hydra=True)
 
 
 def test_slurm_launcher_composes_with_gpu_settings():

@@ -6,16 +6,11 @@ import logging
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import open_dict
 
 from mtlpose.sweep import job, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV
 from mtlpose.sweep.console import CELLS_DIR
-
-CONF = Path(__file__).resolve().parents[2] / "conf"
+from tests.conftest import compose_config
 
 
 @pytest.fixture
@@ -26,27 +21,19 @@ def job_cfg(monkeypatch, tmp_path):
 
     def make(uri, *, multirun, out=tmp_path / "cell", seed=0):
         mode = ["hydra.mode=MULTIRUN", "hydra.job.num=0"] if multirun else ["hydra.mode=RUN"]
-        GlobalHydra.instance().clear()
-        with initialize_config_dir(str(CONF), version_base="1.3"):
-            cfg = compose(
-                "train",
-                return_hydra_config=True,
-                overrides=[
-                    *mode,
-                    f"hydra.sweep.dir={tmp_path / 'sweep'}",
-                    f"paths.output_dir={out}",
-                    f"tracking.uri={uri}",
-                    "tracking.experiment_name=jobs",
-                    f"seed={seed}",
-                ],
-            )
-        HydraConfig.instance().set_config(cfg)
-        with open_dict(cfg):
-            del cfg["hydra"]
-        return cfg
+        return compose_config(
+            "train",
+            [
+                *mode,
+                f"hydra.sweep.dir={tmp_path / 'sweep'}",
+                f"paths.output_dir={out}",
+                f"tracking.uri={uri}",
+                "tracking.experiment_name=jobs",
+                f"seed={seed}",
+            ],
+        )
 
-    yield make
-    GlobalHydra.instance().clear()
+    return make
 
 
 @pytest.fixture

@@ -1,48 +1,40 @@
 """Every task configuration of conf/tasks builds and trains one step; the strategy hooks are called."""
 
-from pathlib import Path
-
 import lightning as L
 import pytest
 import torch
 
-from mtlpose.data.datamodule import SpacecraftDataModule
-from mtlpose.training.module import MTLModule, load_tasks
+from mtlpose.paths import CONF
 from mtlpose.training.train import build as train_build
 from mtlpose.weighting.base import Weighting
+from tests.conftest import compose_config
 from tests.overrides import TINY_MODEL
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
 TINY = TINY_MODEL
 
 CONFIGS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
 
 
 @pytest.fixture(scope="module")
-def data(toy_root):
-    dm = SpacecraftDataModule(
-        root=toy_root, image_size=64, batch_size=2, num_workers=0, pin_memory=False, augment=None
+def batch(toy_root):
+    """A training batch with every task's targets (PHBS), from the entry point's own ``build``."""
+    _, dm = train_build(
+        compose_config("train", ["tasks=phbs", f"data.root={toy_root}", *TINY, "data.batch_size=2"])
     )
-    info = dm.info()
-    tasks = load_tasks(["heatmap", "segmentation"])  # the targets; P and B read the box label
-    for t in tasks:
-        t.setup(info)
-    dm.set_tasks(tasks)
     dm.setup("fit")
-    return next(iter(dm.train_dataloader())), info
+    return next(iter(dm.train_dataloader()))
 
 
-def build(cfg, info=None):
+def build(cfg):
     """The tasks and network of a composed config, built by the entry point's own ``build``."""
     module, _ = train_build(cfg)
     return module.tasks, module.net
 
 
 @pytest.mark.parametrize("choice", CONFIGS)
-def test_forward_backward_every_configuration(choice, data, make_cfg, toy_root):
-    batch, info = data
+def test_forward_backward_every_configuration(choice, batch, make_cfg, toy_root):
     cfg = make_cfg([f"tasks={choice}", f"data.root={toy_root}", *TINY])
-    tasks, net = build(cfg, info)
+    tasks, net = build(cfg)
     assert "".join(t.code for t in tasks).lower() == choice  # the file name spells the heads it builds
     assert set(net.heads) == set(cfg.tasks)
     out = net(batch["image"])
@@ -81,25 +73,26 @@ class Recorder(Weighting):
 
 
 def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
-    cfg = make_cfg(["tasks=ph", f"data.root={toy_root}", *TINY])
-    dm = SpacecraftDataModule(
-        root=toy_root, image_size=64, batch_size=4, num_workers=0, pin_memory=False, augment=None
+    cfg = make_cfg(
+        [
+            "tasks=ph",
+            f"data.root={toy_root}",
+            *TINY,
+            "data.batch_size=4",
+            f"weighting._target_={__name__}.Recorder",
+            "model.optim.lr=1e-3",
+            "model.optim.weight_decay=0.0",
+            "model.optim.milestones=[0.5]",
+            "model.optim.gamma=0.1",
+            "model.optim.grad_clip=1.0",
+            "trainer.max_epochs=2",
+        ]
     )
-    info = dm.info()
-    tasks, net = build(cfg, info)
-    dm.set_tasks(tasks)
-    strategy = Recorder()
-    module = MTLModule(
-        net=net,
-        tasks=tasks,
-        weighting=strategy,
-        lr=1e-3,
-        weight_decay=0.0,
-        milestones=[0.5],
-        gamma=0.1,
-        max_epochs=2,
-        grad_clip=1.0,
-    )
+    module, dm = train_build(cfg)
+    net, strategy = module.net, module.weighting
+    assert isinstance(strategy, Recorder)
+    # A bare trainer, not the run's: this test is about the module's step and the strategy's hooks,
+    # without the run's logger and callbacks.
     trainer = L.Trainer(
         max_epochs=2,
         limit_train_batches=2,

@@ -10,13 +10,9 @@ import textwrap
 
 import mlflow
 import pytest
-from hydra import initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 
-from mtlpose.paths import ROOT as REPO
 from mtlpose.training.train import train
-
-CONF_DIR = REPO / "conf"
+from tests.conftest import group_options
 
 STRATEGY = '''
 """GLS: geometric loss strategy (Chennupati et al., CVPR Workshops 2019), loss = (prod_k L_k)^(1/T)."""
@@ -62,14 +58,7 @@ def new_strategy(tmp_path, monkeypatch):
 
 def test_value_new_strategy_is_a_sweep_option(new_strategy):
     """``weighting=glob(*)`` expands over the group's options, which now include the new one."""
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        options = (
-            GlobalHydra.instance()
-            .config_loader()
-            .get_group_options(
-                "weighting", config_name="train", overrides=[f"hydra.searchpath=[file://{new_strategy}]"]
-            )
-        )
+    options = group_options("weighting", [f"hydra.searchpath=[file://{new_strategy}]"])
     assert "gls" in options and "ew" in options
 
 

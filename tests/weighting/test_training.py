@@ -2,14 +2,12 @@
 per-task backward passes, the after-step forward) and logs finite weights."""
 
 import math
-from pathlib import Path
 
 import mlflow
 import pytest
 
 from mtlpose.training.train import train
-
-NAMES = sorted(p.stem for p in (Path(__file__).resolve().parents[2] / "conf" / "weighting").glob("*.yaml"))
+from tests.weighting.toy import STRATEGIES as NAMES
 
 
 @pytest.mark.slow

@@ -24,19 +24,19 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.precision import MixedPrecision
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
+from mtlpose.paths import CONF
 from mtlpose.tasks.base import Task
 from mtlpose.training.module import MTLModule
 from mtlpose.weighting.base import Weighting
+from tests.conftest import compose_config
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
-STRATEGIES = sorted(p.stem for p in (CONF_DIR / "weighting").glob("*.yaml"))
+STRATEGIES = sorted(p.stem for p in (CONF / "weighting").glob("*.yaml"))
 CODES = "PHBS"
 
 DIM, WIDTH = 6, 12  # input and trunk width
@@ -49,9 +49,7 @@ DATA_SEED = 0  # the order of the samples (shuffled every epoch), whatever the i
 
 def compose_strategy(name: str, seed: int = 0) -> Weighting:
     """Instantiate ``conf/weighting/<name>.yaml`` through Hydra's compose API (as a run does)."""
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
-        cfg = compose(overrides=[f"+weighting={name}", f"+seed={seed}"])
-    return instantiate(cfg.weighting)
+    return instantiate(compose_config(None, [f"+weighting={name}", f"+seed={seed}"]).weighting)
 
 
 class ToyTask(Task):
