@@ -32,6 +32,39 @@ def _toy_keypoints() -> np.ndarray:
 TOY_KEYPOINTS = _toy_keypoints()  # (18, 3) metres, body frame
 
 
+def _draw(rng: np.random.Generator, cam: Camera, distance_m: tuple[float, float]):
+    """One random pose and its picture: ``q`` (4,), ``t`` (3,), keypoints (18, 2) px, the grey image
+    and the mask (uint8, 255 on the target's convex hull)."""
+    resolution = cam.width
+    axis = rng.normal(size=3)
+    axis *= rng.uniform(0, np.pi) / np.linalg.norm(axis)
+    q = axis_angle_to_quaternion(torch.as_tensor(axis[None], dtype=torch.float64))[0].numpy()
+    z = rng.uniform(*distance_m)
+    xy = rng.uniform(-0.15, 0.15, size=2) * z
+    t = np.array([xy[0], xy[1], z])
+    kp = project_body_points(TOY_KEYPOINTS, q, t, cam.K).numpy()
+    img = (rng.normal(12, 4, size=(resolution, resolution))).clip(0, 255).astype(np.uint8)
+    mask = np.zeros((resolution, resolution), np.uint8)
+    hull = cv2.convexHull((kp * 16).round().astype(np.int32))
+    cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_8, shift=4)
+    img[mask > 0] = 150
+    for i, (u, v) in enumerate(kp):  # keypoints drawn with distinct grey levels (learnable)
+        cv2.circle(img, (int(u), int(v)), 1, 60 + 10 * i, -1)
+    return q, t, kp, img, mask
+
+
+def _with_extras(rec: fmt.Record, kp: np.ndarray, mask: np.ndarray, masks: bool) -> fmt.Record:
+    """Our label extras on a record: keypoints, their visibility, the box and the mask's key."""
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    rec.keypoints_px = kp.tolist()
+    rec.keypoints_visible = ((kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)).tolist()
+    rec.bbox_xyxy = [float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)]
+    if masks:
+        rec.mask = f"masks/{rec.filename}"
+    return rec
+
+
 def write_toy_dataset(
     root: str | Path,
     sizes: dict[str, int] | None = None,
@@ -72,34 +105,13 @@ def write_toy_dataset(
     for split, count in sizes.items():
         records = []
         for _ in range(count):
-            axis = rng.normal(size=3)
-            axis *= rng.uniform(0, np.pi) / np.linalg.norm(axis)
-            q = axis_angle_to_quaternion(torch.as_tensor(axis[None], dtype=torch.float64))[0].numpy()
-            z = rng.uniform(*distance_m)
-            xy = rng.uniform(-0.15, 0.15, size=2) * z
-            t = np.array([xy[0], xy[1], z])
-            kp = project_body_points(TOY_KEYPOINTS, q, t, cam.K).numpy()
-            img = (rng.normal(12, 4, size=(resolution, resolution))).clip(0, 255).astype(np.uint8)
-            mask = np.zeros((resolution, resolution), np.uint8)
-            hull = cv2.convexHull((kp * 16).round().astype(np.int32))
-            cv2.fillConvexPoly(mask, hull, 255, lineType=cv2.LINE_8, shift=4)
-            img[mask > 0] = 150
-            for i, (u, v) in enumerate(kp):  # keypoints drawn with distinct grey levels (learnable)
-                cv2.circle(img, (int(u), int(v)), 1, 60 + 10 * i, -1)
+            q, t, kp, img, mask = _draw(rng, cam, distance_m)
             name = f"img{n:05d}.png"
             n += 1
             cv2.imwrite(str(root / "images" / name), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
             rec = fmt.Record(name, q.tolist(), t.tolist())
             if masks:
                 cv2.imwrite(str(root / "masks" / name), mask)
-            if extras:
-                vis = (kp[:, 0] >= 0) & (kp[:, 0] < resolution) & (kp[:, 1] >= 0) & (kp[:, 1] < resolution)
-                ys, xs = np.nonzero(mask)
-                rec.keypoints_px = kp.tolist()
-                rec.keypoints_visible = vis.tolist()
-                rec.bbox_xyxy = [float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)]
-                if masks:
-                    rec.mask = f"masks/{name}"
-            records.append(rec)
+            records.append(_with_extras(rec, kp, mask, masks) if extras else rec)
         fmt.write_split(root, split, records)
     return root

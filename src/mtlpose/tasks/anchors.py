@@ -17,7 +17,7 @@ from torchvision.ops import box_iou
 
 from mtlpose.tasks.base import Task
 
-__all__ = ["AnchorGrid", "AnchoredTask", "assign_anchors", "make_anchors"]
+__all__ = ["AnchorGrid", "AnchoredTask", "assign_anchors", "flatten_anchors", "make_anchors"]
 
 
 def make_anchors(
@@ -61,6 +61,12 @@ def make_anchors(
         boxes.append(lvl)
         strides_out.append(torch.full((lvl.shape[0],), float(s), dtype=torch.float64))
     return torch.cat(boxes).float(), torch.cat(strides_out).float()
+
+
+def flatten_anchors(x: Tensor, num_anchors: int, c: int) -> Tensor:
+    """A head's level output (B, A * c, h, w) -> (B, h * w * A, c), in the grid's anchor order."""
+    b, _, h, w = x.shape
+    return x.permute(0, 2, 3, 1).reshape(b, h * w * num_anchors, c)
 
 
 def assign_anchors(

@@ -24,7 +24,7 @@ from torch import Tensor, nn
 from torchvision.ops import box_iou, clip_boxes_to_image, complete_box_iou_loss, distance_box_iou_loss
 
 from mtlpose.model.layers import LevelConvs, SeparableConv
-from mtlpose.tasks.anchors import AnchoredTask
+from mtlpose.tasks.anchors import AnchoredTask, flatten_anchors
 
 __all__ = ["BBoxTask", "BoxHead", "ciou_loss", "decode_boxes"]
 
@@ -45,11 +45,10 @@ class BoxHead(nn.Module):
         self.out = SeparableConv(width, 4 * num_anchors)
 
     def forward(self, feats: list[Tensor]) -> Tensor:
-        outs = []
-        for level, x in enumerate(feats[1:]):
-            y = self.out(self.body(x, level))
-            b, _, h, w = y.shape
-            outs.append(y.permute(0, 2, 3, 1).reshape(b, h * w * self.num_anchors, 4))
+        outs = [
+            flatten_anchors(self.out(self.body(x, level)), self.num_anchors, 4)
+            for level, x in enumerate(feats[1:])
+        ]
         return torch.cat(outs, 1)
 
 

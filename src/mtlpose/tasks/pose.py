@@ -35,7 +35,7 @@ from mtlpose.geometry import (
     speed_score,
 )
 from mtlpose.model.layers import LevelConvs, SeparableConv
-from mtlpose.tasks.anchors import AnchoredTask
+from mtlpose.tasks.anchors import AnchoredTask, flatten_anchors
 from mtlpose.tasks.base import pose_metrics, summarize_pose
 
 __all__ = [
@@ -46,12 +46,6 @@ __all__ = [
     "rot6d_to_matrix",
     "speed_loss",
 ]
-
-
-def _flatten(x: Tensor, num_anchors: int, c: int) -> Tensor:
-    """(B, A * c, h, w) -> (B, h * w * A, c), anchor order (row, column, anchor)."""
-    b, _, h, w = x.shape
-    return x.permute(0, 2, 3, 1).reshape(b, h * w * num_anchors, c)
 
 
 class PoseHead(nn.Module):
@@ -90,19 +84,19 @@ class PoseHead(nn.Module):
         A = self.num_anchors
         cls, rot, trans = [], [], []
         for level, x in enumerate(feats[1:]):
-            cls.append(_flatten(self.cls_out(self.cls_body(x, level)), A, 1)[..., 0])
+            cls.append(flatten_anchors(self.cls_out(self.cls_body(x, level)), A, 1)[..., 0])
             f = self.rot_body(x, level)
             r = self.rot_out(f)
             for it in range(self.num_iter):
                 r = r + self.rot_refine_out(self.rot_refine(torch.cat([f, r], 1), level, it))
-            rot.append(_flatten(r, A, 6))
+            rot.append(flatten_anchors(r, A, 6))
             f = self.trans_body(x, level)
             xy, z = self.trans_xy(f), self.trans_z(f)
             for it in range(self.num_iter):
                 g = self.trans_refine(torch.cat([f, xy, z], 1), level, it)
                 xy = xy + self.trans_refine_xy(g)
                 z = z + self.trans_refine_z(g)
-            trans.append(torch.cat([_flatten(xy, A, 2), _flatten(z, A, 1)], -1))
+            trans.append(torch.cat([flatten_anchors(xy, A, 2), flatten_anchors(z, A, 1)], -1))
         return {"anchor_logits": torch.cat(cls, 1), "rot6d": torch.cat(rot, 1), "trans": torch.cat(trans, 1)}
 
 
