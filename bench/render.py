@@ -21,14 +21,15 @@ import tempfile
 import time
 from pathlib import Path
 
-from mtlpose.render.dataset import DatasetRenderer, RenderSettings
+from mtlpose.render.config import RenderConfig, ResolutionConf
+from mtlpose.render.dataset import DatasetRenderer
 from mtlpose.render.scene import lean_pool
 
 
-def _settings(out: Path, render: int, write: int, method: str = "auto", **kw) -> RenderSettings:
-    return RenderSettings(
-        out_dir=out, num_images=10_000, seed=0, render_resolution=(render, render),
-        write_resolution=(write, write), spp=16, method=method, progress=False, **kw,
+def _settings(out: Path, render: int, write: int, method: str = "auto", **kw) -> RenderConfig:
+    return RenderConfig(
+        out_dir=out, num_images=10_000, seed=0, resolution=ResolutionConf(render, write), spp=16,
+        method=method, progress=False, **kw,
     )  # fmt: skip
 
 
@@ -39,14 +40,14 @@ def _pipeline(r: DatasetRenderer, indices) -> float:
     return time.perf_counter() - t0
 
 
-def _realistic(out: Path, earth: bool, extra: tuple[str, ...] = ()) -> RenderSettings:
+def _realistic(out: Path, earth: bool, extra: tuple[str, ...] = ()) -> RenderConfig:
     """The paper preset (conf/render/preset/paper.yaml, its spp) at 1024 -> 512, with the Earth in
     view in no image or in every image, and ``extra`` Hydra overrides."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
     import mtlpose.render.cli as cli
-    from mtlpose.render.dataset import settings_from_config
+    from mtlpose.render.config import settings_from_config
 
     overrides = [
         "preset=paper", f"out_dir={out}", "num_images=10000", "progress=false",
@@ -55,7 +56,7 @@ def _realistic(out: Path, earth: bool, extra: tuple[str, ...] = ()) -> RenderSet
     with initialize_config_dir(config_dir=str(cli.REPO / "conf"), version_base="1.3"):
         cfg = compose("render", overrides=overrides)
     s = settings_from_config(OmegaConf.to_container(cfg, resolve=True))
-    assert s.look == "realistic" and s.render_resolution == (1024, 1024) and s.write_resolution == (512, 512)
+    assert s.look == "realistic" and s.resolution.render == (1024, 1024) and s.resolution.write == (512, 512)
     return s
 
 
@@ -72,7 +73,7 @@ def _bare_loop(r: DatasetRenderer, indices, window: bool) -> float:
     scene = r.scene
     if r.realistic:
         earth = r.earth
-        (rw, rh), (ww, _) = r.s.render_resolution, r.s.write_resolution
+        (rw, rh), (ww, _) = r.s.resolution.render, r.s.resolution.write
         f = rw // ww
         t0 = time.perf_counter()
         for s in shots:

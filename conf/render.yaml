@@ -29,7 +29,7 @@ method: auto                 # window (only the target's pixels; black space) | 
 look: simple                 # simple: flat-shaded boxes, no camera model (quick and learn; their images
                              # stay byte for byte) | realistic: the `realistic` block below (paper, trajectory)
 background:
-  earth: false               # a textured Earth at the right angular size for altitude_km
+  earth: false               # the analytic Earth (render/earth.py) at the angular size of altitude_km
   earth_probability: 0.5
   altitude_km: 500
   stars: false

@@ -15,7 +15,8 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from mtlpose.paths import ROOT
-from mtlpose.render.dataset import RenderConfigError, render_dataset, settings_from_config
+from mtlpose.render.config import RenderConfigError, settings_from_config
+from mtlpose.render.dataset import render_dataset
 from mtlpose.render.variant import VariantError
 
 REPO = ROOT  # the repository (mtlpose.paths); configs read it as ${mtlpose.root:}

@@ -1,9 +1,9 @@
-"""The Earth of the realistic look, shaded analytically per written pixel (one Dr.Jit kernel).
+"""The Earth (``background.earth``), shaded analytically per written pixel (one Dr.Jit kernel).
 
 The Earth is far (>= 200 km) and the target small, so it is not part of the Mitsuba scene: each
-pixel's ray meets an exact sphere of the right angular size, and its radiance comes from a
-procedural surface evaluated at that point and the sun direction. The target, rendered in its window
-with its coverage, is composited over it; the mask never sees the Earth.
+pixel's ray meets an exact sphere of the right angular size (:func:`earth_angular_radius`), and its
+radiance comes from a procedural surface evaluated at that point and the sun direction. The target,
+rendered with its coverage, is composited over it (both looks); the mask never sees the Earth.
 
 Surface (seeded fractal value noise on the unit sphere, so detail continues down to the pixel):
 continents and oceans from a 9-octave field, land colour from a 4-octave field and latitude, polar
@@ -23,8 +23,9 @@ import math
 import numpy as np
 
 from mtlpose.geometry import Camera
-from mtlpose.render.scene import EARTH_RADIUS_KM, kernel_threads
+from mtlpose.render.scene import kernel_threads
 
+EARTH_RADIUS_KM = 6371.0
 ATMOSPHERE_SCALE_KM = 25.0
 """Height scale of the limb glow (the visible layer of scattering air, a few scale heights)."""
 
@@ -39,7 +40,7 @@ class EarthRenderer:
 
     Args:
         camera: the written camera (the Earth is shaded once per written pixel).
-        altitude_km: orbit altitude above the surface.
+        altitude_km: orbit altitude above the surface (> 0).
         seed: surface seed (continents and clouds); the image's spin varies what is seen.
     """
 
@@ -47,8 +48,6 @@ class EarthRenderer:
         import drjit as dr
         import mitsuba as mi
 
-        if altitude_km <= 0:
-            raise ValueError(f"background.altitude_km must be > 0, got {altitude_km}")
         self.mi, self.dr = mi, dr
         self.camera, self.seed = camera, int(seed) & 0xFFFFFFFF
         self.distance = 1.0 + altitude_km / EARTH_RADIUS_KM  # Earth radii, centre to camera
@@ -118,7 +117,6 @@ class EarthRenderer:
             spin: (3, 3) Earth-fixed to camera rotation.
             to_sun: (3,) unit vector to the sun, camera frame.
             irradiance: sun irradiance (the renderer's units).
-
             return_cover: also return the disc's coverage of each pixel.
 
         Returns:
@@ -131,28 +129,41 @@ class EarthRenderer:
             return dr.opaque(mi.Float, float(v))
 
         e = [op(v) for v in earth_dir]
-        s = [op(v) for v in to_sun]
         m = [[op(spin[a][b]) for b in range(3)] for a in range(3)]
-        irr = op(irradiance)
+        ray = self._hit(e)
+        n = ray["normal"]
+        # Earth-fixed coordinates of the point: spin^T n.
+        p = tuple(m[0][k] * n[0] + m[1][k] * n[1] + m[2][k] * n[2] for k in range(3))
+        out = self._shade(ray, self._albedo(p), [op(v) for v in to_sun], op(irradiance))
+        H, W = self.camera.height, self.camera.width
+        with kernel_threads():
+            dr.eval(*out)
+            img = np.stack([np.array(c, np.float32) for c in out], -1).reshape(H, W, 3)
+            if return_cover:
+                return img, np.array(ray["cover"], np.float32).reshape(H, W)
+        return img
+
+    def _hit(self, e) -> dict:
+        """Each pixel's ray against the unit sphere at ``distance`` along ``e``: the surface normal at
+        the hit (or at the closest approach of a ray that passes by), whether the ray faces the
+        Earth, the squared miss distance ``b2`` and the pixel's coverage of the disc."""
+        dr = self.dr
         dx, dy, dz = self._d
         D = self.distance
         tca = (dx * e[0] + dy * e[1] + dz * e[2]) * D
         b2 = dr.maximum(D * D - tca * tca, 0.0)
         t = tca - dr.sqrt(dr.maximum(1.0 - b2, 0.0))
-        # Surface normal at the hit, or at the point of closest approach for rays that pass by.
         nx, ny, nz = t * dx - D * e[0], t * dy - D * e[1], t * dz - D * e[2]
         inv = dr.rsqrt(dr.maximum(nx * nx + ny * ny + nz * nz, 1e-12))
-        nx, ny, nz = nx * inv, ny * inv, nz * inv
         facing = tca > 0
         # Signed distance to the limb in pixels, positive inside the disc: the pixel's coverage.
         gamma = dr.acos(dr.clip(tca * (1.0 / D), -1.0, 1.0))
         cover = dr.select(facing, dr.clip(0.5 + (self.rho - gamma) / self._pix, 0.0, 1.0), 0.0)
-        # Earth-fixed coordinates of the point: spin^T n.
-        p = (
-            m[0][0] * nx + m[1][0] * ny + m[2][0] * nz,
-            m[0][1] * nx + m[1][1] * ny + m[2][1] * nz,
-            m[0][2] * nx + m[1][2] * ny + m[2][2] * nz,
-        )
+        return {"normal": (nx * inv, ny * inv, nz * inv), "facing": facing, "b2": b2, "cover": cover}
+
+    def _albedo(self, p) -> list:
+        """RGB albedo at the Earth-fixed unit vectors ``p``: oceans, land, ice and clouds."""
+        dr = self.dr
         continent = self._fbm(p, 2.0, 10, 1, gain=0.55)
         land = dr.clip((continent - 0.52) * 60.0, 0.0, 1.0)
         lat = dr.abs(p[2])
@@ -173,12 +184,20 @@ class EarthRenderer:
             ground = dr.lerp(ocean[k], dr.lerp(green[k], desert[k], dry), land)
             ground = dr.lerp(ground, ice_albedo, ice)
             alb.append(dr.lerp(ground, cloud_albedo, cloud))
+        return alb
+
+    def _shade(self, ray: dict, alb: list, s, irr) -> list:
+        """RGB radiance: the sunlit disc through the haze, and the glow just outside the limb."""
+        dr = self.dr
+        dx, dy, dz = self._d
+        nx, ny, nz = ray["normal"]
+        cover = ray["cover"]
         cos_sun = nx * s[0] + ny * s[1] + nz * s[2]
         mu = dr.maximum(-(dx * nx + dy * ny + dz * nz), 0.02)  # cosine of the view angle
         airmass = dr.minimum(1.0 / mu, 40.0)
         lit = dr.clip((cos_sun + 0.12) * (1.0 / 0.3), 0.0, 1.0)  # air stays lit past the terminator
-        hb = dr.maximum(dr.sqrt(b2) - 1.0, 0.0) * (EARTH_RADIUS_KM / ATMOSPHERE_SCALE_KM)
-        glow = dr.select(facing, dr.exp(-hb) * lit, 0.0)
+        hb = dr.maximum(dr.sqrt(ray["b2"]) - 1.0, 0.0) * (EARTH_RADIUS_KM / ATMOSPHERE_SCALE_KM)
+        glow = dr.select(ray["facing"], dr.exp(-hb) * lit, 0.0)
         haze_col, tau = (0.30, 0.50, 1.0), (0.01, 0.02, 0.045)
         out = []
         for k in range(3):
@@ -187,13 +206,7 @@ class EarthRenderer:
             disc = alb[k] * dr.maximum(cos_sun, 0.0) * trans + haze
             outside = glow * haze_col[k] * 0.35
             out.append(irr * (1.0 / math.pi) * (cover * disc + (1.0 - cover) * outside))
-        H, W = self.camera.height, self.camera.width
-        with kernel_threads():
-            dr.eval(*out)
-            img = np.stack([np.array(c, np.float32) for c in out], -1).reshape(H, W, 3)
-            if return_cover:
-                return img, np.array(cover, np.float32).reshape(H, W)
-        return img
+        return out
 
     def coverage(self, earth_dir) -> np.ndarray:
         """(H, W) bool, the pixels whose centre ray meets the Earth's sphere (numpy; for tests)."""

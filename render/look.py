@@ -27,58 +27,14 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from mtlpose.render.config import RealisticConf
 from mtlpose.render.writer import _SRGB
-
-LOOKS = ("simple", "realistic")
 
 # A magnitude -1.5 star (Sirius, the brightest) gives 1.1e-7 W/m^2 at the aperture; a sunlit
 # surface of albedo 0.3 has radiance 0.3 * 1361 / pi = 130 W/m^2/sr, i.e. 4.6e-5 W/m^2 over one
 # pixel (0.6 mrad square, 35 deg over 1024 px). The star, focused into one pixel, is that fraction
 # (2.4e-3) of the surface's level; dimmer stars are less still.
 STAR_TO_TARGET = 1.1e-7 / (130.0 * (np.radians(35.0) / 1024) ** 2)
-
-
-@dataclass(frozen=True)
-class Realism:
-    """Settings of ``look: realistic`` (ignored by ``look: simple``).
-
-    Attributes:
-        detail: the detailed Tango (wrinkled MLI, cell-grid panel, antenna mounts); False keeps the
-            flat boxes under the realistic camera.
-        texture_seed: seed of the MLI wrinkles and panel cells.
-        exposure: camera gain on the linear radiance, before the exposure jitter.
-        earthshine: Earth albedo as a second, directional light, with the Earth in view or not.
-        earth_albedo: Bond albedo of the Earth (its light on the target).
-        full_well_e: electrons at full scale (shot noise; 0: none).
-        defocus_px: (min, max) Gaussian blur sigma in written pixels, uniform per image.
-        bloom: spread light above full scale into a halo.
-        bloom_sigma_px: width of the halo (written pixels).
-        bloom_strength: share of the excess light that goes into the halo.
-    """
-
-    detail: bool = True
-    texture_seed: int = 0
-    exposure: float = 0.14
-    earthshine: bool = True
-    earth_albedo: float = 0.3
-    full_well_e: float = 4000.0
-    defocus_px: tuple[float, float] = (0.3, 0.7)
-    bloom: bool = True
-    bloom_sigma_px: float = 3.0
-    bloom_strength: float = 0.3
-
-    def __post_init__(self) -> None:
-        if not self.exposure > 0:
-            raise ValueError(f"realistic.exposure must be > 0, got {self.exposure}")
-        if not 0 <= self.earth_albedo <= 1:
-            raise ValueError(f"realistic.earth_albedo must lie in [0, 1], got {self.earth_albedo}")
-        if self.full_well_e < 0:
-            raise ValueError(f"realistic.full_well_e must be >= 0 (0: no shot noise), got {self.full_well_e}")
-        lo, hi = self.defocus_px
-        if not 0 <= lo <= hi:
-            raise ValueError(f"realistic.defocus_px must satisfy 0 <= min <= max, got {self.defocus_px}")
-        if self.bloom_sigma_px <= 0 or self.bloom_strength < 0:
-            raise ValueError("realistic.bloom_sigma_px must be > 0 and realistic.bloom_strength >= 0")
 
 
 @dataclass(frozen=True)
@@ -107,7 +63,7 @@ class SensorDraw:
 
 
 def draw_sensor(
-    realism: Realism, exposure_jitter: float, noise_std: float, rng: np.random.Generator
+    realism: RealisticConf, exposure_jitter: float, noise_std: float, rng: np.random.Generator
 ) -> SensorDraw:
     """The per-image camera draws from a stream of their own (the pose draws stay untouched)."""
     return SensorDraw(
@@ -119,7 +75,10 @@ def draw_sensor(
 
 
 def expose(
-    linear: np.ndarray, realism: Realism, draw: SensorDraw, region: tuple[int, int, int, int] | None = None
+    linear: np.ndarray,
+    realism: RealisticConf,
+    draw: SensorDraw,
+    region: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
     """The camera of the realistic look on a linear (H, W, 3) float32 image at the written resolution.
 

@@ -1,7 +1,8 @@
 """The Mitsuba scene: loaded once, then moved per image through ``mi.traverse``.
 
 The target stays at the identity in its body frame; each image places the camera at the inverse of
-the label pose and the sun (and the optional Earth) around it, so no image recompiles a kernel.
+the label pose and the sun around it, so no image recompiles a kernel. The scene holds the target,
+its lights and the optional star field; the Earth is drawn apart (:mod:`mtlpose.render.earth`).
 
 Convention:
     Poses and directions are in the OpenCV camera frame (``mtlpose.geometry``). Mitsuba's camera
@@ -24,10 +25,8 @@ from mtlpose.render.variant import select_variant
 
 log = logging.getLogger(__name__)
 
-EARTH_RADIUS_KM = 6371.0
-# The Earth is drawn to scale in angle but at this distance (m), far behind any target (<= ~50 m)
-# and small enough for single-precision intersections.
-EARTH_DISTANCE_M = 2000.0
+# Far beyond any target (<= ~50 m); the reference renders of the simple look were made with it.
+FAR_CLIP_M = 8000.0
 _FLIP = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
@@ -79,41 +78,16 @@ def kernel_threads() -> Iterator[None]:
 
 
 @dataclass(frozen=True)
-class Background:
-    """Background switches (all off: black space, the default).
-
-    Attributes:
-        earth: draw the Earth (a textured sphere lit by the sun) in some images.
-        earth_probability: fraction of images that have the Earth in view.
-        altitude_km: orbit altitude; sets the Earth's angular radius asin(R / (R + h)).
-        stars: add a star field (an environment map of point-like stars).
-        star_count: number of stars on the sky.
-        star_brightness: radiance scale of the star map.
-    """
-
-    earth: bool = False
-    earth_probability: float = 0.5
-    altitude_km: float = 500.0
-    stars: bool = False
-    star_count: int = 3000
-    star_brightness: float = 1.0
-
-    @property
-    def black(self) -> bool:
-        return not (self.earth or self.stars)
-
-
-@dataclass(frozen=True)
 class Lighting:
     """Sun placed per image, in the camera frame.
 
     Attributes:
         direction_cam: (3,) unit vector, the direction the light travels.
         irradiance: sun irradiance (Mitsuba units; about 3 gives a mid-grey gold bus).
-        earth_dir_cam: (3,) unit vector to the Earth's centre, or None for no Earth in this image.
-        earth_spin: (3, 3) rotation of the Earth texture (varies the continents seen).
-        earth_in_view: realistic look: whether the Earth is in the frame (``earth_dir_cam`` is then
-            set in every image, in view or not, for its light on the target); None in the simple look.
+        earth_dir_cam: (3,) unit vector to the Earth's centre, or None for no Earth. The realistic
+            look sets it in every image, in view or not, for the Earth's light on the target.
+        earth_spin: (3, 3) rotation of the Earth's surface (varies the continents seen).
+        earth_in_view: whether the Earth is in the frame.
         earthshine: irradiance of the Earth's reflected sunlight on the target (realistic look).
     """
 
@@ -121,7 +95,7 @@ class Lighting:
     irradiance: float
     earth_dir_cam: np.ndarray | None = None
     earth_spin: np.ndarray | None = None
-    earth_in_view: bool | None = None
+    earth_in_view: bool = False
     earthshine: float = 0.0
 
 
@@ -159,37 +133,6 @@ def _mesh(mi, part, scale: float, materials: dict[str, dict]):
     return mesh
 
 
-def _noise_field(points: np.ndarray, rng: np.random.Generator, octaves: int, base: float) -> np.ndarray:
-    """Smooth random field on the unit sphere: a sum of random plane waves, seamless by construction."""
-    out = np.zeros(points.shape[:-1])
-    for o in range(octaves):
-        freq, amp = base * 2.0**o, 0.55**o
-        for _ in range(8):
-            w = rng.normal(size=3) * freq
-            out += amp * np.cos(points @ w + rng.uniform(0, 2 * np.pi))
-    return out / np.abs(out).max()
-
-
-def earth_texture(height: int = 256, seed: int = 7) -> np.ndarray:
-    """(H, 2H, 3) float32 equirectangular albedo: oceans, continents, ice caps and clouds."""
-    rng = np.random.default_rng(seed)
-    th = (np.arange(height) + 0.5) / height * np.pi
-    ph = (np.arange(2 * height) + 0.5) / (2 * height) * 2 * np.pi
-    th, ph = np.meshgrid(th, ph, indexing="ij")
-    p = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1)
-    land = _noise_field(p, rng, 4, 1.5) > 0.15
-    cloud = np.clip((_noise_field(p, rng, 4, 2.5) - 0.1) * 2.5, 0, 1)[..., None]
-    ocean, green, desert = (
-        np.array([0.02, 0.05, 0.14]),
-        np.array([0.08, 0.12, 0.05]),
-        np.array([0.3, 0.24, 0.15]),
-    )
-    dry = (_noise_field(p, rng, 2, 1.0) > 0.2)[..., None]
-    albedo = np.where(land[..., None], np.where(dry, desert, green), ocean)
-    albedo = np.where((np.abs(np.cos(th)) > 0.93)[..., None], 0.8, albedo)
-    return (albedo * (1 - cloud) + 0.75 * cloud).astype(np.float32)
-
-
 def star_map(count: int, height: int = 1024, seed: int = 11) -> np.ndarray:
     """(H, 2H, 3) float32 equirectangular map with ``count`` single-texel stars of random brightness."""
     rng = np.random.default_rng(seed)
@@ -205,6 +148,32 @@ def star_map(count: int, height: int = 1024, seed: int = 11) -> np.ndarray:
     tint = rng.uniform(0.8, 1.0, (count, 3))
     img[i, j] = flux[:, None] * tint
     return img
+
+
+def _perspective(
+    fov_deg: float, width: int, height: int, pixel_format: str, spp: int, jitter: bool = True
+) -> dict:
+    """A Mitsuba perspective sensor at the camera's FOV; without ``jitter`` a stratified sampler puts
+    its one sample per pixel at the pixel centre (the scalar variants' masks)."""
+    sampler = {"type": "independent", "sample_count": spp}
+    if not jitter:
+        sampler = {"type": "stratified", "sample_count": spp, "jitter": False}
+    return {
+        "type": "perspective",
+        "fov": fov_deg,
+        "fov_axis": "x",
+        "near_clip": 0.01,
+        "far_clip": FAR_CLIP_M,
+        "film": {
+            "type": "hdrfilm",
+            "width": width,
+            "height": height,
+            "pixel_format": pixel_format,
+            "rfilter": {"type": "box"},
+            "sample_border": False,
+        },
+        "sampler": sampler,
+    }
 
 
 def look_at_matrix(direction: np.ndarray) -> np.ndarray:
@@ -227,8 +196,9 @@ class Scene:
         camera: the camera at the render resolution.
         spp: samples per pixel (> 0).
         max_depth: path length of the path tracer.
-        background: background switches.
         variant: Mitsuba variant or ``auto`` (see :func:`mtlpose.render.variant.select_variant`).
+        stars: ``(count, brightness)`` of a star field (an environment map of point-like stars), or
+            None for black space.
         earthshine: add a second directional light, the Earth's reflected sunlight (realistic look).
         texture_seed: seed of the textured materials of a detailed model.
     """
@@ -240,8 +210,8 @@ class Scene:
         *,
         spp: int,
         max_depth: int = 4,
-        background: Background = Background(),
         variant: str = "auto",
+        stars: tuple[int, float] | None = None,
         earthshine: bool = False,
         texture_seed: int = 0,
     ) -> None:
@@ -253,31 +223,15 @@ class Scene:
 
         self.mi, self.dr = mi, dr
         self.jit = not self.variant.startswith("scalar")
-        self.model, self.camera, self.spp, self.background = model, camera, spp, background
+        self.model, self.camera, self.spp, self.earthshine = model, camera, spp, earthshine
         d = {
             "type": "scene",
             "integrator": {"type": "path", "max_depth": max_depth},
-            "sensor": {
-                "type": "perspective",
-                "fov": camera.fov_deg,
-                "fov_axis": "x",
-                "near_clip": 0.01,
-                "far_clip": 4 * EARTH_DISTANCE_M,
-                "film": {
-                    "type": "hdrfilm",
-                    "width": camera.width,
-                    "height": camera.height,
-                    "pixel_format": "rgb",
-                    "rfilter": {"type": "box"},
-                    "sample_border": False,
-                },
-                "sampler": {"type": "independent", "sample_count": spp},
-            },
+            "sensor": _perspective(camera.fov_deg, camera.width, camera.height, "rgb", spp),
             "sun": {"type": "directional", "direction": [0.0, 0.0, 1.0], "irradiance": 1.0},
         }
         if earthshine:
             d["earthshine"] = {"type": "directional", "direction": [0.0, 0.0, 1.0], "irradiance": 0.0}
-        self.earthshine = earthshine
         materials = dict(MATERIALS)
         if model.info.get("detail"):
             from mtlpose.render.materials import realistic_materials
@@ -285,19 +239,11 @@ class Scene:
             materials.update(realistic_materials(mi, texture_seed))
         for part in model.parts:
             d[part.name] = _mesh(mi, part, model.scale, materials)
-        if background.earth:
-            d["earth"] = {
-                "type": "sphere",
-                "bsdf": {
-                    "type": "diffuse",
-                    "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(earth_texture())},
-                },
-            }
-        if background.stars:
+        if stars is not None:
             d["stars"] = {
                 "type": "envmap",
-                "bitmap": mi.Bitmap(star_map(background.star_count)),
-                "scale": background.star_brightness,
+                "bitmap": mi.Bitmap(star_map(stars[0])),
+                "scale": stars[1],
                 # Starlight is negligible on the target: keep light sampling on the sun.
                 "sampling_weight": 0.01,
             }
@@ -305,12 +251,6 @@ class Scene:
         self.sensor = self.scene.sensors()[0]
         self.integrator = self.scene.integrator()
         self.params = mi.traverse(self.scene)
-        self._earth_id = None
-        if background.earth:
-            earth = next(s for s in self.scene.shapes() if s.id() == "earth")
-            self._earth_id = (
-                int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(earth))[0]) if self.jit else earth
-            )
         self.vertices_m = self._vertices()
         self._scalar_mask = None
 
@@ -318,13 +258,13 @@ class Scene:
         """(V, 3) all target vertices in the body frame (bounds the silhouette for window rendering)."""
         vs = []
         for shape in self.scene.shapes():
-            if shape.id() in ("earth",) or not shape.is_mesh():
+            if not shape.is_mesh():
                 continue
             vs.append(np.array(self.mi.traverse(shape)["vertex_positions"]).reshape(-1, 3))
         return np.concatenate(vs)
 
     def set_pose(self, R: np.ndarray, t: np.ndarray, light: Lighting) -> None:
-        """Place camera, sun and Earth for a label pose ``p_cam = R p_body + t`` (R (3, 3), t (3,) m)."""
+        """Place camera and lights for a label pose ``p_cam = R p_body + t`` (R (3, 3), t (3,) m)."""
         mi = self.mi
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R.T, -R.T @ t  # body from camera
@@ -339,31 +279,7 @@ class Scene:
                 look_at_matrix(R.T @ -np.asarray(e, float)).tolist()
             )
             self.params["earthshine.irradiance.value"] = float(light.earthshine)
-        if not self.background.earth:
-            self.params.update()
-            return
-        self.params["earth.to_world"] = mi.ScalarTransform4f(self._earth_matrix(R, t, light).tolist())
-        # The sphere checks its scale for uniformity to 1e-6 absolute, which a ~2 km radius in float32
-        # cannot meet; the scale is uniform by construction, so that warning is silenced here only.
-        level = mi.log_level()
-        mi.set_log_level(mi.LogLevel.Error)
-        try:
-            self.params.update()
-        finally:
-            mi.set_log_level(level)
-
-    def _earth_matrix(self, R, t, light: Lighting) -> np.ndarray:
-        ang = np.arcsin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + self.background.altitude_km))
-        radius = EARTH_DISTANCE_M * np.sin(ang)
-        m = np.eye(4)
-        if light.earth_dir_cam is None:  # out of view: far behind the camera
-            centre_cam = np.array([0.0, 0.0, -EARTH_DISTANCE_M])
-        else:
-            centre_cam = EARTH_DISTANCE_M * np.asarray(light.earth_dir_cam, float)
-        spin = light.earth_spin if light.earth_spin is not None else np.eye(3)
-        m[:3, :3] = R.T @ spin * radius
-        m[:3, 3] = R.T @ (centre_cam - t)
-        return m
+        self.params.update()
 
     def window(self, R: np.ndarray, t: np.ndarray, margin_px: int = 2) -> tuple[int, int, int, int] | None:
         """Pixel window ``(x0, y0, x1, y1)`` (exclusive end) at render resolution that holds every
@@ -472,7 +388,7 @@ class Scene:
 
     def mask(self, width: int, height: int, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
         """Exact binary mask of the target at ``width`` x ``height`` (same FOV), one ray per pixel
-        centre. The Earth is not part of it.
+        centre.
 
         Args:
             width, height: mask resolution.
@@ -497,45 +413,24 @@ class Scene:
         py = mi.Float(j // wo + dr.opaque(mi.UInt32, y0)) + 0.5
         pos = mi.Point2f(px * dr.opaque(mi.Float, 1.0 / width), py * dr.opaque(mi.Float, 1.0 / height))
         ray, _ = self.sensor.sample_ray(0.0, 0.5, pos, mi.Point2f(0.5, 0.5))
-        if self._earth_id is None:
-            hit = self.scene.ray_test(ray)
-        else:
-            si = self.scene.ray_intersect(ray)
-            hit = si.is_valid() & (dr.reinterpret_array(mi.UInt32, si.shape) != self._earth_id)
+        hit = self.scene.ray_test(ray)
         with kernel_threads():
             out[y0:y1, x0:x1] = np.array(hit, dtype=bool).reshape(h, w)
         return out
 
     def _mask_scalar(self, width: int, height: int) -> np.ndarray:
-        # Scalar variants cannot cast rays in bulk from Python: render a shape-index AOV through a
+        # Scalar variants cannot cast rays in bulk from Python: render a depth AOV through a
         # second sensor whose one sample per pixel sits at the pixel centre (stratified, no jitter).
         mi = self.mi
         if self._scalar_mask is None or self._scalar_mask[0] != (width, height):
             sensor = mi.load_dict(
-                {
-                    "type": "perspective",
-                    "fov": self.camera.fov_deg,
-                    "fov_axis": "x",
-                    "near_clip": 0.01,
-                    "far_clip": 4 * EARTH_DISTANCE_M,
-                    "film": {
-                        "type": "hdrfilm",
-                        "width": width,
-                        "height": height,
-                        "pixel_format": "luminance",
-                        "rfilter": {"type": "box"},
-                        "sample_border": False,
-                    },
-                    "sampler": {"type": "stratified", "sample_count": 1, "jitter": False},
-                }
+                _perspective(self.camera.fov_deg, width, height, "luminance", 1, jitter=False)
             )
-            aov = mi.load_dict({"type": "aov", "aovs": "dd:depth,sid:shape_index"})
+            aov = mi.load_dict({"type": "aov", "aovs": "dd:depth"})
             self._scalar_mask = ((width, height), sensor, aov)
         _, sensor, aov = self._scalar_mask
         p = mi.traverse(sensor)
         p["to_world"] = self.params["sensor.to_world"]
         p.update()
         out = np.array(mi.render(self.scene, sensor=sensor, integrator=aov, spp=1))
-        depth, sid = out[..., -2], np.rint(out[..., -1]).astype(int)
-        earth = [i for i, sh in enumerate(self.scene.shapes()) if sh.id() == "earth"]
-        return (depth > 0) & ~np.isin(sid, earth)
+        return out[..., -1] > 0  # the depth AOV: the target is the scene's only shape

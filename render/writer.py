@@ -1,18 +1,17 @@
-"""Image, mask and label files, written atomically, and the contact sheet.
+"""Image and mask files, written atomically, and the contact sheet (labels: :mod:`mtlpose.data.format`).
 
 Every file goes to a temporary name in its folder and is renamed into place, so an interrupted
-render never leaves a half-written file under a final name. A label file is written last: its
-presence marks the image as done.
+render never leaves a half-written file under a final name.
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from mtlpose.data import format as fmt
 from mtlpose.data.format import Record, atomic_write
 
 
@@ -92,14 +91,6 @@ def mask_bbox(mask: np.ndarray) -> list[float] | None:
     return [float(cols[0]), float(rows[0]), float(cols[-1] + 1), float(rows[-1] + 1)]
 
 
-def write_label(path: Path, record: Record) -> None:
-    atomic_write(path, json.dumps(record.to_json()))
-
-
-def read_label(path: Path) -> dict:
-    return json.loads(Path(path).read_text())
-
-
 def contact_sheet(
     root: Path, records: list[Record], columns: int = 4, tile: int = 256, raw_beside: bool = False
 ) -> np.ndarray:
@@ -116,7 +107,7 @@ def contact_sheet(
     per = 2 if raw_beside else 1
     sheet = np.zeros((rows * tile, columns * per * tile, 3), np.uint8)
     for n, rec in enumerate(records):
-        img = read_png(Path(root) / "images" / rec.filename)
+        img = read_png(fmt.image_dir(root) / rec.filename)
         if img.ndim == 2:
             img = np.repeat(img[..., None], 3, -1)
         H, W = img.shape[:2]
@@ -124,7 +115,7 @@ def contact_sheet(
         out = cv2.resize(img, (round(W * s), round(H * s)), interpolation=cv2.INTER_AREA).copy()
         raw = out.copy()
         if rec.mask:
-            m = read_png(Path(root) / rec.mask)
+            m = read_png(fmt.mask_path(root, rec))
             m = cv2.resize(m, (out.shape[1], out.shape[0]), interpolation=cv2.INTER_NEAREST)
             contours, _ = cv2.findContours(
                 (m > 127).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE

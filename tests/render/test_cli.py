@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from mtlpose.render.dataset import RenderConfigError, settings_from_config
+from mtlpose.render.config import RenderConfig, RenderConfigError, SplitsConf, settings_from_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -23,23 +23,30 @@ def _compose(*overrides):
 
 def test_default_is_paper_setup():
     s = settings_from_config(_compose())
-    assert s.num_images == 40000 and s.render_resolution == (1024, 1024) and s.write_resolution == (512, 512)
-    assert s.splits == {"train": 0.7, "validation": 0.2, "test": 0.1} and s.poses.range_m == (1.0, 25.0)
-    assert s.fov_deg == 35.0 and s.poses.mode == "random"
+    assert s.num_images == 40000 and s.resolution.render == (1024, 1024) and s.resolution.write == (512, 512)
+    assert s.splits == SplitsConf(0.7, 0.2, 0.1) and s.poses.range_m == [1.0, 25.0]
+    assert s.camera.fov_deg == 35.0 and s.mode == "random"
     assert s.look == "realistic" and s.background.earth and not s.background.stars
+
+
+def test_schema_defaults_are_render_yaml():
+    """Settings built in Python (tests, benchmarks) default to the values render.yaml gives without a
+    preset."""
+    s = settings_from_config(_compose("~preset"))
+    assert s == RenderConfig(out_dir=s.out_dir, num_images=s.num_images, repo=s.repo, name=s.name)
 
 
 def test_presets():
     s = settings_from_config(_compose("preset=quick"))
     assert s.out_dir == Path(REPO) / "data" / "quick"
-    assert s.num_images == 2400 and s.render_resolution == (256, 256) and s.write_resolution == (128, 128)
-    assert s.poses.range_m == (3.0, 6.0) and s.poses.attitude_spread_deg == 60  # the learn distribution
+    assert s.num_images == 2400 and s.resolution.render == (256, 256) and s.resolution.write == (128, 128)
+    assert s.poses.range_m == [3.0, 6.0] and s.poses.attitude_spread_deg == 60  # the learn distribution
     # the main job trains on the physically based look, the Earth in about half of the frames
     assert s.look == "realistic" and s.background.earth and s.background.earth_probability == 0.5
     s = settings_from_config(_compose("preset=learn"))
     assert s.out_dir == Path(REPO) / "data" / "learn" and s.num_images == 6000
-    assert s.render_resolution == (256, 256) and s.write_resolution == (128, 128)
-    assert s.poses.range_m == (3.0, 6.0) and s.poses.attitude_spread_deg == 60
+    assert s.resolution.render == (256, 256) and s.resolution.write == (128, 128)
+    assert s.poses.range_m == [3.0, 6.0] and s.poses.attitude_spread_deg == 60
 
 
 def test_every_preset_composes():
@@ -76,7 +83,7 @@ def test_bad_options_from_config(override, match):
         ("sun.max_phase_deg=wide", r"^sun.max_phase_deg: Value 'wide' of type 'str' is incompatible"),
         ("resolution.render=[512,512,3]", r"resolution.render must be an integer or \[W, H\]"),
         ("sensor.noise_std=[0.1]", r"sensor.noise_std must have 2 values, got \[0.1\]"),
-        ("~poses.range_m", r"missing option poses.range_m"),
+        ("~num_images", r"missing option num_images"),  # the options without a default
         ("camera.focal_mm=39.47", r"camera.focal_mm and camera.pixel_pitch_um must be given together"),
     ],
 )
@@ -88,8 +95,8 @@ def test_schema_rejects_unknown_keys_and_wrong_types(override, match):
 def test_schema_keeps_numbers_as_written():
     """An integer in the config stays an integer in the settings (the settings file records it so)."""
     s = settings_from_config(_compose("preset=learn", "sun.max_phase_deg=100", "poses.center_margin=0.2"))
-    assert type(s.poses.sun_max_phase_deg) is int and type(s.poses.center_margin) is float
-    assert s.poses.range_m == (3.0, 6.0) and isinstance(s.realism.defocus_px, tuple)
+    assert type(s.sun.max_phase_deg) is int and type(s.poses.center_margin) is float
+    assert s.poses.range_m == [3.0, 6.0] and s.fingerprint()["poses"]["sun_max_phase_deg"] == 100
     # A DictConfig is read the same as the plain dict it holds.
     from omegaconf import OmegaConf
 

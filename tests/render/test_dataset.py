@@ -6,14 +6,15 @@ import pytest
 
 from mtlpose.data.format import SPLITS, read_camera, read_keypoints, read_split
 from mtlpose.geometry import Camera, project_body_points
-from mtlpose.render.dataset import (
-    DatasetRenderer,
+from mtlpose.render.config import (
+    ModelConf,
+    PosesConf,
+    RenderConfig,
     RenderConfigError,
-    RenderSettings,
-    assign_splits,
-    render_dataset,
-    shard_indices,
+    SplitsConf,
+    TrajectoryConf,
 )
+from mtlpose.render.dataset import DatasetRenderer, assign_splits, render_dataset, shard_indices
 from mtlpose.render.writer import read_png
 
 from .conftest import small_settings
@@ -48,6 +49,12 @@ def test_output_follows_dataset_format(small_dataset):
     assert (small_dataset / "contact_sheet.png").is_file()
     counts = [len(read_split(small_dataset, s)) for s in SPLITS]
     assert sum(counts) == 6
+    # The split files hold the labels as written.
+    for s in SPLITS:
+        for rec in json.loads((small_dataset / f"{s}.json").read_text()):
+            label = small_dataset / "labels" / rec["filename"].replace(".png", ".json")
+            assert rec == json.loads(label.read_text())
+            assert rec["mask"] == f"masks/{rec['filename']}" and rec["index"] == int(rec["filename"][3:9])
 
 
 def test_labels_are_projection_of_keypoints_file(small_dataset):
@@ -72,9 +79,7 @@ def test_bbox_is_mask_extent(small_dataset):
 
 
 def test_close_range_flags_keypoints_outside(tmp_path):
-    s = small_settings(
-        tmp_path, num_images=1, poses=small_settings(tmp_path).poses.__class__(range_m=(1.0, 1.0))
-    )
+    s = small_settings(tmp_path, num_images=1, poses=PosesConf(range_m=[1.0, 1.0]))
     r = DatasetRenderer(s)
     _, _, rec = r.render_image(0)
     assert not all(rec.keypoints_visible) and len(rec.keypoints_px) == 18
@@ -143,18 +148,15 @@ def test_other_settings_in_same_folder_are_refused(tmp_path):
 
 
 def test_splits_fractions_and_disjoint():
-    s = RenderSettings(out_dir="unused", num_images=1000)
+    s = RenderConfig(out_dir="unused", num_images=1000)
     sp = assign_splits(s)
     assert [len(sp[k]) for k in SPLITS] == [700, 200, 100]
     assert sorted(sum(sp.values(), [])) == list(range(1000))
 
 
 def test_trajectory_splits_keep_sequences_whole():
-    from mtlpose.render.poses import PoseConfig
-
-    s = RenderSettings(
-        out_dir="unused", num_images=1000, poses=PoseConfig(mode="trajectory", sequence_length=50)
-    )
+    poses = PosesConf(trajectory=TrajectoryConf(sequence_length=50))
+    s = RenderConfig(out_dir="unused", num_images=1000, mode="trajectory", poses=poses)
     for idx in assign_splits(s).values():
         seqs = {i // 50 for i in idx}
         assert len(idx) == 50 * len(seqs)
@@ -168,7 +170,10 @@ def test_trajectory_splits_keep_sequences_whole():
         (dict(shard=2, num_shards=2), "shard"),
         (dict(write_resolution=(128, 128)), "write resolution"),
         (dict(method="tiles"), "unknown method"),
-        (dict(splits={"train": 0.5, "validation": 0.2, "test": 0.1}), "sum to 1"),
+        (dict(splits=SplitsConf(0.5, 0.2, 0.1)), "sum to 1"),
+        (dict(splits=SplitsConf(1.1, -0.1, 0.0)), "non-negative"),
+        (dict(png_compression=10), "png_compression"),
+        (dict(model=ModelConf(kind="stl")), "unknown model.kind"),
     ],
 )
 def test_bad_settings_raise_one_clear_error(tmp_path, kw, match):
@@ -180,16 +185,14 @@ def test_bad_settings_raise_one_clear_error(tmp_path, kw, match):
 def test_unreadable_cad_file_is_a_config_error(tmp_path):
     kp = tmp_path / "kp.json"
     kp.write_text(json.dumps({"names": ["a"], "points_body_m": [[0, 0, 0]]}))
-    model = {
-        "kind": "cad",
-        "parts": [{"file": str(tmp_path / "nope.obj"), "material": "gold_mli"}],
-        "keypoints": str(kp),
-    }
+    model = ModelConf(
+        kind="cad", parts=[{"file": str(tmp_path / "nope.obj"), "material": "gold_mli"}], keypoints=str(kp)
+    )
     with pytest.raises(RenderConfigError, match="cannot read CAD file .*nope.obj"):
         render_dataset(small_settings(tmp_path / "cad", model=model))
     bad = tmp_path / "bad.obj"
     bad.write_text("this is not an obj file\nf 1 2 3\n")
-    model["parts"][0]["file"] = str(bad)
+    model.parts[0]["file"] = str(bad)
     with pytest.raises(RenderConfigError, match="bad.obj"):
         render_dataset(small_settings(tmp_path / "cad2", model=model))
 
@@ -206,12 +209,9 @@ def test_cad_model_renders(tmp_path):
     )
     kp = tmp_path / "kp.json"
     kp.write_text(json.dumps({"names": [f"c{i}" for i in range(8)], "points_body_m": v.tolist()}))
-    model = {
-        "kind": "cad",
-        "parts": [{"file": str(obj), "material": "gold_mli"}],
-        "keypoints": str(kp),
-        "scale": 0.001,
-    }
+    model = ModelConf(
+        kind="cad", parts=[{"file": str(obj), "material": "gold_mli"}], keypoints=str(kp), scale=0.001
+    )
     root = tmp_path / "cad"
     render_dataset(small_settings(root, num_images=2, model=model))
     for rec in _all_records(root).values():

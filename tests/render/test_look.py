@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 
 from mtlpose.geometry import Camera
-from mtlpose.render.dataset import DatasetRenderer, RenderConfigError, render_dataset, settings_from_config
-from mtlpose.render.look import Realism, SensorDraw, expose
-from mtlpose.render.poses import PoseConfig, PoseSampler
-from mtlpose.render.scene import EARTH_RADIUS_KM
+from mtlpose.render.config import (
+    BackgroundConf,
+    RealisticConf,
+    RenderConfig,
+    RenderConfigError,
+    settings_from_config,
+)
+from mtlpose.render.dataset import DatasetRenderer, render_dataset
+from mtlpose.render.earth import EARTH_RADIUS_KM
+from mtlpose.render.look import SensorDraw, expose
+from mtlpose.render.poses import PoseSampler
 
 from .test_cli import _compose
 
@@ -211,6 +218,43 @@ def test_mask_never_includes_earth(tmp_path):
     assert seen >= 2
 
 
+@pytest.mark.parametrize("stars", [False, True])
+def test_simple_look_draws_the_same_earth_outside_the_mask(tmp_path, stars):
+    """The simple look's Earth is the realistic look's analytic one: with the Earth in view the mask
+    is that of the same pose in black space, and every pixel outside it shows the Earth's radiance
+    (over the disc, without the stars behind it)."""
+    from mtlpose.render.writer import linear_to_srgb8
+
+    common = [
+        "preset=learn", "look=simple", "num_images=3", "spp=4", f"background.stars={str(stars).lower()}",
+        "progress=false", "contact_sheet=0", "background.earth_probability=1.0",
+    ]  # fmt: skip
+    earth = DatasetRenderer(
+        settings_from_config(_compose(*common, "background.earth=true", f"out_dir={tmp_path}/e"))
+    )
+    black = DatasetRenderer(
+        settings_from_config(_compose(*common, "background.earth=false", f"out_dir={tmp_path}/b"))
+    )
+    for i in range(3):
+        img, m1, _ = earth.render_image(i)
+        _, m0, _ = black.render_image(i)
+        np.testing.assert_array_equal(m1, m0)
+        shot = earth.sampler.shot(earth.s.seed, i)
+        assert shot.light.earth_in_view
+        radiance, cover = earth.earth.render(*_earth_args(earth, i), return_cover=True)
+        want = linear_to_srgb8(radiance * shot.exposure)
+        # Away from the target's edge (the written pixels it may partly cover), the Earth alone.
+        far = ~_dilated(m1) & (cover == 1)
+        assert far.sum() > 100
+        np.testing.assert_allclose(img[far].astype(int), want[far].astype(int), atol=1)
+
+
+def _dilated(mask):
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+
+
 def _earth_args(r, i):
     light = r.sampler.shot(r.s.seed, i).light
     return light.earth_dir_cam, light.earth_spin, -light.direction_cam, light.irradiance
@@ -244,9 +288,9 @@ def test_earth_angular_radius_in_pixels(altitude_km, theta_deg):
 
 def test_earth_is_in_view_in_about_half_and_never_eclipses_the_sun():
     paper = settings_from_config(_compose("preset=paper"))
-    cfg, cam = paper.poses, Camera(512, 512, 35.0)
-    s = PoseSampler(cfg, cam, np.zeros(3), earth=True, realism=paper.realism)
-    rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + cfg.altitude_km))
+    cam = Camera(512, 512, 35.0)
+    s = PoseSampler(paper, cam, np.zeros(3))
+    rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + paper.background.altitude_km))
     shots = [s.shot(0, i) for i in range(400)]
     in_view = np.mean([x.light.earth_in_view for x in shots])
     assert 0.4 < in_view < 0.6
@@ -262,8 +306,11 @@ def test_earth_is_in_view_in_about_half_and_never_eclipses_the_sun():
 
 def test_simple_and_realistic_poses_agree():
     cam = Camera(128, 128, 35.0)
-    a = PoseSampler(PoseConfig(), cam, np.zeros(3), earth=True)
-    b = PoseSampler(PoseConfig(), cam, np.zeros(3), earth=True, realism=Realism())
+    earth = BackgroundConf(earth=True)
+    simple, realistic = (
+        RenderConfig(out_dir="x", num_images=1, background=earth, look=k) for k in ("simple", "realistic")
+    )
+    a, b = PoseSampler(simple, cam, np.zeros(3)), PoseSampler(realistic, cam, np.zeros(3))
     for i in range(5):
         np.testing.assert_array_equal(a.shot(1, i).q, b.shot(1, i).q)
         np.testing.assert_array_equal(a.shot(1, i).t, b.shot(1, i).t)
@@ -276,7 +323,7 @@ def _srgb_to_linear(v):
 
 def test_sensor_noise_follows_shot_and_read_statistics():
     flat = np.full((256, 256, 3), 0.25, np.float32)
-    r = Realism(full_well_e=1000.0, defocus_px=(0.0, 0.0), bloom=False)
+    r = RealisticConf(full_well_e=1000.0, defocus_px=[0.0, 0.0], bloom=False)
     out = _srgb_to_linear(expose(flat, r, SensorDraw(seed=1, gain=1.0, defocus_px=0.0, read_noise=0.0)))
     assert abs(out.mean() - 0.25) < 0.002
     assert abs(out.std() / math.sqrt(0.25 / 1000.0) - 1) < 0.15
@@ -293,8 +340,8 @@ def test_bloom_spreads_light_above_full_scale():
     img = np.zeros((64, 64, 3), np.float32)
     img[32, 32] = 50.0
     draw = SensorDraw(seed=0, gain=1.0, defocus_px=0.0, read_noise=0.0)
-    off = expose(img, Realism(full_well_e=0, bloom=False), draw)
-    on = expose(img, Realism(full_well_e=0, bloom=True), draw)
+    off = expose(img, RealisticConf(full_well_e=0, bloom=False), draw)
+    on = expose(img, RealisticConf(full_well_e=0, bloom=True), draw)
     assert off[32, 36].max() == 0 and on[32, 36].min() > 0
 
 
@@ -374,7 +421,7 @@ def test_black_space_noise_has_the_law_of_noised_black():
     img = np.zeros((64, 64, 3), np.float32)
     img[20:30, 20:30] = 0.5
     draw = SensorDraw(seed=3, gain=1.0, defocus_px=0.5, read_noise=0.001)
-    r = Realism()
+    r = RealisticConf()
     a, b = expose(img, r, draw, (20, 20, 30, 30)), expose(img, r, draw)
     # Same signal either way; only the background's random numbers differ.
     assert abs(a[20:30, 20:30].mean() - b[20:30, 20:30].mean()) < 3

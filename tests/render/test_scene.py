@@ -152,17 +152,15 @@ def test_scalar_variant_mask_and_image_agree_with_llvm():
     assert abs(imgs.mean() - imgl.mean()) < 0.1 * imgl.mean()
 
 
-def test_earth_is_drawn_but_not_in_mask():
-    from mtlpose.render.scene import Background
-
+def test_stars_are_drawn_but_not_in_mask():
+    """The star field lights pixels of the background; the mask is the target's alone."""
     cam = Camera(64, 64, 35.0)
     R, t = _R(POSE_Q), np.array([0.0, 0.0, 4.0])
-    light = Lighting(np.array([0.0, 0.0, 1.0]), 8.0, np.array([0.0, 0.0, 1.0]), np.eye(3))
     plain = Scene(tango_model(), cam, spp=4)
-    earth = Scene(tango_model(), cam, spp=4, background=Background(earth=True))
-    for s in (plain, earth):
-        s.set_pose(R, t, light)
-    m0, m1 = plain.mask(64, 64), earth.mask(64, 64)
+    stars = Scene(tango_model(), cam, spp=4, stars=(200_000, 1.0))
+    for s in (plain, stars):
+        s.set_pose(R, t, LIGHT)
+    m0, m1 = plain.mask(64, 64), stars.mask(64, 64)
     assert m0.sum() > 10 and np.array_equal(m0, m1)
-    # The Earth fills the background behind the target: every pixel gets light.
-    assert (earth.render(seed=0).sum(-1) > 0).all() and (plain.render(seed=0).sum(-1) == 0).any()
+    lit, dark = (s.render(seed=0).sum(-1) > 0 for s in (stars, plain))
+    assert (lit & ~m0).sum() > (dark & ~m0).sum() + 100

@@ -9,11 +9,17 @@ Layout (SPEED+-compatible; the same reader loads the public SPEED+ ``synthetic/`
       images/<filename>
       masks/<stem>.png  (optional; our renders always have them)
 
+Our renders add (``mtlpose-render``): ``images/img000000.png ...`` (:func:`image_name`),
+``labels/<stem>.json`` (one record per image, written last: it marks the image done),
+``render_settings.json`` (the settings that determine the content, and the ``exposure_summary`` of
+the realistic look) and ``contact_sheet.png``.
+
 A record has the SPEED+ keys ``filename``, ``q_vbs2tango_true`` (w, x, y, z) and
 ``r_Vo2To_vbs_true`` (m), meaning ``p_cam = R(q) p_body + r`` (see ``mtlpose.geometry``), plus our
 extras ``keypoints_px`` (K x 2, continuous pixels at the written resolution), ``keypoints_visible``
 (K booleans: inside the frame), ``bbox_xyxy`` (tight box of the mask, pixels) and ``mask`` (path
-relative to root). SPEED+ records lack the extras; the dataset then derives what a task needs.
+relative to root), then the render's own (:class:`RenderInfo`). SPEED+ records lack the extras; the
+dataset then derives what a task needs.
 
 SPEED+ keeps ``camera.json`` one level above ``synthetic/``; the reader looks there too. SPEED+ ships
 no keypoints file: pass ``keypoints_path`` to :func:`read_keypoints`.
@@ -25,7 +31,7 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +39,12 @@ import numpy as np
 from mtlpose.geometry import Camera
 
 SPLITS = ("train", "validation", "test")
+IMAGES, MASKS, LABELS = "images", "masks", "labels"
+"""The folders of a dataset."""
+RENDER_SETTINGS = "render_settings.json"
+EXPOSURE_SUMMARY = "exposure_summary"
+"""The key of the settings file that holds the measured exposure (not a setting)."""
+CONTACT_SHEET = "contact_sheet.png"
 
 
 class DatasetError(ValueError):
@@ -56,6 +68,35 @@ class Record:
         d = {k: v for k, v in asdict(self).items() if v is not None and k != "extra"}
         d.update(self.extra)
         return d
+
+
+@dataclass
+class RenderInfo:
+    """The extras a render adds to a record, after the keys above (None: not written).
+
+    Attributes:
+        index: the image's index in the dataset.
+        sequence, frame: trajectory mode: the sequence and the frame inside it.
+        sensor: realistic look: the camera's draws (``seed``, ``gain``, ``defocus_px``, ``read_noise``).
+        earth_in_view: realistic look: whether the Earth is in the frame.
+        clipped_share, target_mean: realistic look: the share of the target's pixels at full scale
+            and their mean 8-bit level (None when the target covers no pixel).
+    """
+
+    index: int
+    sequence: int | None = None
+    frame: int | None = None
+    sensor: dict | None = None
+    earth_in_view: bool | None = None
+    clipped_share: float | None = None
+    target_mean: float | None = None
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    @classmethod
+    def of(cls, rec: Record) -> RenderInfo:
+        return cls(**{f.name: rec.extra.get(f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -173,8 +214,12 @@ def read_keypoints(root: Path, keypoints_path: Path | None = None) -> tuple[list
     return names, pts
 
 
+def split_path(root: Path, split: str) -> Path:
+    return Path(root) / f"{split}.json"
+
+
 def write_split(root: Path, split: str, records: list[Record]) -> None:
-    atomic_write(Path(root) / f"{split}.json", json.dumps([r.to_json() for r in records], indent=1))
+    atomic_write(split_path(root, split), json.dumps([r.to_json() for r in records], indent=1))
 
 
 def _check_vec(path: Path, i: int, name: str, value, n: int) -> list[float]:
@@ -218,15 +263,54 @@ def _parse_record(path: Path, i: int, d: dict, num_keypoints: int | None) -> Rec
 
 
 def image_dir(root: Path) -> Path:
-    return Path(root) / "images"
+    return Path(root) / IMAGES
+
+
+def image_name(index: int) -> str:
+    """The file name of image ``index`` of our renders."""
+    return f"img{index:06d}.png"
+
+
+def mask_name(filename: str) -> str:
+    """The mask of image ``filename``, relative to the root (a record's ``mask`` value)."""
+    return f"{MASKS}/{Path(filename).stem}.png"
 
 
 def mask_path(root: Path, rec: Record) -> Path | None:
     """The record's mask file: its ``mask`` key, else ``masks/<stem>.png`` if present (SPEED+)."""
     if rec.mask:
         return Path(root) / rec.mask
-    p = Path(root) / "masks" / (Path(rec.filename).stem + ".png")
+    p = Path(root) / mask_name(rec.filename)
     return p if p.is_file() else None
+
+
+def label_path(root: Path, filename: str) -> Path:
+    """The label file of image ``filename`` (our renders)."""
+    return Path(root) / LABELS / f"{Path(filename).stem}.json"
+
+
+def write_label(root: Path, rec: Record) -> None:
+    atomic_write(label_path(root, rec.filename), json.dumps(rec.to_json()))
+
+
+def read_label(root: Path, filename: str) -> Record:
+    path = label_path(root, filename)
+    return _parse_record(path, 0, _read_json(path), None)
+
+
+def read_render_settings(root: Path) -> dict | None:
+    """The settings file of a render without its exposure summary, or None where there is none."""
+    path = Path(root) / RENDER_SETTINGS
+    if not path.is_file():
+        return None
+    d = _read_json(path)
+    d.pop(EXPOSURE_SUMMARY, None)
+    return d
+
+
+def write_render_settings(root: Path, settings: dict, summary: dict | None = None) -> None:
+    d = settings if summary is None else {**settings, EXPOSURE_SUMMARY: summary}
+    atomic_write(Path(root) / RENDER_SETTINGS, json.dumps(d, indent=2))
 
 
 def read_split(
@@ -238,7 +322,7 @@ def read_split(
         DatasetError: naming the file and the record when a file is missing, a record lacks a key or
             has a wrong shape, or (with ``check_files``) an image or mask file does not exist.
     """
-    path = Path(root) / f"{split}.json"
+    path = split_path(root, split)
     data = _read_json(path)
     if not isinstance(data, list):
         raise DatasetError(f"{path}: expected a list of records, got {type(data).__name__}")
@@ -260,10 +344,9 @@ def describe(root: Path) -> dict[str, str]:
     """
     root = Path(root)
     out = {"data/source": root.name}
-    path = root / "render_settings.json"
-    if not path.is_file():
+    s = read_render_settings(root)
+    if s is None:
         return out
-    s = json.loads(path.read_text())
     poses = s.get("poses", {})
     r = poses.get("range_m")
     spread = poses.get("attitude_spread_deg", 180)

@@ -65,9 +65,9 @@ def write_toy_dataset(
     cam = Camera(resolution, resolution, fov_deg)
     fmt.write_camera(root, fmt.CameraInfo.from_camera(cam))
     fmt.write_keypoints(root, [f"k{i:02d}" for i in range(len(TOY_KEYPOINTS))], TOY_KEYPOINTS)
-    (root / "images").mkdir(parents=True, exist_ok=True)
+    fmt.image_dir(root).mkdir(parents=True, exist_ok=True)
     if masks:
-        (root / "masks").mkdir(exist_ok=True)
+        (root / fmt.MASKS).mkdir(exist_ok=True)
     n = 0
     for split, count in sizes.items():
         records = []
@@ -88,10 +88,10 @@ def write_toy_dataset(
                 cv2.circle(img, (int(u), int(v)), 1, 60 + 10 * i, -1)
             name = f"img{n:05d}.png"
             n += 1
-            cv2.imwrite(str(root / "images" / name), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+            cv2.imwrite(str(fmt.image_dir(root) / name), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
             rec = fmt.Record(name, q.tolist(), t.tolist())
             if masks:
-                cv2.imwrite(str(root / "masks" / name), mask)
+                cv2.imwrite(str(root / fmt.mask_name(name)), mask)
             if extras:
                 vis = (kp[:, 0] >= 0) & (kp[:, 0] < resolution) & (kp[:, 1] >= 0) & (kp[:, 1] < resolution)
                 ys, xs = np.nonzero(mask)
@@ -99,7 +99,7 @@ def write_toy_dataset(
                 rec.keypoints_visible = vis.tolist()
                 rec.bbox_xyxy = [float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)]
                 if masks:
-                    rec.mask = f"masks/{name}"
+                    rec.mask = fmt.mask_name(name)
             records.append(rec)
         fmt.write_split(root, split, records)
     return root
