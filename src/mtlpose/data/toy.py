@@ -61,7 +61,7 @@ def _with_extras(rec: fmt.Record, kp: np.ndarray, mask: np.ndarray, masks: bool)
     rec.keypoints_visible = ((kp[:, 0] >= 0) & (kp[:, 0] < w) & (kp[:, 1] >= 0) & (kp[:, 1] < h)).tolist()
     rec.bbox_xyxy = [float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)]
     if masks:
-        rec.mask = f"masks/{rec.filename}"
+        rec.mask = fmt.mask_name(rec.filename)
     return rec
 
 
@@ -98,9 +98,9 @@ def write_toy_dataset(
     cam = Camera(resolution, resolution, fov_deg)
     fmt.write_camera(root, fmt.CameraInfo.from_camera(cam))
     fmt.write_keypoints(root, [f"k{i:02d}" for i in range(len(TOY_KEYPOINTS))], TOY_KEYPOINTS)
-    (root / "images").mkdir(parents=True, exist_ok=True)
+    fmt.image_dir(root).mkdir(parents=True, exist_ok=True)
     if masks:
-        (root / "masks").mkdir(exist_ok=True)
+        (root / fmt.MASKS).mkdir(exist_ok=True)
     n = 0
     for split, count in sizes.items():
         records = []
@@ -108,10 +108,10 @@ def write_toy_dataset(
             q, t, kp, img, mask = _draw(rng, cam, distance_m)
             name = f"img{n:05d}.png"
             n += 1
-            cv2.imwrite(str(root / "images" / name), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+            cv2.imwrite(str(fmt.image_dir(root) / name), cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
             rec = fmt.Record(name, q.tolist(), t.tolist())
             if masks:
-                cv2.imwrite(str(root / "masks" / name), mask)
+                cv2.imwrite(str(root / fmt.mask_name(name)), mask)
             records.append(_with_extras(rec, kp, mask, masks) if extras else rec)
         fmt.write_split(root, split, records)
     return root
