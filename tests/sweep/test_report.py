@@ -1,46 +1,61 @@
 """The report's numbers against hand computation, from runs in a real MLflow store."""
 
-import json
+import tempfile
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
-from omegaconf import OmegaConf
 from scipy import stats
 
-from mtlpose.paths import CONF
+from mtlpose import runs
 from mtlpose.sweep import report, tracking
 from mtlpose.sweep import stats as boot
+from mtlpose.training.module import load_tasks
 
-# what a training run tags from its task objects, for every task of conf/task/
-META = tracking.task_meta({p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))})
+# the task objects of conf/task/, by code: a run tags what they are (task_meta)
+TASKS = {t.code: t for t in load_tasks(["pose", "heatmap", "bbox", "segmentation"])}
+
+
+def cell_tags(parent, tasks, weighting, seed, domains=()) -> dict[str, str]:
+    """A child run's tags as a sweep job writes them (:class:`mtlpose.runs.Cell`)."""
+    cell = runs.Cell(
+        name=f"{tasks}-{weighting}-s{seed}",
+        tasks=tasks,
+        weighting=weighting,
+        seed=seed,
+        profile="quick",
+        single_task=len(tasks) == 1,
+        config_hash=f"{tasks}-{weighting}-{seed}",
+        task_meta=runs.task_meta(TASKS[c] for c in tasks.upper()),
+        test_domains=",".join(domains),
+    )
+    return {**cell.tags(), runs.PARENT: parent}
+
+
+def log_per_image(client, run_id, scores: dict[str, dict[str, np.ndarray]]) -> None:
+    """The per-image test CSV a training run logs, written by its writer: ``scores`` {test set:
+    {column: values}}, the same file names on every test set (as SPEED+'s can be)."""
+    sets = {}
+    for split, cols in scores.items():
+        n = len(next(iter(cols.values())))
+        rows = [{"index": i, **{c: float(v[i]) for c, v in cols.items()}} for i in range(n)]
+        sets[split] = (rows, [SimpleNamespace(filename=f"img{i:04d}.png") for i in range(n)])
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / runs.PER_IMAGE
+        runs.write_rows(path, sets)
+        client.log_artifact(run_id, str(path), runs.EVAL_DIR)
 
 
 def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None):
-    run = client.create_run(
-        exp_id,
-        tags={
-            "mlflow.parentRunId": parent,
-            "tasks": tasks,
-            "weighting": weighting,
-            "seed": str(seed),
-            "single_task": str(len(tasks) == 1).lower(),
-            "task_meta": json.dumps({c: META[c] for c in tasks.upper()}),
-        },
-    )
+    run_id = client.create_run(exp_id, tags=cell_tags(parent, tasks, weighting, seed)).info.run_id
     for k, v in metrics.items():
-        client.log_metric(run.info.run_id, k, v)
-    if per_image is not None:  # {column: values}: the per-image test CSV a training run logs
-        import tempfile
-        from pathlib import Path
-
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "test_per_image.csv"
-            n = len(next(iter(per_image.values())))
-            pd.DataFrame({"filename": [f"img{i:04d}.png" for i in range(n)], **per_image}).to_csv(path)
-            client.log_artifact(run.info.run_id, str(path), "eval")
-    client.set_terminated(run.info.run_id, status)
-    return run.info.run_id
+        client.log_metric(run_id, k, v)
+    if per_image is not None:  # {column: values}
+        log_per_image(client, run_id, {runs.test_split(): per_image})
+    client.set_terminated(run_id, status)
+    return run_id
 
 
 def _sweep(client, name, seeds=(0,)):
@@ -216,9 +231,6 @@ def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path,
 def test_test_domains_are_reported_side_by_side(tmp_path, store):
     """A SPEED+ sweep (``test/<domain>/<code>/...``, one per-image CSV with a domain column): every
     table and figure compares each domain's H on its own images, against that domain's prior."""
-    import tempfile
-    from pathlib import Path
-
     _, client = store
     exp_id = tracking.experiment_id(client, "domains")
     parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "d"}).info.run_id
@@ -226,32 +238,15 @@ def test_test_domains_are_reported_side_by_side(tmp_path, store):
     light, sun = rng.exponential(0.2, size=60), rng.exponential(0.6, size=40)  # the domain gap
 
     def cell(tasks, scale):
-        run = client.create_run(
-            exp_id,
-            tags={
-                "mlflow.parentRunId": parent,
-                "tasks": tasks,
-                "weighting": "ew",
-                "seed": "0",
-                "single_task": str(len(tasks) == 1).lower(),
-                "task_meta": json.dumps({c: META[c] for c in tasks.upper()}),
-                "test_domains": "lightbox,sunlamp",
-            },
-        ).info.run_id
+        tags = cell_tags(parent, tasks, "ew", 0, domains=("lightbox", "sunlamp"))
+        run = client.create_run(exp_id, tags=tags).info.run_id
         scores = {"lightbox": light * scale, "sunlamp": sun * scale}
         for d, v in scores.items():
             client.log_metric(run, f"test/{d}/H/speed_median", float(np.median(v)))
             client.log_metric(run, f"test/{d}/H/speed_iqr", 0.1)
         client.log_metric(run, "prior/lightbox/speed_median", 1.0)
         client.log_metric(run, "prior/sunlamp/speed_median", 2.0)
-        frames = [  # the same file names in both domains, as SPEED+'s can be
-            pd.DataFrame({"filename": [f"img{i:04d}.jpg" for i in range(len(v))], "domain": d, "H/speed": v})
-            for d, v in scores.items()
-        ]
-        with tempfile.TemporaryDirectory() as tmp:
-            path = Path(tmp) / "test_per_image.csv"
-            pd.concat(frames).to_csv(path, index=False)
-            client.log_artifact(run, str(path), "eval")
+        log_per_image(client, run, {runs.test_split(d): {"H/speed": v} for d, v in scores.items()})
         client.set_terminated(run, "FINISHED")
 
     cell("h", 1.0)

@@ -9,6 +9,7 @@ within 1e-9) and the list of files (the figures' pixels are not compared). Run i
 new at each replay: the outputs are compared with the recorded ids put back.
 """
 
+import io
 import json
 import tempfile
 from pathlib import Path
@@ -17,6 +18,7 @@ import pandas as pd
 import pytest
 from mlflow.entities import Metric, Param
 
+from mtlpose import runs
 from mtlpose.sweep import report, tracking
 
 RECORDED = Path(__file__).parent / "recorded"
@@ -64,7 +66,7 @@ def _recorded_ids(text: str, ids: dict[str, str]) -> str:
 @pytest.mark.parametrize("sweep", sorted(PARENTS))
 def test_the_report_of_a_recorded_store_is_as_recorded(sweep, replayed, tmp_path):
     client, exp_id, ids = replayed
-    report.build(client, exp_id, ids[PARENTS[sweep]], tmp_path, log_to_parent=False)
+    rep = report.build(client, exp_id, ids[PARENTS[sweep]], tmp_path)
     expected = RECORDED / sweep
     files = sorted(p.name for p in tmp_path.iterdir())
     assert files == (expected / "files.txt").read_text().split()
@@ -74,6 +76,18 @@ def test_the_report_of_a_recorded_store_is_as_recorded(sweep, replayed, tmp_path
         if not text.strip():
             assert not (expected / name).read_text().strip(), name
             continue
-        got = pd.read_csv(pd.io.common.StringIO(_recorded_ids(text, ids)))
+        got = pd.read_csv(io.StringIO(_recorded_ids(text, ids)))
         want = pd.read_csv(expected / name)
-        pd.testing.assert_frame_equal(got, want, check_exact=False, rtol=1e-9, atol=0, obj=name)
+        # cells.csv: its metric columns are in name order now (they were in the order MLflow listed them)
+        pd.testing.assert_frame_equal(
+            got, want, check_exact=False, rtol=1e-9, atol=0, check_like=name == "cells.csv", obj=name
+        )
+    # logged back: the files onto the parent, each cell's interval beside its median
+    logged = {a.path for a in client.list_artifacts(ids[PARENTS[sweep]], "report")}
+    assert logged == {f"report/{f}" for f in files}
+    for r in rep.cells[rep.cells.status == "FINISHED"].itertuples():
+        m = client.get_run(r.run_id).data.metrics
+        for head in report.pose_heads(rep.cells):
+            if runs.test_key(head) in m:
+                lo, hi = (m[k] for k in runs.bound_keys(head))
+                assert lo <= round(m[runs.test_key(head)], 3) <= hi

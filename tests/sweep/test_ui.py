@@ -1,8 +1,11 @@
 """The sweep's shared MLflow view (the browser test in test_sweep.py opens it for real)."""
 
 import json
+import textwrap
 
+from mtlpose.paths import CONF
 from mtlpose.sweep import tracking, ui
+from tests.sweep.test_report import cell_tags
 
 
 def test_a_sweep_stores_its_view_and_the_url_opens_it(store):
@@ -28,7 +31,7 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
     and the rows are sorted by a column the runs have."""
     _, client = store
     exp_id = tracking.experiment_id(client, "view-domains")
-    heads = ui.pose_heads(["lightbox", "sunlamp"])
+    heads = ui.known_heads(["lightbox", "sunlamp"])
     assert heads == ["lightbox/H", "sunlamp/H", "lightbox/P", "sunlamp/P"]
     key = ui.share_view(client, exp_id, "d", heads)
     state = json.loads(client.get_experiment(exp_id).tags[f"mlflow.sharedViewState.{key}"])
@@ -56,3 +59,33 @@ def test_the_ui_command_prints_the_latest_sweeps_view_with_its_domains(store, mo
     assert capsys.readouterr().out.strip() == f"sweep s1: {ui.view_url(ui.ui_base(uri), exp_id, 's1')}"
     state = json.loads(client.get_experiment(exp_id).tags["mlflow.sharedViewState.s1"])
     assert "metrics.`test/sunlamp/P/speed_median`" in state["selectedColumns"]
+
+
+CENTROID = """
+from mtlpose.tasks.pose import PoseTask
+
+
+class CentroidPose(PoseTask):
+    code = "C"
+"""
+
+
+def test_the_view_shows_a_pose_task_of_another_config_folder(tmp_path, monkeypatch):
+    """A task added through hydra.searchpath (a config folder of its own) is in the view: the sweep's
+    callback passes every folder of Hydra's search path."""
+    (tmp_path / "code" / "centroid_task.py").parent.mkdir()
+    (tmp_path / "code" / "centroid_task.py").write_text(textwrap.dedent(CENTROID))
+    monkeypatch.syspath_prepend(str(tmp_path / "code"))
+    (tmp_path / "conf" / "task").mkdir(parents=True)
+    (tmp_path / "conf" / "task" / "centroid.yaml").write_text("_target_: centroid_task.CentroidPose\n")
+    assert ui.known_heads() == ["H", "P"]
+    assert ui.known_heads((), [CONF, tmp_path / "conf"]) == ["C", "H", "P"]
+
+
+def test_a_sweeps_view_shows_the_heads_its_cells_ran(store):
+    """Once cells ran, the UI command shows their pose heads (their task_meta tags), not the config's."""
+    _, client = store
+    exp_id = tracking.experiment_id(client, "view-cells")
+    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "c"}).info.run_id
+    client.create_run(exp_id, tags=cell_tags(parent, "hb", "ew", 0))
+    assert ui.cell_heads(client, exp_id, parent, ["lightbox"]) == ["lightbox/H"]

@@ -20,6 +20,7 @@ from mtlpose.data import format as fmt
 from mtlpose.data.dataset import DataInfo, SpacecraftDataset
 from mtlpose.data.format import DatasetError
 from mtlpose.data.transforms import PhotometricAugment
+from mtlpose.runs import is_test_split, split_domain, test_split
 
 __all__ = ["Collate", "SpacecraftDataModule", "SplitTooSmallError", "MissingSplitError"]
 
@@ -97,11 +98,11 @@ class SpacecraftDataModule(L.LightningDataModule):
             "validation": ("data.validation", validation),
         }
         if isinstance(test, str):
-            self.splits["test"] = ("data.test", test)
+            self.splits[test_split()] = ("data.test", test)
         else:
             if not test:
                 raise ValueError("data.test: no test domain given")
-            self.splits.update({f"test/{d}": (f"data.test.{d}", ref) for d, ref in test.items()})
+            self.splits.update({test_split(d): (f"data.test.{d}", ref) for d, ref in test.items()})
         if validation is None and not 0.0 < holdout < 1.0:
             raise ValueError(f"data.holdout={holdout}: the held-out share must lie in (0, 1)")
         self.holdout, self.split_seed = holdout, split_seed
@@ -128,12 +129,12 @@ class SpacecraftDataModule(L.LightningDataModule):
     @property
     def test_splits(self) -> list[str]:
         """The test sets, as their metrics are prefixed: ``["test"]`` or ``["test/<domain>", ...]``."""
-        return [s for s in self.splits if s.split("/")[0] == "test"]
+        return [s for s in self.splits if is_test_split(s)]
 
     @property
     def test_domains(self) -> list[str]:
         """The named test domains (empty for a single test split)."""
-        return [s.split("/", 1)[1] for s in self.test_splits if "/" in s]
+        return [d for s in self.test_splits if (d := split_domain(s))]
 
     def _where(self, split: str) -> tuple[Path, str, int | None, list[int] | None]:
         """(folder, split file stem, records cut, record indices or None) of a split."""

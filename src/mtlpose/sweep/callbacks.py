@@ -18,6 +18,7 @@ from pathlib import Path
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from mtlpose import runs
 from mtlpose.sweep import console, lifecycle, ray_check, report, tracking, ui
 
 log = logging.getLogger(__name__)
@@ -79,15 +80,15 @@ class SweepCallback(Callback):
         run = client.create_run(
             exp_id,
             tags={
-                "kind": tracking.SWEEP_KIND,
-                "sweep_id": sweep_id,
+                runs.KIND: runs.SWEEP_KIND,
+                runs.SWEEP_ID: sweep_id,
                 "grid": grid,
-                "mlflow.runName": f"sweep-{grid}-{sweep_id}",
-                "git_sha": tracking.git_sha(config.paths.root),
+                runs.RUN_NAME: f"sweep-{grid}-{sweep_id}",
+                runs.GIT_SHA: tracking.git_sha(config.paths.root),
                 "sweep_dir": str(config.hydra.sweep.dir),
                 # the grid's order (the report keeps it), command-line values first
-                **{f"grid/{k}": grid_values(config, k) for k in ("tasks", "weighting")},
-                **({"test_domains": ",".join(domains)} if domains else {}),
+                **{runs.grid_tag(k): grid_values(config, k) for k in ("tasks", "weighting")},
+                **({runs.TEST_DOMAINS: ",".join(domains)} if domains else {}),
             },
         )
         self.parent_id = run.info.run_id
@@ -100,7 +101,8 @@ class SweepCallback(Callback):
         self._install_signal_handlers()
         jobs = console.count_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
-        key = ui.share_view(client, exp_id, sweep_id, ui.pose_heads(domains))
+        folders = ui.config_folders(config.hydra.runtime.config_sources)
+        key = ui.share_view(client, exp_id, sweep_id, ui.known_heads(domains, folders))
         self.url = ui.view_url(ui.ui_base(uri), exp_id, key)
         print(
             f"sweep {grid} ({sweep_id}): {jobs} jobs, {parallel} at a time; single-task cells train once\n"
@@ -154,12 +156,12 @@ class SweepCallback(Callback):
             progress.stop()
         for run in tracking.children(client, exp_id, self.parent_id):
             if run.info.status == "RUNNING":
-                client.set_tag(run.info.run_id, "error", "interrupted")
+                client.set_tag(run.info.run_id, runs.ERROR, "interrupted")
                 client.set_terminated(run.info.run_id, "KILLED")
                 if progress is not None:  # its job could not say so itself
                     progress.add(
                         {
-                            "name": run.data.tags.get("mlflow.runName"),
+                            "name": run.data.tags.get(runs.RUN_NAME),
                             "status": "KILLED",
                             "note": "interrupted",
                             "run_id": run.info.run_id,

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from mtlpose import runs
 from mtlpose.sweep import stats
 
 __all__ = ["Estimates", "aa_pairs", "config_key", "grid_cells", "power_checks"]
@@ -38,9 +39,14 @@ def grid_cells(cells: pd.DataFrame) -> pd.DataFrame:
     return cells[(cells.status == "FINISHED") & ~check]
 
 
+def _alone(cells: pd.DataFrame, code: str) -> bool:
+    """Whether cells are a single-task configuration of task ``code`` (their ``task_meta`` tags)."""
+    return bool(cells.single_task.iloc[0]) and set(runs.read_task_meta(cells.task_meta.iloc[0])) == {code}
+
+
 def _scores(images: dict[str, pd.DataFrame], run_id: str, head: str) -> np.ndarray | None:
     df = images.get(run_id)
-    col = f"{head}/speed"
+    col = runs.per_image_column(head)
     return None if df is None or col not in df else df[col].dropna().to_numpy()
 
 
@@ -64,17 +70,20 @@ class Estimates:
     configs: pd.DataFrame  # single_task, n, y, v_img, runs ({seed: run_id}), medians ({seed: median})
     spread: stats.SeedSpread
     images: dict[str, pd.DataFrame]
+    base: tuple[str, str] | None = None  # the head's single-task configuration, when the grid has it
     _run_var: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def of(cls, cells: pd.DataFrame, images: dict[str, pd.DataFrame], head: str) -> Estimates:
         """From the grid cells (:meth:`without` leaves a configuration out of the seed spread)."""
-        col = f"test/{head}/speed_median"
+        col = runs.test_key(head)
         grid = grid_cells(cells)
-        rows = {}
+        rows, base = {}, None
         if col in grid:
             for key, g in grid[grid[col].notna()].groupby(grid.apply(config_key, axis=1)):
                 g = g.drop_duplicates("seed")
+                if _alone(g, runs.output_code(head)):
+                    base = key
                 xs = [_scores(images, run, head) for run in g.run_id]
                 v = [stats.log_median_var(x) for x in xs if x is not None]
                 rows[key] = {
@@ -89,11 +98,11 @@ class Estimates:
                     "v_int": _interaction(xs),
                 }
         configs = pd.DataFrame.from_dict(rows, orient="index")
-        return cls(head, configs, _spread(configs), images)
+        return cls(head, configs, _spread(configs), images, base)
 
     def without(self, key) -> Estimates:
         """The same estimates with the seed spread of the other configurations (leave ``key`` out)."""
-        return Estimates(self.head, self.configs, _spread(self.configs, [key]), self.images)
+        return Estimates(self.head, self.configs, _spread(self.configs, [key]), self.images, self.base)
 
     @property
     def q(self) -> float:
@@ -130,13 +139,12 @@ class Estimates:
 
     def baseline(self) -> tuple[str, str] | None:
         """The single-task configuration of the head (H's: ("h", "")), if the grid has it."""
-        code = self.head.rpartition("/")[2].lower()
-        return (code, "") if (code, "") in self.configs.index else None
+        return self.base
 
 
-def _pair_row(est: Estimates, config: str, seeds, runs, medians) -> dict:
+def _pair_row(est: Estimates, config: str, seeds, ids, medians) -> dict:
     """Two runs scored like two one-seed configurations (paired over the test images)."""
-    a, b = (pd.Series({"n": 1, "y": math.log(medians[s]), "v_img": 0.0, "runs": {0: runs[s]}}) for s in seeds)
+    a, b = (pd.Series({"n": 1, "y": math.log(medians[s]), "v_img": 0.0, "runs": {0: ids[s]}}) for s in seeds)
     # v_img 0: the paired bootstrap of the two runs (both have per-image scores) gives the image part
     ci = stats.change_interval(a.y - b.y, est._change_var(b, a), est.q)
     return {
@@ -177,7 +185,7 @@ def power_checks(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) ->
     checks = cells[(cells.status == "FINISHED") & (cells.stop_after.fillna("").astype(str) != "")]
     grid = grid_cells(cells)
     for head in heads:
-        col = f"test/{head}/speed_median"
+        col = runs.test_key(head)
         if col not in cells:
             continue
         est = Estimates.of(cells, images, head)
@@ -187,9 +195,9 @@ def power_checks(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) ->
             if full.empty:
                 continue
             f = full.iloc[0]
-            runs, medians = {0: f.run_id, 1: r.run_id}, {0: float(f[col]), 1: float(r[col])}
+            run_ids, medians = {0: f.run_id, 1: r.run_id}, {0: float(f[col]), 1: float(r[col])}
             name = f"{_name(config_key(r))}, {r.stop_after} of the schedule vs all of it"
-            row = _pair_row(est, name, (0, 1), runs, medians)
+            row = _pair_row(est, name, (0, 1), run_ids, medians)
             rows.append({k: v for k, v in row.items() if k not in ("seed_a", "seed_b")})
     return pd.DataFrame(rows)
 

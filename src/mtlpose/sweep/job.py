@@ -10,12 +10,14 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from mtlpose import runs
 from mtlpose.sweep import lifecycle, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
@@ -50,65 +52,72 @@ def resume_epoch(out: Path) -> int | None:
         return None
 
 
+@dataclass
+class _Job:
+    """One job of a run or a multirun: where it stands, and its line for the sweep console."""
+
+    cfg: DictConfig
+    multirun: bool
+    sweep_id: str | None
+    parent_id: str | None  # the launch's parent run, named by the launching process (not to a Ray worker)
+    out: Path
+    resumed: int | None
+    status: dict
+    t0: float = field(default_factory=time.time)
+
+    @classmethod
+    def of(cls, cfg: DictConfig) -> _Job:
+        hc = HydraConfig.get()
+        multirun = hc.mode == RunMode.MULTIRUN
+        sweep_id = None
+        if multirun:
+            refuse_subprocess_ddp(cfg.trainer, str(hc.launcher.get("_target_", "")))
+            # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
+            sweep_id = os.environ.get(SWEEP_ENV, sweep_id_of(hc.sweep.dir))
+        out = Path(cfg.paths.output_dir)
+        resumed = resume_epoch(out)
+        # hydra.job.num is set in a multirun only (a single run leaves it missing)
+        status = {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
+        if resumed is not None:
+            status["resumed_from_epoch"] = resumed
+        parent_id = os.environ.get(lifecycle.PARENT_ENV) if multirun else None
+        return cls(cfg, multirun, sweep_id, parent_id, out, resumed, status)
+
+    def cell_run(self):
+        hc = HydraConfig.get()
+        return tracking.cell_run(
+            self.cfg,
+            dict(hc.runtime.choices),
+            self.sweep_id,
+            swallow_errors=self.multirun,
+            resume_run_id=tracking.saved_run_id(self.cfg),
+            resume_file=self.out / tracking.RUN_ID_FILE,
+            claim_dir=hc.sweep.dir if self.multirun else None,
+            parent_id=self.parent_id,
+            resumed_from_epoch=self.resumed,
+        )
+
+
 def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
     """Train one cell unless MLflow already has it; return its main metric (for sweepers).
 
     Inside a multirun a failing cell is recorded FAILED and the sweep goes on; a single run raises.
     """
-    hc = HydraConfig.get()
-    multirun = hc.mode == RunMode.MULTIRUN
-    sweep_id = None
-    if multirun:
-        refuse_subprocess_ddp(cfg.trainer, str(hc.launcher.get("_target_", "")))
-        sweep_id = sweep_id_of(hc.sweep.dir)
-        # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
-        sweep_id = os.environ.get(SWEEP_ENV, sweep_id)
-    choices = dict(hc.runtime.choices)
-    out = Path(cfg.paths.output_dir)
-    resume_run_id = tracking.saved_run_id(cfg)
-    resumed = resume_epoch(out)
-    # the launch's parent run, named by the launching process (a Ray worker does not see it)
-    parent_id = os.environ.get(lifecycle.PARENT_ENV) if multirun else None
-    watch = lifecycle.watch_launcher() if multirun else None
+    job = _Job.of(cfg)
+    watch = lifecycle.watch_launcher() if job.multirun else None
     old = {signal.SIGINT: signal.getsignal(signal.SIGINT)}
     old.update({s: signal.signal(s, _sigterm_as_interrupt) for s in INTERRUPTS})
-    if multirun:
+    if job.multirun:
         quiet_console()
-    # hydra.job.num is set in a multirun only (a single run leaves it missing)
-    t0, status = time.time(), {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
-    if resumed is not None:
-        status["resumed_from_epoch"] = resumed
     if watch is not None:
-        watch.on_orphan = lambda: _close_orphan(cfg, status, parent_id)
+        watch.on_orphan = lambda: _close_orphan(cfg, job.status, job.parent_id)
         watch.running = True
     interrupted = False
     try:
-        with tracking.cell_run(
-            cfg,
-            choices,
-            sweep_id,
-            swallow_errors=multirun,
-            resume_run_id=resume_run_id,
-            resume_file=out / tracking.RUN_ID_FILE,
-            claim_dir=hc.sweep.dir if multirun else None,
-            parent_id=parent_id,
-            resumed_from_epoch=resumed,
-        ) as cell:
-            parent_id = parent_id or cell.parent_id
-            status.update(name=cell.cell.name, run_id=cell.run_id)
-            if cell.skipped:
-                log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
-                status.pop("resumed_from_epoch", None)
-                status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
-                return None
-            metrics = train_fn(cfg, cell.run_id)
-            domains = tracking.split_domains(cell.cell.test_domains)
-            poses = tracking.pose_outputs(json.loads(cell.cell.task_meta), domains)
-            status.update(status="FINISHED", heads=_head_summaries(out, metrics, poses))
-            # the sweepers' objective: the first pose head's median SPEED
-            return next((float(metrics[f"test/{c}/speed_median"]) for c in poses), None)
+        with job.cell_run() as cell:
+            return _train(job, cell, train_fn)
     except (KeyboardInterrupt, SystemExit):
-        status.update(status="KILLED", note="interrupted")
+        job.status.update(status="KILLED", note="interrupted")
         interrupted = True
         raise
     finally:
@@ -116,16 +125,38 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
             watch.running = False
         for s, handler in old.items():
             signal.signal(s, handler)
-        if multirun:
-            status["wall_s"] = round(time.time() - t0, 1)
-            _write_status(status_file(hc.sweep.dir, parent_id, hc.job.num), status, cfg)
-        if watch is not None and watch.orphaned:
-            _close_orphan(cfg, status, parent_id)
-        if interrupted and lifecycle.in_worker():
-            # A job process of a stopping sweep: its cell is recorded, nothing more runs here.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(130)
+        _end(job, watch, interrupted)
+
+
+def _train(job: _Job, cell: tracking.CellRun, train_fn: TrainFn) -> float | None:
+    """Train the cell unless it is skipped; its line's status and scores."""
+    job.parent_id = job.parent_id or cell.parent_id
+    job.status.update(name=cell.cell.name, run_id=cell.run_id)
+    if cell.skipped:
+        log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
+        job.status.pop("resumed_from_epoch", None)
+        job.status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
+        return None
+    metrics = train_fn(job.cfg, cell.run_id)
+    poses = cell.cell.pose_outputs
+    job.status.update(status="FINISHED", heads=_head_summaries(job.out, metrics, poses))
+    # the sweepers' objective: the first pose head's median SPEED
+    return next((float(metrics[runs.test_key(c)]) for c in poses), None)
+
+
+def _end(job: _Job, watch, interrupted: bool) -> None:
+    """The job's status line; an orphaned job closes its sweep; a stopping worker ends its process."""
+    if job.multirun:
+        hc = HydraConfig.get()
+        job.status["wall_s"] = round(time.time() - job.t0, 1)
+        _write_status(status_file(hc.sweep.dir, job.parent_id, hc.job.num), job.status, job.cfg)
+    if watch is not None and watch.orphaned:
+        _close_orphan(job.cfg, job.status, job.parent_id)
+    if interrupted and lifecycle.in_worker():
+        # A job process of a stopping sweep: its cell is recorded, nothing more runs here.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
 
 
 def _close_orphan(cfg: DictConfig, status: dict, parent_id: str | None) -> None:
@@ -135,7 +166,7 @@ def _close_orphan(cfg: DictConfig, status: dict, parent_id: str | None) -> None:
         client = tracking.client_for(cfg.tracking.uri)
         for run_id in (status.get("run_id"), parent_id):
             if run_id and client.get_run(run_id).info.status == "RUNNING":
-                client.set_tag(run_id, "error", "the sweep's launching process died")
+                client.set_tag(run_id, runs.ERROR, "the sweep's launching process died")
                 client.set_terminated(run_id, "KILLED")
     except Exception as e:  # noqa: BLE001 - the job ends either way
         log.error("could not record the orphaned sweep KILLED: %s", e)
@@ -176,15 +207,14 @@ def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> d
     """{head: [median, lo, hi]} of each pose output (``H`` or ``lightbox/H``): the median SPEED and
     its bootstrap interval."""
     from mtlpose.sweep.stats import bootstrap_median
-    from mtlpose.training.module import read_rows
 
-    rows = out / "test_per_image.csv"
-    scores = read_rows(rows) if rows.is_file() else {}
+    rows = out / runs.PER_IMAGE
+    scores = runs.read_rows(rows) if rows.is_file() else {}
     summary = {}
     for head in heads:
-        key = f"test/{head}/speed_median"
+        key = runs.test_key(head)
         if key in metrics:
-            col = f"{head}/speed"
+            col = runs.per_image_column(head)
             ci = bootstrap_median(scores[col].dropna().to_numpy()) if col in scores else (metrics[key],) * 3
             summary[head] = [round(float(v), 4) for v in ci]
     return summary
@@ -195,6 +225,6 @@ def cell_error(run_id: str | None, cfg: DictConfig) -> str:
     if not run_id:
         return ""
     try:
-        return tracking.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get("error", "")[:200]
+        return tracking.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get(runs.ERROR, "")[:200]
     except Exception:  # noqa: BLE001 - the status line must not fail the job
         return ""

@@ -4,7 +4,9 @@ MLflow 3 keeps the runs table's state (filter, sort, visible columns) in the bro
 is that state stored as the experiment tag ``mlflow.sharedViewState.<key>`` and opened with
 ``#/experiments/<id>/runs?viewStateShareKey=<key>``. Each sweep stores one, keyed by its sweep id:
 the filter lists the sweep's cells flat (the parent row is left out), with the median SPEED and IQR
-of every pose head (the tasks of ``conf/task/`` that produce a pose: P and H), sorted by the last.
+of every pose head, sorted by the last. The heads: those of the sweep's cells (their ``task_meta``
+tags), or before any cell ran, every task config Hydra composes that produces a pose (in ``conf/task/``
+and in every ``hydra.searchpath`` folder: P and H in this repository).
 
     python -m mtlpose.sweep.ui [tracking uri] [experiment]     # the latest sweep's URL
 """
@@ -13,32 +15,56 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Sequence
+from pathlib import Path
 
+from mtlpose import runs
 from mtlpose.sweep import tracking
 
-__all__ = ["columns", "pose_heads", "share_view", "ui_base", "view_url"]
+__all__ = ["cell_heads", "columns", "known_heads", "share_view", "ui_base", "view_url"]
 
 SHARED_VIEW_TAG = "mlflow.sharedViewState."
+VIEW_METRICS = (runs.SPEED_MEDIAN, *runs.BOUNDS, "speed_iqr")
 
 
-def pose_heads(domains=()) -> list[str]:
-    """The pose outputs of the tasks in ``conf/task/`` (from the task objects): their codes, or
-    ``<domain>/<code>`` for each test domain (SPEED+)."""
+def known_heads(domains: Sequence[str] = (), folders: Sequence[str | Path] | None = None) -> list[str]:
+    """The pose outputs of every ``task`` config in ``folders`` (config folders: inside a Hydra app
+    the sources of its search path, ``hydra.runtime.config_sources``; by default ``conf/``), the
+    first folder's config of a name kept: their codes in order, or ``<domain>/<code>`` for each test
+    domain. Codes come from the task classes (the configs' ``_target_``)."""
+    from hydra.utils import get_class
     from omegaconf import OmegaConf
 
     from mtlpose.paths import CONF
 
-    tasks = {p.stem: OmegaConf.load(p) for p in sorted((CONF / "task").glob("*.yaml"))}
-    return tracking.pose_outputs(tracking.task_meta(tasks), list(domains))
+    configs: dict[str, Path] = {}
+    for folder in folders or [CONF]:
+        for path in sorted(Path(folder, "task").glob("*.yaml")):
+            configs.setdefault(path.stem, path)
+    classes = [get_class(OmegaConf.load(configs[name])._target_) for name in sorted(configs)]
+    return runs.outputs(sorted(c.code for c in classes if c.produces_pose), list(domains))
+
+
+def config_folders(sources) -> list[str]:
+    """The folders of a Hydra app's file config sources (``hydra.runtime.config_sources``)."""
+    return [s.path for s in sources if s.schema == "file"]
+
+
+def cell_heads(client, exp_id: str, parent_id: str, domains: Sequence[str]) -> list[str]:
+    """The pose outputs of a sweep's cells, from their ``task_meta`` tags, codes in order ([] before
+    any cell ran)."""
+    meta: dict[str, dict] = {}
+    for run in tracking.children(client, exp_id, parent_id):
+        meta.update(runs.read_task_meta(run.data.tags.get(runs.TASK_META)))
+    return runs.pose_outputs(dict(sorted(meta.items())), domains)
 
 
 def columns(heads: list[str]) -> list[str]:
     """The runs table's columns: each head's median, the bounds of its 95 % interval (seeds and test
     images, logged by the report) and its IQR, then the cell's tags (the UI orders metrics
     alphabetically itself: median, _hi, _lo)."""
-    metrics = ("speed_median", "speed_median_lo", "speed_median_hi", "speed_iqr")
     return [
-        *(f"metrics.`test/{h}/{m}`" for h in heads for m in metrics),
+        *(f"metrics.`{runs.test_key(h, m)}`" for h in heads for m in VIEW_METRICS),
         "tags.`tasks`",
         "tags.`weighting`",
     ]
@@ -51,10 +77,10 @@ def ui_base(uri: str, port: int = 5000) -> str:
 
 def share_view(client, exp_id: str, sweep_id: str, heads: list[str] | None = None) -> str:
     """Store the sweep's view on the experiment; returns its share key."""
-    heads = pose_heads() if heads is None else heads
+    heads = known_heads() if heads is None else heads
     state = {
-        "searchFilter": f"tags.sweep_id = '{sweep_id}' and tags.tasks != ''",
-        "orderByKey": f"metrics.`test/{heads[-1]}/speed_median`" if heads else "attributes.start_time",
+        "searchFilter": f"tags.{runs.SWEEP_ID} = '{sweep_id}' and tags.tasks != ''",
+        "orderByKey": f"metrics.`{runs.test_key(heads[-1])}`" if heads else "attributes.start_time",
         "orderByAsc": True,
         "selectedColumns": columns(heads),
     }
@@ -76,9 +102,10 @@ def main() -> None:
         print(f"no sweep in experiment {name!r} of {uri} yet: open {ui_base(uri)}")
         return
     tags = client.get_run(parent).data.tags
-    domains = tracking.split_domains(tags.get("test_domains", ""))
-    key = share_view(client, exp.experiment_id, tags["sweep_id"], pose_heads(domains))
-    print(f"sweep {tags['sweep_id']}: {view_url(ui_base(uri), exp.experiment_id, key)}")
+    domains = runs.split_domains(tags.get(runs.TEST_DOMAINS))
+    heads = cell_heads(client, exp.experiment_id, parent, domains) or known_heads(domains)
+    key = share_view(client, exp.experiment_id, tags[runs.SWEEP_ID], heads)
+    print(f"sweep {tags[runs.SWEEP_ID]}: {view_url(ui_base(uri), exp.experiment_id, key)}")
 
 
 if __name__ == "__main__":

@@ -18,9 +18,9 @@ from pathlib import Path
 import lightning as L
 import torch
 
+from mtlpose import runs
 from mtlpose.data.format import describe
 from mtlpose.training.figures import prediction_figure
-from mtlpose.training.module import write_rows
 from mtlpose.training.prior import prior_metrics
 
 __all__ = ["WEIGHTS", "EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
@@ -92,9 +92,8 @@ class References(L.Callback):
 
     def on_fit_start(self, trainer, pl_module) -> None:
         dm = trainer.datamodule
-        # each test set's key prefix: "test" -> "", "test/<domain>" -> "<domain>/"
-        prefixes = [f"{d}/" if (d := s.partition("/")[2]) else "" for s in dm.test_splits]
-        if not trainer.is_global_zero or _recorded(trainer, metric=f"prior/{prefixes[0]}speed_median"):
+        prefixes = [runs.domain_prefix(s) for s in dm.test_splits]
+        if not trainer.is_global_zero or _recorded(trainer, metric=runs.prior_key(prefixes[0])):
             return
         dm.setup("fit")
         dm.setup("test")
@@ -168,25 +167,25 @@ class TestOutputs(L.Callback):
         if not trainer.is_global_zero:
             return
         out, dm = self.out_dir, trainer.datamodule
-        rows = out / "test_per_image.csv"
-        write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
-        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
+        rows = out / runs.PER_IMAGE
+        runs.write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
+        metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if runs.is_test_key(k)}
         (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
         batch = next(iter(dm.test_loaders()[0]))
         batch = {k: v.to(pl_module.device) for k, v in batch.items()}
-        figure = prediction_figure(pl_module, batch, out / "figures" / "qualitative.png")
+        figure = prediction_figure(pl_module, batch, out / runs.FIGURES_DIR / "qualitative.png")
         weights = out / WEIGHTS
         weights.parent.mkdir(parents=True, exist_ok=True)
         torch.save({"state_dict": pl_module.state_dict()}, weights)
         client, run_id = _mlflow(trainer)
         if client is None:
             return
-        trainer.logger.log_metrics({"train/steps": float(trainer.global_step)})
+        trainer.logger.log_metrics({runs.STEPS: float(trainer.global_step)})
         for path, where in (
-            (rows, "eval"),
-            (out / "metrics.json", "eval"),
-            (out / "epochs.csv", "eval"),
-            (figure, "figures"),
+            (rows, runs.EVAL_DIR),
+            (out / "metrics.json", runs.EVAL_DIR),
+            (out / "epochs.csv", runs.EVAL_DIR),
+            (figure, runs.FIGURES_DIR),
         ):
             if path.is_file():
                 client.log_artifact(run_id, str(path), where)

@@ -7,6 +7,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import torch
+from omegaconf import OmegaConf
 
 from mtlpose.paths import CONF
 
@@ -18,6 +19,7 @@ __all__ = [
     "check_tasks",
     "require_accelerator",
     "task_set_choices",
+    "task_set_codes",
 ]
 
 
@@ -28,6 +30,17 @@ class TaskSetError(ValueError):
 def task_set_choices(conf_dir: Path = CONF) -> list[str]:
     """The task configurations, ``conf/tasks/*.yaml`` stems (e.g. ``p``, ``ph``, ``phbs``)."""
     return sorted(p.stem for p in (Path(conf_dir) / "tasks").glob("*.yaml"))
+
+
+def task_set_codes(choice: str, conf_dir: Path = CONF) -> set[str]:
+    """The codes of the tasks a configuration composes (``conf/tasks/<choice>.yaml`` names their
+    ``task`` configs), from the task classes those configs build."""
+    from hydra.utils import get_class
+
+    conf_dir = Path(conf_dir)
+    defaults = OmegaConf.load(conf_dir / "tasks" / f"{choice}.yaml").get("defaults") or []
+    names = [v for d in defaults if isinstance(d, Mapping) for v in d.values()]  # /task@tasks.pose: pose
+    return {get_class(OmegaConf.load(conf_dir / "task" / f"{n}.yaml")._target_).code for n in names}
 
 
 def check_tasks(tasks, info, conf_dir: Path = CONF) -> None:
@@ -42,7 +55,7 @@ def check_tasks(tasks, info, conf_dir: Path = CONF) -> None:
     lacking = {t.code: sorted(set(t.labels) - set(info.labels)) for t in tasks}
     lacking = {c: m for c, m in lacking.items() if m}
     if lacking:
-        ok = [c for c in choices if not set(c.upper()) & set(lacking)]
+        ok = [c for c in choices if not task_set_codes(c, conf_dir) & set(lacking)]
         what = "; ".join(f"{c} needs {', '.join(m)}" for c, m in lacking.items())
         raise TaskSetError(
             f"the dataset lacks labels these tasks need ({what}). "

@@ -9,11 +9,9 @@ tasks or which strategy it holds.
 from __future__ import annotations
 
 import contextlib
-import csv
 import logging
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
 
 import lightning as L
 import numpy as np
@@ -22,6 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch import Tensor
 
+from mtlpose import runs
 from mtlpose.model.network import MultiTaskNet
 from mtlpose.paths import CONF
 from mtlpose.tasks.base import Task
@@ -62,46 +61,6 @@ def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = N
     return build_tasks(
         {n: OmegaConf.merge(OmegaConf.load(conf / f"{n}.yaml"), overrides.get(n, {})) for n in names}
     )
-
-
-def write_rows(path: Path, sets: Mapping[str, tuple[Sequence[Mapping], Sequence]]) -> None:
-    """The per-image test CSV: one row per image (``filename``, ``index``, ``<code>/<metric>``...),
-    with a ``domain`` column after the filename when the test has named domains.
-
-    Args:
-        sets: {test set ("test" or "test/<domain>"): (its rows, its records)}.
-    """
-    rows = [
-        {
-            "filename": records[r["index"]].filename,
-            **({"domain": s.split("/", 1)[1]} if "/" in s else {}),
-            **r,
-        }
-        for s, (set_rows, records) in sets.items()
-        for r in set_rows
-    ]
-    if not rows:
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-
-
-def read_rows(path: str | Path):
-    """The per-image test CSV of :func:`write_rows` as a DataFrame indexed by filename; with test
-    domains indexed by (domain, filename), each domain's columns prefixed ``<domain>/`` (so
-    ``lightbox/H/speed`` is H's SPEED on lightbox, NaN on the other domains' rows)."""
-    import pandas as pd
-
-    df = pd.read_csv(path)
-    if "domain" not in df:
-        return df.set_index("filename").sort_index()
-    parts = {
-        d: g.drop(columns="domain").set_index("filename").add_prefix(f"{d}/") for d, g in df.groupby("domain")
-    }
-    return pd.concat(parts, names=["domain"]).sort_index()
 
 
 class MTLModule(L.LightningModule):
@@ -213,7 +172,7 @@ class MTLModule(L.LightningModule):
         logs = {"train/loss": (weights * losses.detach()).sum()}
         for k, c in enumerate(self.codes):
             logs[f"train/loss_{c}"] = losses[k].detach()
-            logs[f"weight/{c}"] = weights[k]
+            logs[runs.weight_key(c, epoch=False)] = weights[k]
         self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
 
     def on_before_optimizer_step(self, optimizer) -> None:
@@ -239,9 +198,9 @@ class MTLModule(L.LightningModule):
             logs = {}
             for k, c in enumerate(self.codes):
                 logs[f"train/loss_{c}_epoch"] = mean_losses[k]
-                logs[f"weight/{c}_epoch"] = mean_weights[k]
+                logs[runs.weight_key(c)] = mean_weights[k]
             if len(self.codes) > 1:  # the share of the steps so far at which the strategy acted
-                logs["weight/acting_share"] = self._acting[0] / max(self._acting[1], 1)
+                logs[runs.ACTING_SHARE] = self._acting[0] / max(self._acting[1], 1)
             self.log_dict(logs, on_step=False, on_epoch=True)
 
     def on_train_epoch_end(self) -> None:

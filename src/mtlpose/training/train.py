@@ -1,13 +1,12 @@
-"""``mtlpose-train``: one cell of the grid (a task configuration x a weighting strategy).
-
-    mtlpose-train tasks=ph weighting=ew experiment=quick data.root=PATH
+"""One cell of the grid (a task configuration x a weighting strategy) trained and tested.
 
 :func:`train` is the recipe: build the data, tasks, network and strategy from the config, fit
 (validating every epoch), test. Every component is a ``_target_`` in ``conf/``: the network
 (``model``), the optimiser (``model.optim.optimizer``), the logger (``tracking.logger``) and the
 callbacks that record the run (``callbacks``: reference scores, parameters, epoch curve, test
-outputs and artifacts, timings, checkpoints). The sweep layer (:mod:`mtlpose.sweep.job`) opens the
-MLflow run around it. A run whose output folder holds ``checkpoints/last.ckpt`` resumes from it.
+outputs and artifacts, timings, checkpoints). The sweep layer drives it: ``mtlpose-train``
+(:mod:`mtlpose.sweep.app`) opens the MLflow run of the cell around it (:mod:`mtlpose.sweep.job`).
+A run whose output folder holds ``checkpoints/last.ckpt`` resumes from it.
 """
 
 from __future__ import annotations
@@ -17,21 +16,19 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import hydra
 import lightning as L
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from mtlpose import runs
 from mtlpose.data.datamodule import SpacecraftDataModule
-from mtlpose.paths import CONF
-from mtlpose.sweep import sweeper, tracking
-from mtlpose.sweep.job import run_cell
+from mtlpose.training import store
 from mtlpose.training.callbacks import WEIGHTS
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
-__all__ = ["build", "load_run", "main", "train"]
+__all__ = ["build", "load_run", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -79,13 +76,13 @@ def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
     for local in (run_dir / WEIGHTS, run_dir / "checkpoints" / "last.ckpt"):
         if local.is_file():
             return local
-    id_file = run_dir / tracking.RUN_ID_FILE
+    id_file = run_dir / store.RUN_ID_FILE
     if not id_file.is_file():
         raise FileNotFoundError(
             f"{run_dir} holds no weights ({WEIGHTS}, checkpoints/last.ckpt) and no run id"
         )
     run_id = id_file.read_text().strip()
-    client = tracking.client_for(cfg.tracking.uri)
+    client = store.client_for(cfg.tracking.uri)
     return Path(client.download_artifacts(run_id, WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-")))
 
 
@@ -104,13 +101,13 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``).
 
     ``run_id``: the MLflow run to log into (the sweep layer opens it with the cell's tags); None
-    opens one here with the same tags (:func:`mtlpose.sweep.tracking.open_run`).
+    opens one here with the same tags (:func:`mtlpose.training.store.open_run`).
     """
     require_accelerator(cfg.trainer)
     _configure_torch(cfg)
     module, dm = build(cfg)
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
-    logger = instantiate(cfg.tracking.logger, run_id=run_id or tracking.open_run(cfg))
+    logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
@@ -126,16 +123,4 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     logger.finalize("success")
     # FINISHED: the weights are kept (callbacks.TestOutputs); the resume point is not needed again
     shutil.rmtree(last.parent, ignore_errors=True)
-    return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith("test/")}
-
-
-sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
-
-
-@hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> float | None:
-    return run_cell(cfg, train)
-
-
-if __name__ == "__main__":
-    main()
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if runs.is_test_key(k)}

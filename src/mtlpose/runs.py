@@ -1,0 +1,290 @@
+"""The names a run writes and a report reads: metric keys, test sets, artifacts, the per-image
+table and the tags. Training writes through these functions and the sweep, the report and the UI
+read through them, so a name changes here and nowhere else.
+
+A run tests each task on every test set: ``test`` (one test set) or ``test/<domain>`` (named
+domains, SPEED+: ``test/lightbox``, ``test/sunlamp``). An *output* is a task code on a test set:
+``<code>`` (``P``) or ``<domain>/<code>`` (``lightbox/P``); its metrics are
+``test/<output>/<metric>`` (``test/lightbox/P/speed_median``). The references scored before
+training sit beside them: the label prior (``prior/[<domain>/]<metric>``, one per test set, as it
+ignores the tasks) and the untrained network (``untrained/<output>/<metric>``).
+
+Nothing here imports torch or MLflow: the report's command starts without them.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = [
+    "ACTING_SHARE",
+    "EVAL_DIR",
+    "FIGURES_DIR",
+    "PER_IMAGE",
+    "PER_IMAGE_ARTIFACT",
+    "SPEED_MEDIAN",
+    "STEPS",
+    "Cell",
+    "bound_keys",
+    "domain_prefix",
+    "failure_speed",
+    "is_test_key",
+    "is_test_split",
+    "output",
+    "outputs",
+    "per_image_column",
+    "pose_outputs",
+    "prior_key",
+    "read_rows",
+    "split_domain",
+    "split_domains",
+    "test_key",
+    "test_split",
+    "untrained_key",
+    "weight_key",
+    "write_rows",
+]
+
+TEST = "test"
+SPEED_MEDIAN = "speed_median"  # a pose output's headline: what the grid compares
+STEPS = "train/steps"  # the optimiser steps a run trained
+ACTING_SHARE = "weight/acting_share"  # the share of steps at which a strategy's weights were not uniform
+
+EVAL_DIR = "eval"  # the run's artifact folder of test outputs
+FIGURES_DIR = "figures"  # the run's artifact folder of figures (the qualitative one)
+PER_IMAGE = "test_per_image.csv"  # in the run's output folder
+PER_IMAGE_ARTIFACT = f"{EVAL_DIR}/{PER_IMAGE}"
+
+
+# -- test sets and outputs ---------------------------------------------------------------------
+
+
+def test_split(domain: str = "") -> str:
+    """The name of a test set (and its metrics' prefix): ``test``, or ``test/<domain>``."""
+    return f"{TEST}/{domain}" if domain else TEST
+
+
+def is_test_split(split: str) -> bool:
+    return split.split("/")[0] == TEST
+
+
+def split_domain(split: str) -> str:
+    """The domain of a test set (``test/lightbox``: ``lightbox``); "" for the one test set."""
+    return split.partition("/")[2]
+
+
+def domain_prefix(split: str) -> str:
+    """What a test set's outputs start with: "" for ``test``, ``<domain>/`` for ``test/<domain>``."""
+    domain = split_domain(split)
+    return f"{domain}/" if domain else ""
+
+
+def split_domains(tag: str | None) -> list[str]:
+    """The domains of a ``test_domains`` tag (comma-separated; "" or missing: none)."""
+    return [d for d in (tag or "").split(",") if d]
+
+
+def output(code: str, domain: str = "") -> str:
+    """A task's output on a test set: ``<code>`` or ``<domain>/<code>``."""
+    return f"{domain}/{code}" if domain else code
+
+
+def outputs(codes: Sequence[str], domains: Sequence[str] = ()) -> list[str]:
+    """The outputs of task codes on every test set, the domains of one code side by side."""
+    return [output(c, d) for c in codes for d in domains] if domains else list(codes)
+
+
+def pose_outputs(meta: Mapping[str, Mapping], domains: Sequence[str] = ()) -> list[str]:
+    """:func:`outputs` of the tasks that produce a pose (``meta``: a ``task_meta`` tag, read)."""
+    return outputs([c for c, m in meta.items() if m.get("pose")], domains)
+
+
+def output_code(out: str) -> str:
+    """The task code of an output (``lightbox/H``: ``H``)."""
+    return out.rpartition("/")[2]
+
+
+# -- metric keys ------------------------------------------------------------------------------
+
+
+def is_test_key(key: str) -> bool:
+    """Whether a metric is a test score (``test/...``)."""
+    return key.startswith(f"{TEST}/")
+
+
+def test_key(out: str, metric: str = SPEED_MEDIAN) -> str:
+    """A test metric of an output: ``test/<output>/<metric>``."""
+    return f"{TEST}/{out}/{metric}"
+
+
+BOUNDS = (f"{SPEED_MEDIAN}_lo", f"{SPEED_MEDIAN}_hi")  # the median's 95 % interval (the report logs it)
+
+
+def bound_keys(out: str) -> tuple[str, str]:
+    """The metrics of the bounds of an output's median interval (the report logs them on each run)."""
+    return test_key(out, BOUNDS[0]), test_key(out, BOUNDS[1])
+
+
+def prior_key(out: str, metric: str = SPEED_MEDIAN) -> str:
+    """The label prior's metric on an output's test set (``prior/<domain>/...`` for a domain's)."""
+    domain = out.rpartition("/")[0]
+    return f"prior/{domain}/{metric}" if domain else f"prior/{metric}"
+
+
+def untrained_key(out: str, metric: str = SPEED_MEDIAN) -> str:
+    return f"untrained/{out}/{metric}"
+
+
+def weight_key(code: str, epoch: bool = True) -> str:
+    """A task's weight: the epoch's mean (``weight/<code>_epoch``) or every step's (``weight/<code>``)."""
+    return f"weight/{code}_epoch" if epoch else f"weight/{code}"
+
+
+def reported(key: str) -> bool:
+    """Whether the report reads a run's metric: test scores, references, steps, the epoch weights."""
+    return (
+        is_test_key(key)
+        or key.startswith(("prior/", "untrained/", STEPS))
+        or (key.startswith("weight/") and key.endswith(("_epoch", "acting_share")))
+    )
+
+
+def failure_speed() -> float:
+    """The SPEED of a failed image: the worst rotation (:data:`mtlpose.tasks.base.FAILURE_ROT_RAD`)
+    and a zero translation, whose relative error is 1. A median equal to it: most images failed."""
+    from mtlpose.tasks.base import FAILURE_ROT_RAD  # imports torch: only when asked
+
+    return FAILURE_ROT_RAD + 1.0
+
+
+# -- the per-image table ---------------------------------------------------------------------
+
+
+def per_image_column(out: str, metric: str = "speed") -> str:
+    """An output's column in :func:`read_rows`' table (``lightbox/H/speed``)."""
+    return f"{out}/{metric}"
+
+
+def write_rows(path: Path, sets: Mapping[str, tuple[Sequence[Mapping], Sequence]]) -> None:
+    """The per-image test CSV: one row per image (``filename``, ``index``, ``<code>/<metric>``...),
+    with a ``domain`` column after the filename when the test has named domains.
+
+    Args:
+        sets: {test set (:func:`test_split`): (its rows, its records)}.
+    """
+    rows = [
+        {
+            "filename": records[r["index"]].filename,
+            **({"domain": split_domain(s)} if split_domain(s) else {}),
+            **r,
+        }
+        for s, (set_rows, records) in sets.items()
+        for r in set_rows
+    ]
+    if not rows:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def read_rows(path: str | Path):
+    """The per-image test CSV of :func:`write_rows` as a DataFrame indexed by filename; with test
+    domains indexed by (domain, filename), each domain's columns prefixed ``<domain>/`` (so
+    ``lightbox/H/speed`` is H's SPEED on lightbox, NaN on the other domains' rows)."""
+    import pandas as pd
+
+    df = pd.read_csv(path)
+    if "domain" not in df:
+        return df.set_index("filename").sort_index()
+    parts = {
+        d: g.drop(columns="domain").set_index("filename").add_prefix(f"{d}/") for d, g in df.groupby("domain")
+    }
+    return pd.concat(parts, names=["domain"]).sort_index()
+
+
+# -- tags ------------------------------------------------------------------------------------
+
+KIND = "kind"  # a sweep's parent run: kind=sweep
+SWEEP_KIND = "sweep"
+SWEEP_ID = "sweep_id"
+PARENT = "mlflow.parentRunId"
+RUN_NAME = "mlflow.runName"
+TASK_META = "task_meta"
+TEST_DOMAINS = "test_domains"
+REUSED_FROM = "reused_from"
+RESUMED_FROM_EPOCH = "resumed_from_epoch"
+ERROR = "error"
+GIT_SHA = "git_sha"
+
+
+def grid_tag(key: str) -> str:
+    """The parent's tag of the values a grid sweeps ``key`` over, in its order (``grid/weighting``)."""
+    return f"grid/{key}"
+
+
+def task_meta(tasks) -> str:
+    """The ``task_meta`` tag of task objects (or classes): {code: {name, pose, headline,
+    higher_is_better}}, what the report and the UI know of a run's tasks."""
+    return json.dumps(
+        {
+            t.code: {
+                "name": t.name,
+                "pose": t.produces_pose,
+                "headline": t.headline,
+                "higher_is_better": t.higher_is_better,
+            }
+            for t in tasks
+        }
+    )
+
+
+def read_task_meta(tag: str | None) -> dict[str, dict]:
+    return json.loads(tag or "{}")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The identity of one grid cell, and its tags."""
+
+    name: str
+    tasks: str
+    weighting: str
+    seed: int
+    profile: str
+    single_task: bool
+    config_hash: str
+    task_meta: str = "{}"
+    note: str = ""
+    test_domains: str = ""  # comma-separated, when the test has named domains (SPEED+)
+    stop_after: str = ""  # a check cell: the share of the schedule it trains (cfg.stop_after)
+
+    def tags(self) -> dict[str, str]:
+        tags = {
+            RUN_NAME: self.name,
+            "tasks": self.tasks,
+            "weighting": self.weighting,
+            "seed": str(self.seed),
+            "profile": self.profile,
+            "single_task": str(self.single_task).lower(),
+            "config_hash": self.config_hash,
+            TASK_META: self.task_meta,
+        }
+        if self.note:  # a tag, not a param: params are cut at 250 characters
+            tags["profile_note"] = self.note
+        if self.test_domains:
+            tags[TEST_DOMAINS] = self.test_domains
+        if self.stop_after:
+            tags["stop_after"] = self.stop_after
+        return tags
+
+    @property
+    def pose_outputs(self) -> list[str]:
+        """The cell's pose outputs (``P``, ``lightbox/H``), from its tags' values."""
+        return pose_outputs(read_task_meta(self.task_meta), split_domains(self.test_domains))

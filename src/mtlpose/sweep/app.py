@@ -1,0 +1,32 @@
+"""``mtlpose-train``: one cell of the grid (a task configuration x a weighting strategy), or with
+``-m`` a grid of them (a sweep).
+
+    mtlpose-train tasks=ph weighting=ew experiment=quick data.root=PATH
+    mtlpose-train -m sweep=quick
+
+Each job is a cell (:func:`mtlpose.sweep.job.run_cell`): its MLflow run opened (or reused) around
+:func:`mtlpose.training.train.train`.
+"""
+
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig
+
+from mtlpose.paths import CONF
+from mtlpose.sweep import sweeper
+from mtlpose.sweep.job import run_cell
+from mtlpose.training.train import train
+
+__all__ = ["main"]
+
+sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
+
+
+@hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")
+def main(cfg: DictConfig) -> float | None:
+    return run_cell(cfg, train)
+
+
+if __name__ == "__main__":
+    main()

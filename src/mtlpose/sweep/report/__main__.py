@@ -1,0 +1,3 @@
+from mtlpose.sweep.report import main
+
+main()

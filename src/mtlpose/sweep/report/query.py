@@ -1,0 +1,151 @@
+"""The report's one contact with MLflow: a sweep's runs read as DataFrames, their artifacts
+downloaded, and the report logged back onto the parent run."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from mtlpose import runs
+from mtlpose.sweep import tracking
+
+__all__ = ["cells", "fetch_figure", "grid_order", "log_bounds", "log_files", "per_image_scores", "profile_of"]
+
+log = logging.getLogger(__name__)
+
+METRICS = "metrics."
+
+
+@contextlib.contextmanager
+def _uri(client):
+    """``mlflow.search_runs`` reads the global tracking URI: the client's, for the call."""
+    import mlflow
+
+    before = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(client.tracking_uri)
+    try:
+        yield mlflow
+    finally:
+        mlflow.set_tracking_uri(before)
+
+
+def _tag(found: pd.DataFrame, key: str, default: str = "") -> pd.Series:
+    col = f"tags.{key}"
+    return found[col].fillna(default) if col in found else pd.Series(default, index=found.index)
+
+
+def cells(client, exp_id: str, parent_id: str) -> pd.DataFrame:
+    """One row per child run: its tags, status and duration, then the metrics the report reads
+    (:func:`mtlpose.runs.reported`: test scores, references, epoch weights, steps), by name."""
+    with _uri(client) as mlflow:
+        children = tracking.children_filter(parent_id)
+        found = mlflow.search_runs([exp_id], children, max_results=5000, output_format="pandas")
+    if found.empty:
+        return pd.DataFrame()
+    reused = _tag(found, runs.REUSED_FROM)
+    seconds = (found.end_time.fillna(found.start_time) - found.start_time).dt.total_seconds()
+    frame = pd.DataFrame(
+        {
+            "run_id": found.run_id,
+            "tasks": _tag(found, "tasks", "?"),
+            "weighting": _tag(found, "weighting", "?"),
+            "seed": _tag(found, "seed", "0").astype(int),
+            "single_task": _tag(found, "single_task") == "true",
+            "status": found.status,
+            "reused_from": reused,
+            "error": _tag(found, runs.ERROR),
+            "task_meta": _tag(found, runs.TASK_META, "{}"),
+            "test_domains": _tag(found, runs.TEST_DOMAINS),
+            "stop_after": _tag(found, "stop_after"),
+            "wall_s": seconds.where(reused == "", 0.0),
+        }
+    )
+    metrics = sorted(c for c in found if c.startswith(METRICS) and runs.reported(c[len(METRICS) :]))
+    frame = pd.concat([frame, found[metrics].rename(columns=lambda c: c[len(METRICS) :])], axis=1)
+    return frame.sort_values(["tasks", "weighting", "seed"]).reset_index(drop=True)
+
+
+def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """{run_id: per-image test table} of every FINISHED cell (a reused cell reads the run that trained)."""
+    out = {}
+    if cells.empty:
+        return out
+    os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = "false"  # one bar per file otherwise
+    with tempfile.TemporaryDirectory() as tmp:
+        for row in cells[cells.status == "FINISHED"].itertuples():
+            source = row.reused_from or row.run_id
+            try:
+                path = client.download_artifacts(source, runs.PER_IMAGE_ARTIFACT, str(Path(tmp) / source))
+            except Exception as e:  # noqa: BLE001 - a cell without the CSV gets no interval, not a crash
+                log.warning("no per-image scores for run %s: %s", source, e)
+                continue
+            out[row.run_id] = runs.read_rows(path)
+    return out
+
+
+def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
+    """What the sweep trained, from the params of its first trained cell (the header of the report)."""
+    done = cells[cells.status == "FINISHED"] if not cells.empty else cells
+    if done.empty:
+        return {}
+    row = done.iloc[0]
+    run = client.get_run(row.reused_from or row.run_id)
+    params, tags = run.data.params, run.data.tags
+    steps = run.data.metrics.get(runs.STEPS)
+    data = f"{params['data/poses']}; {params.get('data/images', '?')} in " if "data/poses" in params else ""
+    out = {
+        "profile": tags.get("profile", "?"),
+        "data": data + params.get("data_root", "?"),
+        "input": f"{params.get('image_size', '?')} px",
+        "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
+        f"{params.get('freeze', '0')} leading stages frozen (the stem counts as one)",
+        "training": f"{params.get('epochs', '?')} epochs, "
+        + (f"{int(steps)} steps, " if steps is not None else "")
+        + f"batch {params.get('batch_size', '?')}, lr {params.get('lr', '?')}",
+    }
+    if tags.get("profile_note"):
+        out["cannot show"] = tags["profile_note"]
+    return out
+
+
+def grid_order(client, parent_id: str) -> list[str]:
+    """The strategies of the sweep's grid, in its order (the parent's ``grid/weighting`` tag)."""
+    grid = client.get_run(parent_id).data.tags.get(runs.grid_tag("weighting"), "")
+    return [w for w in grid.split(",") if w]
+
+
+def fetch_figure(client, row, dest: Path) -> Path | None:
+    """The first figure a cell's run logged (the qualitative one), copied to ``dest``; None without."""
+    run_id = row.reused_from or row.run_id
+    try:
+        arts = [a.path for a in client.list_artifacts(run_id, runs.FIGURES_DIR) if a.path.endswith(".png")]
+    except Exception as e:  # noqa: BLE001 - a missing artifact store should not sink the report
+        log.warning("cannot list artifacts of %s: %s", run_id, e)
+        return None
+    if not arts:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        dest.write_bytes(Path(client.download_artifacts(run_id, arts[0], tmp)).read_bytes())
+    return dest
+
+
+def log_files(client, parent_id: str, files: list[Path]) -> None:
+    for f in files:
+        client.log_artifact(parent_id, str(f), "report")
+
+
+def log_bounds(client, bounds: pd.DataFrame) -> None:
+    """Each cell's interval (rows: run_id, head, lo, hi) as metrics beside its median, 3 digits, for
+    the MLflow runs table; a store that refuses is logged, not raised."""
+    for r in bounds.itertuples():
+        lo, hi = runs.bound_keys(r.head)
+        try:
+            client.log_metric(r.run_id, lo, round(r.lo, 3))
+            client.log_metric(r.run_id, hi, round(r.hi, 3))
+        except Exception as ex:  # noqa: BLE001
+            log.warning("could not log the interval of run %s: %s", r.run_id, ex)

@@ -1,0 +1,84 @@
+"""A run's cell: which grid cell a resolved config is, and the code it ran.
+
+A *cell* is one (task configuration, weighting strategy, seed, profile). Its identity is the hash of
+its resolved config without the keys that do not change results (paths, tracking, sweep); for a
+single-task configuration the weighting is dropped too, since every strategy reduces to weight 1 —
+so P and H train once per grid however many strategies the grid lists. Its tags
+(:class:`mtlpose.runs.Cell`) say what the task objects are (``task_meta``), which is what the
+report reads.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+from collections.abc import Mapping
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from mtlpose import runs
+
+__all__ = ["VOLATILE_KEYS", "cell_of", "data_domains", "git_sha", "hydra_choices"]
+
+# keys that do not change results: where things go, how the run is recorded and named
+VOLATILE_KEYS = ("paths", "tracking", "sweep", "callbacks", "run_name", "profile_note")
+
+
+def git_sha(root: str | Path) -> str:
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def data_domains(data_cfg) -> list[str]:
+    """The named test domains of a ``cfg.data`` (``data.test`` a mapping), else []."""
+    test = data_cfg.get("test") if data_cfg is not None else None
+    return list(test) if isinstance(test, Mapping) else []
+
+
+def hydra_choices() -> dict[str, str]:
+    """Hydra's runtime choices of the current app ({} outside one)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    return dict(HydraConfig.get().runtime.choices) if HydraConfig.initialized() else {}
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """The hash of the keys of a resolved config that change results."""
+    data = OmegaConf.to_container(cfg, resolve=True)
+    for k in VOLATILE_KEYS:
+        data.pop(k, None)
+    if len(cfg.tasks) == 1:
+        data.pop("weighting", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> runs.Cell:
+    """The cell a resolved job config describes (``choices``: Hydra's runtime choices)."""
+    from mtlpose.training.module import build_tasks
+
+    choices = hydra_choices() if choices is None else choices
+    return runs.Cell(
+        name=str(cfg.get("run_name") or "run"),
+        tasks=choices.get("tasks", "custom"),
+        weighting=choices.get("weighting", "custom"),
+        seed=int(cfg.get("seed", 0)),
+        profile=choices.get("experiment", "custom"),
+        single_task=len(cfg.tasks) == 1,
+        config_hash=config_hash(cfg),
+        task_meta=runs.task_meta(build_tasks(cfg.get("tasks") or {})),
+        note=str(cfg.get("profile_note") or ""),
+        test_domains=",".join(data_domains(cfg.get("data"))),
+        stop_after=str(cfg.get("stop_after") or ""),
+    )

@@ -1,0 +1,141 @@
+"""The MLflow store a training run logs into: reachable or refused before anything starts, the
+client (a new sqlite store created under a lock), the experiment, and the run of a training
+started on its own (a new run with the cell's tags, or the saved one of a training that resumes).
+The sweep (:mod:`mtlpose.sweep.tracking`) opens its cells' runs through the same functions.
+"""
+
+from __future__ import annotations
+
+import logging
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from mtlpose.runs import GIT_SHA
+from mtlpose.training.cell import cell_of, git_sha
+
+__all__ = [
+    "RUN_ID_FILE",
+    "TrackingUnreachable",
+    "artifact_location",
+    "check_reachable",
+    "client_for",
+    "experiment_id",
+    "open_run",
+    "resumable",
+    "saved_run_id",
+    "start_run",
+]
+
+log = logging.getLogger(__name__)
+
+RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
+SQLITE = "sqlite:///"
+
+
+class TrackingUnreachable(RuntimeError):
+    """The tracking server does not answer: raised before any training starts."""
+
+
+def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
+    """Fail fast on a tracking URI that cannot work (an HTTP server that does not answer)."""
+    if uri.startswith(("http://", "https://")):
+        try:
+            with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout_s) as r:
+                if r.status != 200:
+                    raise TrackingUnreachable(f"MLflow server {uri} answered /health with HTTP {r.status}")
+        except (urllib.error.URLError, OSError) as e:
+            raise TrackingUnreachable(
+                f"MLflow tracking server {uri} cannot be reached ({e}). Start it, or unset "
+                "MLFLOW_TRACKING_URI to use the local sqlite store."
+            ) from e
+    elif uri.startswith(SQLITE):
+        Path(uri[len(SQLITE) :]).parent.mkdir(parents=True, exist_ok=True)
+    elif uri.startswith("file:") or "://" not in uri:
+        raise TrackingUnreachable(
+            f"tracking uri {uri!r} is a file store, which MLflow >= 3.13 rejects: "
+            "use sqlite:///PATH/mlflow.db "
+            "or an http:// server"
+        )
+
+
+def client_for(uri: str):
+    """An MLflow client of ``uri``. A sqlite store is created and migrated under a file lock: jobs
+    that start side by side on a new database would otherwise run its migrations at once (and fail
+    with alembic or sqlalchemy errors)."""
+    import fcntl
+
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    mlflow.set_tracking_uri(uri)
+    if not uri.startswith(SQLITE):
+        return MlflowClient(tracking_uri=uri)
+    db = Path(uri[len(SQLITE) :])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        return MlflowClient(tracking_uri=uri)  # opens the store: creates and migrates a new one
+
+
+def artifact_location(uri: str) -> str | None:
+    """Artifacts of a sqlite store live beside the database (MLflow would use ./mlruns in the CWD)."""
+    if uri.startswith(SQLITE):
+        return (Path(uri[len(SQLITE) :]).resolve().parent / "mlartifacts").as_uri()
+    return None  # a server decides (--artifacts-destination / --default-artifact-root)
+
+
+def experiment_id(client, name: str) -> str:
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    return client.create_experiment(name, artifact_location=artifact_location(client.tracking_uri))
+
+
+def start_run(client, exp_id: str, cfg: DictConfig, tags: dict[str, str]) -> str:
+    """Create a run, save its id in the output folder (for resume) and log the resolved config."""
+    run_id = client.create_run(exp_id, tags=tags).info.run_id
+    out = Path(cfg.paths.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RUN_ID_FILE).write_text(run_id)
+    client.log_text(run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
+    return run_id
+
+
+def saved_run_id(cfg: DictConfig) -> str | None:
+    """The run of an interrupted training that resumes (a checkpoint and a run-id file), else None."""
+    out = Path(cfg.paths.output_dir)
+    file = out / RUN_ID_FILE
+    if (out / "checkpoints" / "last.ckpt").is_file() and file.is_file():
+        return file.read_text().strip() or None
+    return None
+
+
+def resumable(client, exp_id: str, run_id: str) -> bool:
+    """The run exists in this store, in this experiment, and is not deleted."""
+    from mlflow.exceptions import MlflowException
+
+    try:
+        info = client.get_run(run_id).info
+    except MlflowException:
+        return False
+    return info.experiment_id == exp_id and info.lifecycle_stage != "deleted"
+
+
+def open_run(cfg: DictConfig) -> str:
+    """The run of a training started outside a sweep job: the saved one when it resumes, else a new
+    run with the cell's name and tags."""
+    check_reachable(cfg.tracking.uri)
+    client = client_for(cfg.tracking.uri)
+    exp_id = experiment_id(client, cfg.tracking.experiment_name)
+    saved = saved_run_id(cfg)
+    if saved and resumable(client, exp_id, saved):
+        client.update_run(saved, status="RUNNING")
+        return saved
+    if saved:
+        log.warning(
+            "%s names run %s, which %s does not hold: a new run", RUN_ID_FILE, saved, cfg.tracking.uri
+        )
+    return start_run(client, exp_id, cfg, {**cell_of(cfg).tags(), GIT_SHA: git_sha(cfg.paths.root)})
