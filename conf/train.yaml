@@ -31,6 +31,7 @@ paths:
 
 hydra:
   job:
+    name: train          # the job's log file, train.log (Hydra would name it after the app's module)
     chdir: false
   run:
     dir: ${paths.output_root}/runs/${run_name}/${now:%Y%m%d-%H%M%S}

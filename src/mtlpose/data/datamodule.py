@@ -196,7 +196,7 @@ class SpacecraftDataModule(L.LightningDataModule):
                 hint += (
                     ", or data.validation=null to hold out a seeded data.holdout share of the training split"
                 )
-            elif split.startswith("test/"):
+            elif split_domain(split):
                 hint += f", or drop the domain with ~{option}"
             where = (
                 f"folder {folder} does not exist" if not folder.is_dir() else f"{folder} has no {name}.json"
