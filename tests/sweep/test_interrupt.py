@@ -13,6 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from mtlpose import runs
 from mtlpose.sweep import tracking
 from tests.sweep.test_sweep import TINY, TRAIN, sweep_runs, toy  # noqa: F401 - toy is a fixture
 
@@ -117,7 +118,9 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
     _stop(proc, lambda: (os.killpg if group else os.kill)(proc.pid, signum), within_s=10)
     parent, kids = sweep_runs(client, "s")
     assert parent.info.status == "KILLED"
-    assert {r.info.status for r in kids.values()} == {"KILLED"}, {n: r.info.status for n, r in kids.items()}
+    assert {r.info.status for r in kids.values()} == {"KILLED"}, {
+        n: (r.info.status, r.data.tags.get(runs.ERROR)) for n, r in kids.items()
+    }
     log = (tmp_path / "console.log").read_text()
     lines = _job_lines(log)
     assert all("KILLED" in x for x in lines), log[-3000:]

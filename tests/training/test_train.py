@@ -192,3 +192,32 @@ def test_the_optimiser_is_fused_adamw_with_the_per_tensor_update(toy_root, tmp_p
     ref.step()
     moved = max((p - q).abs().max().item() for p, q in zip(params, copies, strict=True))
     assert moved < 1e-6
+
+
+class StopAtFirstStep(L.Callback):
+    """Ctrl-C (or SIGTERM, which a sweep job turns into it) during the first training step."""
+
+    def on_train_batch_end(self, *args) -> None:
+        raise KeyboardInterrupt("stopped")
+
+
+def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg):
+    """Lightning finalizes its logger "failed" on an interrupt, before the interrupt reaches train()'s
+    caller. A run the caller opened (a sweep job, which then records KILLED) stays RUNNING for the
+    caller's record, so a job killed in between cannot leave an interrupted cell FAILED; a run train()
+    opened itself ends FAILED, as Lightning marks it."""
+    from mtlpose.training import store
+
+    stop = "+callbacks.stop._target_=tests.training.test_train.StopAtFirstStep"
+    db = tmp_path / "m.db"
+    cfg = make_cfg(overrides(toy_root, tmp_path / "a", db, "tasks=h", stop))
+    client = store.client_for(cfg.tracking.uri)
+    exp_id = store.experiment_id(client, cfg.tracking.experiment_name)
+    owned = client.create_run(exp_id).info.run_id
+    with pytest.raises(SystemExit):  # Lightning's answer to KeyboardInterrupt
+        train(cfg, owned)
+    assert client.get_run(owned).info.status == "RUNNING"
+    with pytest.raises(SystemExit):
+        train(make_cfg(overrides(toy_root, tmp_path / "b", db, "tasks=h", stop)))
+    (own,) = [r for r in client.search_runs([exp_id]) if r.info.run_id != owned]
+    assert own.info.status == "FAILED"

@@ -1,4 +1,5 @@
-"""Lightning callbacks of a training run: everything around the fit that a run records.
+"""Lightning callbacks of a training run: everything around the fit that a run records (and the
+logger, :class:`RunLogger`).
 
 Each is one ``conf/callbacks/default.yaml`` entry (``_target_``), so a run's bookkeeping is chosen
 in the config, not in ``train()``: the reference scores (:class:`References`), the run's parameters
@@ -17,13 +18,14 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from lightning.pytorch.loggers import MLFlowLogger
 
 from mtlpose import runs
 from mtlpose.data.format import describe
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.prior import prior_metrics
 
-__all__ = ["WEIGHTS", "EpochCurve", "References", "RunParams", "TestOutputs", "Timings"]
+__all__ = ["WEIGHTS", "EpochCurve", "References", "RunLogger", "RunParams", "TestOutputs", "Timings"]
 
 # A finished run's weights, relative to its output folder and as its MLflow artifact path
 WEIGHTS = Path("model") / "weights.pt"
@@ -217,3 +219,22 @@ class Timings(L.Callback):
 
     def on_test_end(self, trainer, pl_module) -> None:
         self._end(trainer, "test")
+
+
+class RunLogger(MLFlowLogger):
+    """Lightning's MLflow logger that can leave a failed run's status to the layer that opened it.
+
+    On an exception or an interrupt Lightning finalizes its loggers with ``"failed"`` before the
+    exception reaches the caller, which marks the run FAILED first. A sweep job records its cell
+    itself (KILLED for an interrupt, FAILED with the error), and a job stopped by SIGKILL after
+    Lightning's mark but before its own would leave an interrupted cell FAILED. With
+    ``records_failure`` off the run stays RUNNING until that record, or until the stopping sweep
+    marks its RUNNING cells KILLED.
+    """
+
+    records_failure = True
+
+    def finalize(self, status: str = "success") -> None:
+        if status == "failed" and not self.records_failure:
+            return
+        super().finalize(status)

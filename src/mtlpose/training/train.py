@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from mtlpose import runs
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.training import store
-from mtlpose.training.callbacks import WEIGHTS
+from mtlpose.training.callbacks import WEIGHTS, RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
@@ -108,6 +108,8 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     module, dm = build(cfg)
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
     logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
+    if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
+        logger.records_failure = run_id is None
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
