@@ -38,7 +38,10 @@ __all__ = [
     "outputs",
     "per_image_column",
     "pose_outputs",
+    "PRIOR",
+    "UNTRAINED",
     "prior_key",
+    "reference_key",
     "read_rows",
     "split_domain",
     "split_domains",
@@ -129,14 +132,27 @@ def bound_keys(out: str) -> tuple[str, str]:
     return test_key(out, BOUNDS[0]), test_key(out, BOUNDS[1])
 
 
+PRIOR, UNTRAINED = "prior", "untrained"  # the reference scores: the label prior, the untrained network
+
+
+def reference_key(kind: str, key: str) -> str:
+    """A reference score as logged: ``<kind>/<key>``, ``kind`` PRIOR or UNTRAINED, ``key`` as a test
+    set's scores name it (``[<domain>/]<metric>`` for the prior, ``[<domain>/]<code>/<metric>`` for the
+    untrained network)."""
+    if kind not in (PRIOR, UNTRAINED):
+        raise ValueError(f"reference kind must be {PRIOR!r} or {UNTRAINED!r}, got {kind!r}")
+    return f"{kind}/{key}"
+
+
 def prior_key(out: str, metric: str = SPEED_MEDIAN) -> str:
     """The label prior's metric on an output's test set (``prior/<domain>/...`` for a domain's)."""
     domain = out.rpartition("/")[0]
-    return f"prior/{domain}/{metric}" if domain else f"prior/{metric}"
+    return reference_key(PRIOR, f"{domain}/{metric}" if domain else metric)
 
 
 def untrained_key(out: str, metric: str = SPEED_MEDIAN) -> str:
-    return f"untrained/{out}/{metric}"
+    """The untrained network's metric on an output (``untrained/[<domain>/]<code>/<metric>``)."""
+    return reference_key(UNTRAINED, f"{out}/{metric}")
 
 
 def weight_key(code: str, epoch: bool = True) -> str:

@@ -100,18 +100,21 @@ class References(L.Callback):
         dm.setup("fit")
         dm.setup("test")
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        scores: dict[str, dict[str, float]] = {"prior": {}, **({"untrained": {}} if self.untrained else {})}
+        kinds = (runs.PRIOR, runs.UNTRAINED) if self.untrained else (runs.PRIOR,)
+        scores: dict[str, dict[str, float]] = {kind: {} for kind in kinds}
         train = dm.datasets["train"].records
         for split, pre, loader in zip(dm.test_splits, prefixes, dm.test_loaders(), strict=True):
-            scores["prior"].update(
+            scores[runs.PRIOR].update(
                 {pre + k: v for k, v in prior_metrics(train, dm.datasets[split].records).items()}
             )
             if self.untrained:
-                scores["untrained"].update({pre + k: v for k, v in pl_module.evaluate(loader).items()})
-        for name, values in scores.items():
-            (self.out_dir / f"{name}.json").write_text(json.dumps(values, indent=1))
+                scores[runs.UNTRAINED].update({pre + k: v for k, v in pl_module.evaluate(loader).items()})
+        for kind, values in scores.items():
+            (self.out_dir / f"{kind}.json").write_text(json.dumps(values, indent=1))
             if trainer.logger is not None:
-                trainer.logger.log_metrics({f"{name}/{k}": v for k, v in values.items()}, step=0)
+                trainer.logger.log_metrics(
+                    {runs.reference_key(kind, k): v for k, v in values.items()}, step=0
+                )
 
 
 class EpochCurve(L.Callback):
