@@ -15,6 +15,7 @@ import pytest
 
 from mtlpose import runs
 from mtlpose.sweep import tracking
+from tests.stores import empty_store
 from tests.sweep.test_sweep import TINY, TRAIN, sweep_runs, toy  # noqa: F401 - toy is a fixture
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -106,7 +107,7 @@ CASES = {
 @pytest.mark.parametrize("case", list(CASES))
 def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
     launcher, signum, group = CASES[case]
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
     tracking.experiment_id(client, "it")
     parallel = launcher != "local"
@@ -134,7 +135,7 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
 
 def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):  # noqa: F811
     """SIGKILL: the launcher cleans nothing up; its workers notice and end, their runs KILLED."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
     tracking.experiment_id(client, "it")
     proc = _start(tmp_path, uri, *ENDLESS, "tasks=ph,hb,pb", "weighting=ew", f"data.root={toy['masks']}")
@@ -149,7 +150,7 @@ def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):  # noqa:
     """Launch 1 (one job at a time): H finishes, PH is interrupted after a checkpoint. Launch 2 into
     the same folder: H reused with the original's numbers and interval, PH resumed and finished,
     the console shows this launch's two jobs and a summary that agrees with them."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
     exp_id = tracking.experiment_id(client, "it")
     args = [

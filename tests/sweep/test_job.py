@@ -11,6 +11,7 @@ from mtlpose.sweep import job, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV
 from mtlpose.sweep.console import CELLS_DIR
 from tests.conftest import compose_config
+from tests.stores import empty_store
 
 
 @pytest.fixture
@@ -39,7 +40,7 @@ def job_cfg(monkeypatch, tmp_path):
 @pytest.fixture
 def stores(tmp_path):
     """Two sqlite stores: the first launch's and the relaunch's."""
-    return [f"sqlite:///{tmp_path / name}/mlflow.db" for name in ("a", "b")]
+    return [empty_store(tmp_path / name / "mlflow.db") for name in ("a", "b")]
 
 
 def _interrupted_cell(out: Path, uri: str) -> str:

@@ -17,6 +17,7 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import ray_check, tracking
+from tests.stores import empty_store
 from tests.sweep.test_sweep import launch, sweep_runs
 
 RAY = str(Path(sys.executable).parent / "ray")
@@ -87,7 +88,7 @@ def _stop_group(pgid: int, grace_s: float = 3.0) -> None:
 def test_a_grid_runs_on_a_ray_cluster(ray_head, toy, tmp_path, monkeypatch):
     address, token = ray_head
     monkeypatch.setenv("RAY_AUTH_TOKEN", token)
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     log = launch(
         tmp_path / "s",
         uri,
@@ -115,7 +116,7 @@ def test_a_grid_runs_on_a_ray_cluster(ray_head, toy, tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_a_ray_head_that_does_not_answer_fails_in_seconds(tmp_path, monkeypatch):
     """ray.init would retry for minutes; the sweep stops before its parent run, naming the setting."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))  # past the token check: to the address
     with socket.socket() as closed:  # bound, never listening: refused, and no one else gets the port
         closed.bind(("127.0.0.1", 0))

@@ -13,6 +13,7 @@ from mtlpose import runs
 from mtlpose.sweep import report, tracking
 from mtlpose.sweep import stats as boot
 from mtlpose.training.module import load_tasks
+from tests.stores import empty_store
 
 # the task objects of conf/task/, by code: a run tags what they are (task_meta)
 TASKS = {t.code: t for t in load_tasks(["pose", "heatmap", "bbox", "segmentation"])}
@@ -172,7 +173,7 @@ def test_cli_rebuilds_the_latest_sweep(tmp_path):
     import sys
     from pathlib import Path
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     _sweep(tracking.client_for(uri), "cli")
     exe = str(Path(sys.executable).parent / "mtlpose-report")
     out = subprocess.run(

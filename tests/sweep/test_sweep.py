@@ -3,6 +3,7 @@
 import os
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pandas as pd
@@ -11,6 +12,7 @@ import pytest
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import tracking
 from tests.overrides import TINY_MODEL
+from tests.stores import empty_store
 
 REPO = Path(__file__).resolve().parents[2]
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
@@ -36,7 +38,7 @@ def toy(tmp_path_factory):
     }
 
 
-def launch(sweep_dir, uri, *overrides, grid="quick"):
+def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY):
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     env.pop("MTLPOSE_SWEEP_ID", None)
     cmd = [
@@ -45,7 +47,7 @@ def launch(sweep_dir, uri, *overrides, grid="quick"):
         f"sweep={grid}",
         f"hydra.sweep.dir={sweep_dir}",
         "tracking.experiment_name=it",
-        *TINY,
+        *extra,
         *overrides,
     ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
@@ -63,56 +65,46 @@ def sweep_runs(client, sweep_id):
     }
 
 
-def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
-    client = tracking.client_for(mlflow_server)
-    log = launch(
-        tmp_path / "s1", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}"
-    )
-    parent, kids = sweep_runs(client, "s1")
-    # The console: a header, one line per cell with its score and interval, a summary; no chatter
-    assert "4 jobs" in log and mlflow_server in log
-    for name in ("ph-ew-s0", "ph-dwa-s0", "hb-ew-s0", "hb-dwa-s0"):
-        line = next(x for x in log.splitlines() if f"/4] {name}" in x)
-        h = kids[name[:-3]].data.metrics["test/H/speed_median"]
-        assert f"H {h:.3f} [" in line
-    assert "sweep done in" in log and "0 failed" in log and "report.md" in log
-    assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
-    for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
-        assert chatter not in log, chatter
-    job_log = next((tmp_path / "s1").glob("*-ph-ew-s0/train.log")).read_text()
-    assert "GPU available" in job_log  # kept in the cell's own log
-    assert parent.info.status == "FINISHED" and parent.data.tags["grid"] == "quick"
-    assert sorted(kids) == ["hb-dwa", "hb-ew", "ph-dwa", "ph-ew"]
-    for name, r in kids.items():
-        assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
-        assert {"tasks", "weighting", "seed", "profile", "git_sha", "config_hash"} <= set(r.data.tags)
-        assert r.data.tags["profile"] == "quick" and r.data.tags["seed"] == "0"
-        assert "test/H/speed_median" in r.data.metrics and "test/H/speed_iqr" in r.data.metrics
-        assert ("test/P/speed_median" in r.data.metrics) == name.startswith("ph")
-    cells = pd.read_csv(tmp_path / "s1" / "report" / "cells.csv")
-    md = (tmp_path / "s1" / "report" / "report.md").read_text()
-    header = md.split("## What was trained")[1].split("##")[0]
-    assert "test_efficientnet, weights random" in header and "1 epochs, 2 steps, batch 4" in header
-    assert "**cannot show**" in header  # the quick profile's note
-    assert "<table>" in (tmp_path / "s1" / "report" / "report.html").read_text()
-    for name, r in kids.items():
-        row = cells[(cells.tasks + "-" + cells.weighting) == name].iloc[0]
-        assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
-        assert f"{r.data.metrics['test/H/speed_median']:.3f}" in md
-    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {
-        "report/report.md",
-        "report/cells.csv",
-    }
+def runs_by_name(client, sweep_id):
+    """The parent run of a sweep and its cells by run name (``ph-ew-s1``, ``ph-ew-s0-early``)."""
+    parent, _ = sweep_runs(client, sweep_id)
+    kids = tracking.children(client, tracking.experiment_id(client, "it"), parent.info.run_id)
+    return parent, {r.info.run_name: r for r in kids}
 
-    # relaunching the same grid trains nothing: every cell is recorded as reused
-    log = launch(
-        tmp_path / "s2", mlflow_server, "tasks=ph,hb", "weighting=ew,dwa", f"data.root={toy['masks']}"
-    )
-    _, again = sweep_runs(client, "s2")
-    assert sorted(again) == sorted(kids)
-    for name, r in again.items():
-        assert r.info.status == "FINISHED" and r.data.tags["reused_from"] == kids[name].info.run_id
-        assert r.data.metrics["test/H/speed_median"] == kids[name].data.metrics["test/H/speed_median"]
+
+# The grid every test of a finished sweep reads (one launch, on a real server, under the quick grid's
+# own launcher, local_parallel): single-task cells listed under two strategies, the extra cells of the
+# quick grid that match it (a second seed of P, H and PH-EW; PH-EW stopped after a third of the
+# schedule), 3 epochs so that the check cell stops early.
+GRID = ["tasks=p,h,ph,hb", "weighting=ew,dwa", "trainer.max_epochs=3"]
+CELLS = ["h-ew-s0", "h-ew-s1", "hb-dwa-s0", "hb-ew-s0", "p-ew-s0", "p-ew-s1", "ph-dwa-s0", "ph-ew-s0"]
+CELLS = sorted([*CELLS, "ph-ew-s0-early", "ph-ew-s1"])
+
+
+def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
+    """One grid end to end on a real ``mlflow server``: the console, the cells' tags and metrics, the
+    extra cells and what the report makes of them, the printed URL in a real browser; a relaunch
+    reuses every cell; a failing cell is recorded FAILED and the others finish."""
+    client = tracking.client_for(mlflow_server)
+    with_extra = [o for o in TINY if not o.startswith("hydra.sweeper.extra")]
+    log = launch(tmp_path / "s1", mlflow_server, *GRID, f"data.root={toy['masks']}", extra=with_extra)
+    parent, kids = runs_by_name(client, "s1")
+    _check_console_and_cells(client, log, tmp_path / "s1", parent, kids)
+    _check_extra_cells(kids, tmp_path / "s1" / "report")
+    _check_report(client, tmp_path / "s1" / "report", parent, kids)
+    _check_in_a_browser(client, log, parent, kids, tmp_path)
+
+    # relaunching the same grid trains nothing: every cell is recorded as reused (a single-task cell
+    # under whichever strategy claimed it first: the same cell, by its config hash)
+    log = launch(tmp_path / "s2", mlflow_server, *GRID, f"data.root={toy['masks']}", extra=with_extra)
+    _, again = runs_by_name(client, "s2")
+    first = {r.data.tags["config_hash"]: r for r in kids.values()}
+    assert len(again) == len(kids) and {r.data.tags["config_hash"] for r in again.values()} == set(first)
+    for r in again.values():
+        orig = first[r.data.tags["config_hash"]]
+        assert r.info.status == "FINISHED" and r.data.tags["reused_from"] == orig.info.run_id
+        for key in ("test/H/speed_median", "test/P/speed_median"):
+            assert r.data.metrics.get(key) == orig.data.metrics.get(key)
     assert "Epoch 0" not in log and "reused" in log
 
     # a cell that fails (S on a dataset without masks) is recorded FAILED; the others finish
@@ -138,47 +130,83 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     assert "data:image/png;base64," in html and 'src="fig4_H_change.png"' not in html
 
 
-def test_the_grid_trains_its_seed_and_check_cells(toy, tmp_path):
-    """The quick grid's extra cells: a second seed of P and PH-EW, PH-EW stopped after a third of the
-    schedule; the report's A/A pairs, power check and claims come from them, and every cell carries
-    its interval's bounds for the MLflow view."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
-    extra = [o for o in TINY if not o.startswith("hydra.sweeper.extra")]
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
-    env.pop("MTLPOSE_SWEEP_ID", None)
-    cmd = [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tracking.experiment_name=it"]
-    cmd += [*extra, "trainer.max_epochs=3", "tasks=p,ph", "weighting=ew", f"data.root={toy['masks']}"]
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    assert "5 jobs" in out.stdout and "ph-ew-s0-early" in out.stdout
-    client = tracking.client_for(uri)
-    _, kids = sweep_runs(client, "s")
-    runs = tracking.children(client, tracking.experiment_id(client, "it"), _.info.run_id)
-    names = sorted(r.info.run_name for r in runs)
-    assert names == ["p-ew-s0", "p-ew-s1", "ph-ew-s0", "ph-ew-s0-early", "ph-ew-s1"]
-    early = next(r for r in runs if r.info.run_name.endswith("early"))
+def _check_console_and_cells(client, log, sweep_dir, parent, kids):
+    """A header, one line per cell with its score and interval, a summary; no chatter. Each cell
+    FINISHED with its tags and SPEED metrics; a single-task cell listed under two strategies trained
+    once, though the launcher starts cells side by side (the cells claim their config)."""
+    assert "12 jobs" in log and client.tracking_uri in log and "sweep done in" in log
+    assert "0 failed" in log and "report.md" in log
+    for name in CELLS:
+        line = next(x for x in log.splitlines() if f"/12] {name} " in x)
+        if "h" in name.split("-")[0]:
+            assert f"H {kids[name].data.metrics['test/H/speed_median']:.3f} [" in line, line
+    assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
+    for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
+        assert chatter not in log, chatter
+    job_log = next(sweep_dir.glob("*-ph-ew-s0/train.log")).read_text()
+    assert "GPU available" in job_log  # kept in the cell's own log
+    assert parent.info.status == "FINISHED" and parent.data.tags["grid"] == "quick"
+    assert sorted(kids) == CELLS  # p-dwa and h-dwa: the same cells as p-ew and h-ew, not trained again
+    for name, r in kids.items():
+        assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
+        assert {"tasks", "weighting", "seed", "profile", "git_sha", "config_hash"} <= set(r.data.tags)
+        assert r.data.tags["profile"] == "quick" and r.data.tags["seed"] == name.split("-")[2][1]
+        heads = name.split("-")[0].upper()
+        for code in "PH":
+            for key in ("speed_median", "speed_iqr"):
+                assert (f"test/{code}/{key}" in r.data.metrics) == (code in heads), (name, code, key)
+
+
+def _check_extra_cells(kids, report_dir):
+    """The quick grid's extra cells: a second seed, PH-EW stopped after a third of the schedule; the
+    report's A/A pairs, power check and claims come from them, and every cell carries its interval's
+    bounds for the MLflow view."""
+    early = kids["ph-ew-s0-early"]
     assert early.data.tags["stop_after"] == "0.34" and early.data.metrics["train/steps"] == 2  # 1 of 3 epochs
-    full = next(r for r in runs if r.info.run_name == "ph-ew-s0")
+    full = kids["ph-ew-s0"]
     assert full.data.metrics["train/steps"] == 6 and "weight/acting_share" in full.data.metrics
     assert {"test/P/speed_median_lo", "test/P/speed_median_hi", "test/H/speed_median_lo"} <= set(
         full.data.metrics
     )
-    rep = tmp_path / "s" / "report"
-    aa = pd.read_csv(rep / "aa.csv")
-    assert sorted(zip(aa.config, aa["head"], strict=True)) == [("P", "P"), ("PH-EW", "H"), ("PH-EW", "P")]
-    power = pd.read_csv(rep / "power.csv")
+    aa = pd.read_csv(report_dir / "aa.csv")
+    assert sorted(zip(aa.config, aa["head"], strict=True)) == [
+        ("H", "H"),
+        ("P", "P"),
+        ("PH-EW", "H"),
+        ("PH-EW", "P"),
+    ]
+    power = pd.read_csv(report_dir / "power.csv")
     assert sorted(power["head"]) == ["H", "P"]
-    claims = pd.read_csv(rep / "claims.csv")
+    claims = pd.read_csv(report_dir / "claims.csv")
     assert claims.loc[claims.claim == "H helps P", "evidence"].iloc[0].startswith("P; PH vs P")
-    md = (rep / "report.md").read_text()
+    md = (report_dir / "report.md").read_text()
     assert "A/A check" in md and "Power" in md and "The paper's claims" in md
 
 
-@pytest.mark.parametrize("launcher", ["local_parallel", "submitit_local_test"])
+def _check_report(client, report_dir, parent, kids):
+    cells = pd.read_csv(report_dir / "cells.csv")
+    md = (report_dir / "report.md").read_text()
+    header = md.split("## What was trained")[1].split("##")[0]
+    assert "test_efficientnet, weights random" in header and "3 epochs, " in header and "batch 4" in header
+    assert "**cannot show**" in header  # the quick profile's note
+    assert "<table>" in (report_dir / "report.html").read_text()
+    for name, r in kids.items():
+        if "h" not in name.split("-")[0]:
+            continue
+        row = cells[cells.run_id == r.info.run_id].iloc[0]
+        assert row["test/H/speed_median"] == pytest.approx(r.data.metrics["test/H/speed_median"])
+        assert f"{r.data.metrics['test/H/speed_median']:.3f}" in md
+    assert {a.path for a in client.list_artifacts(parent.info.run_id, "report")} >= {
+        "report/report.md",
+        "report/cells.csv",
+    }
+
+
+@pytest.mark.parametrize("launcher", ["submitit_local_test"])  # local_parallel: the grid above
 def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
     """Under launchers that start cells side by side, a single-task cell listed under two strategies
     still trains once (the cells claim their config in the sweep folder)."""
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     launch(
         tmp_path / "s",
         uri,
@@ -200,7 +228,7 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     import signal
     import time
 
-    uri = f"sqlite:///{tmp_path}/mlflow.db"
+    uri = empty_store(tmp_path / "mlflow.db")
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     cmd = [
         TRAIN,
@@ -248,9 +276,7 @@ def _chromium(url: str, *, screenshot=None, size="1600,900") -> str:
     import shutil
     import tempfile
 
-    exe = shutil.which("chromium")
-    if exe is None:
-        pytest.skip("Debian's chromium is not installed (make install installs it where apt-get works)")
+    exe = shutil.which("chromium")  # make install installs Debian's chromium where apt-get works
     flags = [
         "--headless",
         "--no-sandbox",
@@ -271,32 +297,36 @@ def _chromium(url: str, *, screenshot=None, size="1600,900") -> str:
     return out.stdout
 
 
-def test_the_printed_url_opens_the_sweep_in_a_real_browser(mlflow_server, toy, tmp_path):
+def _check_in_a_browser(client, log, parent, kids, tmp_path):
     """The URL the sweep prints opens MLflow's runs table on this sweep's cells with their SPEED
-    columns, in headless Chromium; the parent's report.html shows Table 3's numbers."""
+    columns, in headless Chromium; the parent's report.html, as the server hands it out, shows
+    Table 3's numbers."""
     import re
+    import shutil
+    import urllib.request
 
-    client = tracking.client_for(mlflow_server)
-    log = launch(tmp_path / "ui", mlflow_server, "tasks=h,ph", "weighting=ew", f"data.root={toy['masks']}")
+    if shutil.which("chromium") is None:
+        warnings.warn("chromium is not installed: the URL is not opened in a browser", stacklevel=2)
+        return
     url = re.search(r"(http://127\.0\.0\.1:\d+/#/experiments/\d+/runs\?viewStateShareKey=\S+)", log).group(1)
-    parent, kids = sweep_runs(client, "ui")
     shots = REPO / "outputs" / "test-artifacts"
     shots.mkdir(parents=True, exist_ok=True)
     dom = _chromium(url, screenshot=shots / "mlflow_runs.png")
     assert "test/H/speed_median" in dom and "test/P/speed_median" in dom  # the columns are shown
     for name, run in kids.items():
-        assert f"{name}-s0" in dom
-        assert repr(run.data.metrics["test/H/speed_median"]) in dom  # the stored value, as displayed
+        assert name in dom
+        for key in ("test/H/speed_median", "test/P/speed_median"):
+            if key in run.data.metrics:
+                assert repr(run.data.metrics[key]) in dom, (name, key)  # the stored value, as displayed
     assert parent.data.tags["mlflow.runName"] not in dom  # the cells alone, not the parent row
 
     # The artifact as the server hands it out (a download, which a headless page load would not
     # render), then rendered from disk.
-    import urllib.request
-
-    page = f"{mlflow_server}/get-artifact?path=report/report.html&run_uuid={parent.info.run_id}"
+    page = f"{client.tracking_uri}/get-artifact?path=report/report.html&run_uuid={parent.info.run_id}"
     with urllib.request.urlopen(page, timeout=30) as r:
         (tmp_path / "report.html").write_bytes(r.read())
     html = _chromium((tmp_path / "report.html").as_uri(), screenshot=shots / "report_html.png")
-    h = kids["h-ew"].data.metrics["test/H/speed_median"]
-    table3 = html.split("Table 3")[1].split("Fig. 3")[0]
-    assert f"<td>{h:.3f} [" in table3
+    table3 = pd.read_csv(tmp_path / "s1" / "report" / "table3.csv").set_index("model")
+    shown = html.split("Table 3")[1].split("Fig. 3")[0]
+    for model in ("P", "H"):
+        assert f"<td>{table3.loc[model, 'median']:.3f} [" in shown, model

@@ -5,6 +5,7 @@ from omegaconf import OmegaConf
 
 from mtlpose.paths import task_config
 from mtlpose.sweep import tracking
+from tests.stores import empty_store
 
 
 def _cfg(uri, tmp_path, tasks=("pose", "heatmap"), weighting="ew", seed=0, lr=1e-3, exp="t"):
@@ -134,7 +135,7 @@ def test_a_cell_is_claimed_once_per_sweep_across_processes(tmp_path):
 @pytest.fixture(scope="module")
 def other_store(tmp_path_factory):
     """A second sqlite store: the one a grid is relaunched into."""
-    uri = f"sqlite:///{tmp_path_factory.mktemp('mlflow_b')}/mlflow.db"
+    uri = empty_store(tmp_path_factory.mktemp("mlflow_b") / "mlflow.db")
     return uri, tracking.client_for(uri)
 
 

@@ -14,6 +14,7 @@ import pytest
 from mtlpose.sweep import report, tracking
 from mtlpose.training.train import train
 from tests.overrides import TINY_MODEL
+from tests.stores import empty_store
 
 TASK = '''
 """C: the target's centre in the image, regressed from the coarsest neck level."""
@@ -102,7 +103,7 @@ def test_value_new_task_trains_tracks_and_reports(new_task, toy_root, tmp_path, 
             *TINY_MODEL,
             f"data.root={toy_root}",
             f"paths.output_dir={tmp_path / 'run'}",
-            f"tracking.uri=sqlite:///{db}",
+            f"tracking.uri={empty_store(db)}",
             "tracking.experiment_name=ext",
             "trainer.max_epochs=1",
             "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch

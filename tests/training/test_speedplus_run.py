@@ -9,6 +9,7 @@ import pytest
 from mtlpose.training.train import train
 from tests.conftest import speedplus_keypoints
 from tests.overrides import TINY_MODEL
+from tests.stores import empty_store
 
 
 @pytest.mark.slow
@@ -23,7 +24,7 @@ def test_speedplus_run_logs_every_domain(speedplus_root, tmp_path, make_cfg):
             f"data.keypoints_path={speedplus_keypoints(speedplus_root)}",
             "image_size=[96,64]",  # SPEED+'s aspect, not square
             f"paths.output_dir={out}",
-            f"tracking.uri=sqlite:///{db}",
+            f"tracking.uri={empty_store(db)}",
             "tasks=ph",
             "trainer.max_epochs=1",
             "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch

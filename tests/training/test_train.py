@@ -17,6 +17,7 @@ from mtlpose.training.guards import TaskSetError
 from mtlpose.training.prior import prior_metrics
 from mtlpose.training.train import load_run, train
 from tests.overrides import TINY_MODEL
+from tests.stores import empty_store
 
 TINY = TINY_MODEL
 
@@ -25,7 +26,7 @@ def overrides(root, out, db, *extra):
     return [
         f"data.root={root}",
         f"paths.output_dir={out}",
-        f"tracking.uri=sqlite:///{db}",
+        f"tracking.uri={empty_store(db)}",
         "experiment=quick",
         *TINY,
         "trainer.max_epochs=1",
@@ -135,7 +136,8 @@ def test_error_empty_task_set(toy_root, tmp_path, make_cfg):
     cfg = make_cfg(overrides(toy_root, tmp_path / "o", tmp_path / "m.db", "~tasks"))
     with pytest.raises(TaskSetError, match="no task selected.*phbs"):
         train(cfg)
-    assert not (tmp_path / "m.db").exists()  # failed before any tracking
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'm.db'}")
+    assert [e.name for e in client.search_experiments()] == ["Default"]  # failed before any tracking
 
 
 def test_error_segmentation_without_masks(tmp_path, make_cfg):

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import compose_config
+from tests.stores import empty_store
 from tests.weighting.toy import compose_strategy as _compose_strategy
 from tests.weighting.toy import fit
 
@@ -62,7 +63,7 @@ def train_config(toy_root, tmp_path):
                 "data.cache_images=false",
                 "trainer.log_every_n_steps=1",
                 f"paths.output_dir={out}",
-                f"tracking.uri=sqlite:///{tmp_path}/mlflow.db",
+                f"tracking.uri={empty_store(tmp_path / 'mlflow.db')}",
                 "tracking.log_model=false",
                 *overrides,
             ],

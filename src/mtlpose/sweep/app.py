@@ -16,7 +16,6 @@ from omegaconf import DictConfig
 from mtlpose.paths import CONF
 from mtlpose.sweep import sweeper
 from mtlpose.sweep.job import run_cell
-from mtlpose.training.train import train
 
 __all__ = ["main"]
 
@@ -25,6 +24,11 @@ sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
 
 @hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
+    # Imported by the process that trains: a parallel launch's parent never does, and skips the
+    # training stack's imports (~5 s of CPU a launch). Before run_cell, which quiets the handlers
+    # Lightning attaches on import.
+    from mtlpose.training.train import train
+
     return run_cell(cfg, train)
 
 
