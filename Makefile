@@ -50,7 +50,7 @@ test: $(STAMP) ## run the test suite (two processes; the 15 slowest tests listed
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15 $(ARGS)
 
 bench: $(STAMP) ## benchmarks: ratios measured side by side in one run
-	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in bench/[!_]*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 clean: ## remove outputs, rendered data and caches (keeps .venv)
 	rm -rf outputs multirun data .pytest_cache .ruff_cache

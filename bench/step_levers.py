@@ -17,16 +17,12 @@ import argparse
 import itertools
 import json
 import statistics
-import tempfile
 import time
-from pathlib import Path
 
 import torch
+from _batch import phbs_batch
 
-from mtlpose.data.datamodule import SpacecraftDataModule
-from mtlpose.data.toy import write_toy_dataset
 from mtlpose.model.network import build_network
-from mtlpose.training.module import load_tasks
 
 
 def main() -> None:
@@ -38,25 +34,7 @@ def main() -> None:
     ap.add_argument("--freeze", type=int, nargs="+", default=[0, 4])
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    with tempfile.TemporaryDirectory() as tmp:
-        root = write_toy_dataset(
-            Path(tmp) / "ds", {"train": args.batch, "validation": 1, "test": 1}, resolution=128
-        )
-        dm = SpacecraftDataModule(
-            root=root,
-            image_size=args.size,
-            batch_size=args.batch,
-            num_workers=0,
-            pin_memory=False,
-            augment=None,
-        )
-        info = dm.info()
-        tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"])
-        for t in tasks:
-            t.setup(info)
-        dm.set_tasks(tasks)
-        dm.setup("fit")
-        batch = next(iter(dm.train_dataloader()))
+    tasks, batch = phbs_batch(args.size, args.batch)
 
     def variant(channels_last: bool, freeze: int, fused: bool):
         net = build_network(

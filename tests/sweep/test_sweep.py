@@ -66,10 +66,20 @@ def sweep_runs(client, sweep_id):
 
 
 def runs_by_name(client, sweep_id):
-    """The parent run of a sweep and its cells by run name (``ph-ew-s1``, ``ph-ew-s0-early``)."""
+    """The parent run of a sweep and its cells by name: the run name (``ph-ew-s1``,
+    ``ph-ew-s0-early``) less the strategy of a single-task cell (``h-s0``), which is named after
+    whichever strategy listing it started first."""
     parent, _ = sweep_runs(client, sweep_id)
     kids = tracking.children(client, tracking.experiment_id(client, "it"), parent.info.run_id)
-    return parent, {r.info.run_name: r for r in kids}
+
+    def name(r):
+        if r.data.tags["single_task"] != "true":
+            return r.info.run_name
+        return r.info.run_name.replace(f"-{r.data.tags['weighting']}-", "-", 1)
+
+    named = {name(r): r for r in kids}
+    assert len(named) == len(kids), sorted(r.info.run_name for r in kids)  # no cell trained twice
+    return parent, named
 
 
 # The grid every test of a finished sweep reads (one launch, on a real server, under the quick grid's
@@ -77,7 +87,7 @@ def runs_by_name(client, sweep_id):
 # quick grid that match it (a second seed of P, H and PH-EW; PH-EW stopped after a third of the
 # schedule), 3 epochs so that the check cell stops early.
 GRID = ["tasks=p,h,ph,hb", "weighting=ew,dwa", "trainer.max_epochs=3"]
-CELLS = ["h-ew-s0", "h-ew-s1", "hb-dwa-s0", "hb-ew-s0", "p-ew-s0", "p-ew-s1", "ph-dwa-s0", "ph-ew-s0"]
+CELLS = ["h-s0", "h-s1", "hb-dwa-s0", "hb-ew-s0", "p-s0", "p-s1", "ph-dwa-s0", "ph-ew-s0"]
 CELLS = sorted([*CELLS, "ph-ew-s0-early", "ph-ew-s1"])
 
 
@@ -137,7 +147,7 @@ def _check_console_and_cells(client, log, sweep_dir, parent, kids):
     assert "12 jobs" in log and client.tracking_uri in log and "sweep done in" in log
     assert "0 failed" in log and "report.md" in log
     for name in CELLS:
-        line = next(x for x in log.splitlines() if f"/12] {name} " in x)
+        line = next(x for x in log.splitlines() if f"/12] {kids[name].info.run_name} " in x)
         if "h" in name.split("-")[0]:
             assert f"H {kids[name].data.metrics['test/H/speed_median']:.3f} [" in line, line
     assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
@@ -150,7 +160,7 @@ def _check_console_and_cells(client, log, sweep_dir, parent, kids):
     for name, r in kids.items():
         assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
         assert {"tasks", "weighting", "seed", "profile", "git_sha", "config_hash"} <= set(r.data.tags)
-        assert r.data.tags["profile"] == "quick" and r.data.tags["seed"] == name.split("-")[2][1]
+        assert r.data.tags["profile"] == "quick" and f"-s{r.data.tags['seed']}" in name
         heads = name.split("-")[0].upper()
         for code in "PH":
             for key in ("speed_median", "speed_iqr"):
@@ -314,7 +324,7 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     dom = _chromium(url, screenshot=shots / "mlflow_runs.png")
     assert "test/H/speed_median" in dom and "test/P/speed_median" in dom  # the columns are shown
     for name, run in kids.items():
-        assert name in dom
+        assert run.info.run_name in dom
         for key in ("test/H/speed_median", "test/P/speed_median"):
             if key in run.data.metrics:
                 assert repr(run.data.metrics[key]) in dom, (name, key)  # the stored value, as displayed

@@ -117,3 +117,57 @@ def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     assert (
         "val/H/speed_median" in trainer.callback_metrics and "val/P/speed_median" in trainer.callback_metrics
     )
+
+
+@pytest.mark.parametrize("grad_scale", [1.0, 1024.0])
+def test_gradnorm_walks_each_head_once_with_the_two_pass_gradients(batch, make_cfg, toy_root, grad_scale):
+    """GradNorm's one-walk backward on the real network (PHBS, NHWC, a frozen stage): the gradient of
+    every parameter and the norms of the last shared layer are those of the two-pass order (the norms
+    by T partial passes, then the full backward of ``sum_k w_k L_k``), under an AMP loss scale too."""
+    from mtlpose.weighting.base import StepContext
+    from mtlpose.weighting.gradnorm import GradNorm, _walks_heads_once
+
+    cfg = make_cfg(
+        [f"data.root={toy_root}", *TINY, "tasks=phbs", "model.backbone.freeze=1", "model.channels_last=true"]
+    )
+    module, _ = train_build(cfg)
+    net, tasks = module.net, module.tasks
+    weights = torch.tensor([0.5, 1.5, 0.8, 1.2])
+
+    def step():
+        net.zero_grad(set_to_none=True)
+        feats = net.features(batch["image"])
+        terms = module.loss_terms(net.run_heads(feats), batch)
+        return feats, terms, torch.stack(terms)
+
+    layer = net.last_shared_params()
+    _, _, losses = step()
+    expect_norms = GradNorm._grad_norms(losses, layer, 1.0)
+    ((weights * losses).sum() * grad_scale).backward()
+    expect = {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
+
+    feats, terms, losses = step()
+    ctx = StepContext(
+        backward=lambda loss, **kw: (loss * grad_scale).backward(**kw),  # as the AMP plugin's
+        shared_params=net.shared_params(),
+        last_shared_params=layer,
+        grad_scale=grad_scale,
+        params=[p for p in net.parameters() if p.requires_grad],
+        features=feats,
+        loss_terms=terms,
+        task_params=[[p for p in net.heads[t.name].parameters() if p.requires_grad] for t in tasks],
+    )
+    assert _walks_heads_once(ctx, layer)
+    norms = GradNorm._backward_once(losses, weights, layer, ctx)
+    torch.testing.assert_close(norms, expect_norms, rtol=1e-5, atol=1e-8)
+    got = {n: p.grad for n, p in net.named_parameters() if p.grad is not None}
+    assert got.keys() == expect.keys() and len(got) > 100
+    # float32 sums in another order: equal within a few 1e-6 of the largest gradient (the biases
+    # before a batch norm have a gradient of 0 up to such rounding)
+    atol = 2e-6 * max(float(g.abs().max()) for g in expect.values())
+    for name, g in got.items():
+        torch.testing.assert_close(g, expect[name], rtol=1e-4, atol=atol)
+        assert g.stride() == net.get_parameter(name).stride(), name  # the layout the fused AdamW reads
+
+    ctx.task_params = ctx.task_params[1:]  # a parameter no task owns: the two-pass order instead
+    assert not _walks_heads_once(ctx, layer)

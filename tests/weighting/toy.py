@@ -84,16 +84,22 @@ def toy_tasks(num_tasks: int) -> list[ToyTask]:
 
 
 class ToyNet(nn.Module):
-    """What the module needs of a network: outputs keyed by task name and the shared parameters."""
+    """What the module needs of a network: the shared features, outputs keyed by task name, the
+    shared parameters."""
 
     def __init__(self, tasks: Sequence[Task]) -> None:
         super().__init__()
         self.trunk = nn.Sequential(nn.Linear(DIM, WIDTH), nn.Tanh(), nn.Linear(WIDTH, WIDTH), nn.Tanh())
         self.heads = nn.ModuleDict({t.name: t.build_head(WIDTH, [1]) for t in tasks})
 
+    def features(self, image: Tensor) -> list[Tensor]:
+        return [self.trunk(image)]
+
+    def run_heads(self, feats: list[Tensor]) -> dict[str, Tensor]:
+        return {name: head(feats[0]).squeeze(-1) for name, head in self.heads.items()}
+
     def forward(self, image: Tensor) -> dict[str, Tensor]:
-        z = self.trunk(image)
-        return {name: head(z).squeeze(-1) for name, head in self.heads.items()}
+        return self.run_heads(self.features(image))
 
     def shared_params(self) -> list[nn.Parameter]:
         return [p for p in self.trunk.parameters() if p.requires_grad]

@@ -42,13 +42,19 @@ class MultiTaskNet(nn.Module):
         self.register_buffer("std", torch.tensor(backbone.std).view(1, 3, 1, 1), persistent=False)
 
     def features(self, image: Tensor) -> list[Tensor]:
+        """The six shared maps as the heads read them. Each is an alias node of the neck's output,
+        so a gradient taken at them is the heads' alone: inside the neck's last layer a map also
+        feeds the next level's, and a gradient at the neck's own outputs would include that path."""
         x = (image - self.mean) / self.std
         if self.channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        return self.neck(self.backbone(x))
+        return [f.view_as(f) for f in self.neck(self.backbone(x))]
 
     def forward(self, image: Tensor) -> dict:
-        feats = self.features(image)
+        return self.run_heads(self.features(image))
+
+    def run_heads(self, feats: list[Tensor]) -> dict:
+        """{task name: head output} of the shared maps :meth:`features` returns."""
         return {name: head(feats) for name, head in self.heads.items()}
 
     def shared_params(self) -> list[nn.Parameter]:

@@ -128,17 +128,23 @@ class MTLModule(L.LightningModule):
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=self.milestones, gamma=self.gamma)
         return [opt], [{"scheduler": sched, "interval": "epoch"}]
 
+    def loss_terms(self, outputs: Mapping, batch: Mapping[str, Tensor]) -> list[Tensor]:
+        """The T unweighted task losses, in task order."""
+        return [t.loss(outputs[t.name], batch) for t in self.tasks]
+
     def losses(self, outputs: Mapping, batch: Mapping[str, Tensor]) -> Tensor:
         """(T,) unweighted task losses, in task order."""
-        return torch.stack([t.loss(outputs[t.name], batch) for t in self.tasks])
+        return torch.stack(self.loss_terms(outputs, batch))
 
     def _grad_scale(self) -> float:
         scaler = getattr(getattr(self.trainer, "precision_plugin", None), "scaler", None)
         return float(scaler.get_scale()) if scaler is not None else 1.0
 
     def training_step(self, batch, batch_idx):
-        opt = self.optimizers()
-        losses = self.losses(self.net(batch["image"]), batch)
+        opt, tasks = self.optimizers(), self.tasks
+        feats = self.net.features(batch["image"])
+        terms = self.loss_terms(self.net.run_heads(feats), batch)
+        losses = torch.stack(terms)
 
         def recompute() -> Tensor:
             # Same batch, after the step, train mode (what FAMO compares); BN running stats see it twice.
@@ -155,6 +161,9 @@ class MTLModule(L.LightningModule):
             grad_scale=self._grad_scale(),
             no_sync=self._no_sync,
             params=[p for p in self.parameters() if p.requires_grad],
+            features=feats,
+            loss_terms=terms,
+            task_params=[[p for p in self.net.heads[t.name].parameters() if p.requires_grad] for t in tasks],
         )
         opt.zero_grad(set_to_none=True)
         weights = self.weighting.backward(losses, ctx).detach()

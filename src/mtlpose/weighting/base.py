@@ -85,6 +85,14 @@ class StepContext:
             (a no-op in one process); per-task passes run in it and average by :func:`all_mean`.
         params: every trainable parameter of the model (the heads' gradients of per-task passes are
             averaged over ranks through it).
+        features: the shared trunk's outputs as the heads read them, none computed from another
+            (the network's ``features``); with ``task_params`` they let a strategy walk each head
+            once (GradNorm). Empty: not given.
+        task_params: per task, in task order, the trainable parameters only that task's loss
+            reaches (its head); with ``shared_params`` they are all of ``params``.
+        loss_terms: the T losses before they were stacked into ``losses``. A pass from one walks
+            its task's graph alone; a pass from ``losses[k]`` walks every head (the stack's backward
+            hands the others a zero gradient, which autograd still propagates). Empty: not given.
     """
 
     backward: Callable[..., None]
@@ -96,6 +104,13 @@ class StepContext:
     grad_scale: float = 1.0
     no_sync: Callable[[], contextlib.AbstractContextManager] = contextlib.nullcontext
     params: list[nn.Parameter] = field(default_factory=list)
+    features: list[Tensor] = field(default_factory=list)
+    task_params: list[list[nn.Parameter]] = field(default_factory=list)
+    loss_terms: list[Tensor] = field(default_factory=list)
+
+    def loss_of(self, losses: Tensor, k: int) -> Tensor:
+        """Task k's loss, for a pass of its own: the unstacked term when given, else ``losses[k]``."""
+        return self.loss_terms[k] if self.loss_terms else losses[k]
 
 
 class Weighting(nn.Module, abc.ABC):
@@ -151,11 +166,15 @@ class Weighting(nn.Module, abc.ABC):
         return torch.ones_like(losses.detach())
 
     @staticmethod
-    def task_gradients(losses: Tensor, params: Sequence[nn.Parameter]) -> Tensor:
-        """(T, P) matrix of per-task gradients of ``params``, flattened (graph retained)."""
+    def task_gradients(
+        losses: Tensor, params: Sequence[nn.Parameter], ctx: StepContext | None = None, scale: float = 1.0
+    ) -> Tensor:
+        """(T, P) matrix of per-task gradients of ``params`` of ``scale`` x the losses, flattened (graph
+        retained); each task's pass from its own term when ``ctx`` gives them."""
         rows = []
         for k in range(losses.shape[0]):
-            grads = torch.autograd.grad(losses[k], params, retain_graph=True, allow_unused=True)
+            loss = (ctx.loss_of(losses, k) if ctx is not None else losses[k]) * scale
+            grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
             rows.append(
                 torch.cat(
                     [
@@ -198,7 +217,7 @@ class Weighting(nn.Module, abc.ABC):
         rows = []
         with ctx.no_sync():
             for k in range(losses.shape[0]):
-                ctx.backward(losses[k], retain_graph=k < losses.shape[0] - 1)
+                ctx.backward(ctx.loss_of(losses, k), retain_graph=k < losses.shape[0] - 1)
                 row = []
                 for p in params:
                     row.append(p.grad.reshape(-1) if p.grad is not None else p.new_zeros(p.numel()))

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, world_size
 
 _INITIAL_LOSS = ("first_step", "epoch_mean")
 
@@ -37,7 +37,10 @@ class GradNorm(Weighting):
     too, unlike LibMTL). Norms are computed on unscaled gradients: the per-task losses are scaled by
     ``ctx.grad_scale`` before differentiation (no fp16 underflow) and the norms divided by it;
     a step whose norms are not finite (an AMP overflow step) leaves the weights unchanged.
-    Cost: T partial backward passes down to the last shared layer plus the usual full backward.
+    Cost: with the step context's shared features, each head's backward once (as under EW) plus T
+    vector-Jacobian products of the last shared layer (:meth:`_backward_once`; 1.14x EW's PHBS step
+    of the quick profile, against 1.55x for the two-pass order, ``bench/gradnorm_step.py``); without
+    them, T partial backward passes down to the last shared layer plus the usual full backward.
     State (checkpointed buffers): the logits and their Adam moments, ``L(0)``. With one task the
     weight is 1 and no norm is computed.
 
@@ -91,8 +94,11 @@ class GradNorm(Weighting):
             ctx.backward((weights * losses).sum())
             return weights
         layer = ctx.last_shared_params or ctx.shared_params
-        norms = self._grad_norms(losses, layer, ctx.grad_scale)
-        ctx.backward((weights * losses).sum())
+        if _walks_heads_once(ctx, layer):
+            norms = self._backward_once(losses, weights, layer, ctx)
+        else:
+            norms = self._grad_norms(losses, layer, ctx.grad_scale, ctx)
+            ctx.backward((weights * losses).sum())
         self._update(all_mean(losses), norms)
         return weights
 
@@ -102,13 +108,60 @@ class GradNorm(Weighting):
             self.has_initial.fill_(True)
 
     @staticmethod
-    def _grad_norms(losses: Tensor, params: Sequence[nn.Parameter], grad_scale: float) -> Tensor:
+    def _grad_norms(
+        losses: Tensor, params: Sequence[nn.Parameter], grad_scale: float, ctx: StepContext | None = None
+    ) -> Tensor:
         """(T,) norms ``||grad_params L_k||`` of the unscaled per-task gradients.
 
         Under DDP, of the rank-averaged gradients (the global batch's), not an average of norms.
         """
-        grads = Weighting.task_gradients(losses * grad_scale, params).float()
+        grads = Weighting.task_gradients(losses, params, ctx, scale=grad_scale).float()
         return (all_mean(grads) / grad_scale).norm(dim=1)
+
+    @staticmethod
+    def _backward_once(
+        losses: Tensor, weights: Tensor, layer: Sequence[nn.Parameter], ctx: StepContext
+    ) -> Tensor:
+        """The step's backward of ``sum_k w_k L_k`` and the (T,) norms ``||grad_layer L_k||``, each
+        head walked once (the two-pass order walks every head twice: once for the norms, once more in
+        the full backward; at stride-4 map heads that is most of GradNorm's cost).
+
+        Task k's pass stops at the shared features: it gives its head's gradient and ``g_k``, the
+        features' gradient; the norm is the layer's vector-Jacobian product at ``g_k`` (one layer
+        deep), and the shared trunk is walked once, at ``sum_k w_k g_k`` (the backward of
+        ``sum_i <F_i, sum_k w_k g_k>`` through ``ctx.backward``). The same gradients as the two-pass
+        order up to rounding. The passes bypass DDP's reducer and every gradient is averaged
+        over ranks here, as :meth:`Weighting.per_task_backward` does.
+        """
+        feats, scale, w = ctx.features, ctx.grad_scale, weights.detach().tolist()
+        at_feats = [torch.zeros_like(f, dtype=torch.float32) for f in feats]  # unscaled
+        rows = []
+        with ctx.no_sync():
+            for k, head in enumerate(ctx.task_params):
+                grads = torch.autograd.grad(
+                    ctx.loss_of(losses, k) * scale, [*feats, *head], retain_graph=True, allow_unused=True
+                )
+                g_feats = [
+                    torch.zeros_like(f) if g is None else g for g, f in zip(grads, feats, strict=False)
+                ]
+                g_layer = torch.autograd.grad(feats, layer, g_feats, retain_graph=True, allow_unused=True)
+                rows.append(torch.cat([_flat(g, p) for g, p in zip(g_layer, layer, strict=True)]).float())
+                for p, g in zip(head, grads[len(feats) :], strict=True):
+                    if g is None:
+                        continue
+                    if p.grad is None:  # in the parameter's own layout (the fused optimiser reads strides)
+                        p.grad = torch.zeros_like(p)
+                    p.grad.add_(g, alpha=w[k])
+                for acc, g in zip(at_feats, g_feats, strict=True):
+                    acc.add_(g.float(), alpha=w[k] / scale)
+            # The shared trunk, once, at sum_k w_k g_k, through ctx.backward: the AMP scaler scales it
+            # (and so knows the step was scaled) and the step's backward hooks run; frees the graph.
+            ctx.backward(sum((f.float() * acc).sum() for f, acc in zip(feats, at_feats, strict=True)))
+        if world_size() > 1:
+            for p in ctx.params:
+                if p.grad is not None:
+                    p.grad.copy_(all_mean(p.grad))
+        return (all_mean(torch.stack(rows)) / scale).norm(dim=1)
 
     def _update(self, losses: Tensor, norms: Tensor) -> None:
         """One Adam step of the logits on ``L_grad``, given (T,) losses and (T,) gradient norms."""
@@ -122,3 +175,16 @@ class GradNorm(Weighting):
             target = (g.mean() * (ratio / ratio.mean()) ** self.alpha).detach()
             (grad,) = torch.autograd.grad((g - target).abs().sum(), logits)
         self.logits.step(grad)
+
+
+def _flat(grad: Tensor | None, param: nn.Parameter) -> Tensor:
+    return (grad if grad is not None else torch.zeros_like(param)).reshape(-1)
+
+
+def _walks_heads_once(ctx: StepContext, layer: Sequence[nn.Parameter]) -> bool:
+    """Whether the step context allows :meth:`GradNorm._backward_once`: the shared features given and
+    differentiable, and every trainable parameter either shared or one task's own."""
+    if not (ctx.features and ctx.task_params and layer) or not all(f.requires_grad for f in ctx.features):
+        return False
+    owned = {id(p) for p in ctx.shared_params} | {id(p) for ps in ctx.task_params for p in ps}
+    return all(id(p) in owned for p in ctx.params)
