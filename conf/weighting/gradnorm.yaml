@@ -3,4 +3,4 @@ _target_: mtlpose.weighting.gradnorm.GradNorm
 alpha: 1.5                 # the paper's value for NYUv2
 lr: 0.025                  # internal Adam on the logits (the method-parameter lr of nash-mtl)
 initial_loss: first_step   # L(0): first_step (the paper) | epoch_mean (LibMTL; epoch 0 unweighted)
-update_every: 1            # the paper: every step; N > 1 divides the extra (heads) backward cost by N
+update_every: 1            # the paper: every step; N > 1 divides the norms' extra cost (now ~0.14x an EW step) by N
