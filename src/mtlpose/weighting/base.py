@@ -175,14 +175,7 @@ class Weighting(nn.Module, abc.ABC):
         for k in range(losses.shape[0]):
             loss = (ctx.loss_of(losses, k) if ctx is not None else losses[k]) * scale
             grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
-            rows.append(
-                torch.cat(
-                    [
-                        (g if g is not None else torch.zeros_like(p)).reshape(-1)
-                        for g, p in zip(grads, params, strict=True)
-                    ]
-                )
-            )
+            rows.append(flat_gradient(grads, params))
         return torch.stack(rows)
 
     @staticmethod
@@ -261,6 +254,17 @@ class GradientWeighting(Weighting):
         weights = self.weigh(grads, losses.detach()).to(grads)
         self.write_gradient(weights @ grads, ctx.shared_params, ctx.grad_scale)
         return weights.to(losses.dtype)
+
+
+def flat_gradient(grads: Sequence[Tensor | None], params: Sequence[nn.Parameter]) -> Tensor:
+    """(P,) the gradients of ``params`` as ``torch.autograd.grad`` returns them (None: unused, zero),
+    flattened and concatenated."""
+    return torch.cat(
+        [
+            (g if g is not None else torch.zeros_like(p)).reshape(-1)
+            for g, p in zip(grads, params, strict=True)
+        ]
+    )
 
 
 def gram(grads: Tensor) -> Tensor:

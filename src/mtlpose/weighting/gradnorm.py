@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, world_size
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, flat_gradient, world_size
 
 _INITIAL_LOSS = ("first_step", "epoch_mean")
 
@@ -145,7 +145,7 @@ class GradNorm(Weighting):
                     torch.zeros_like(f) if g is None else g for g, f in zip(grads, feats, strict=False)
                 ]
                 g_layer = torch.autograd.grad(feats, layer, g_feats, retain_graph=True, allow_unused=True)
-                rows.append(torch.cat([_flat(g, p) for g, p in zip(g_layer, layer, strict=True)]).float())
+                rows.append(flat_gradient(g_layer, layer).float())
                 for p, g in zip(head, grads[len(feats) :], strict=True):
                     if g is None:
                         continue
@@ -175,10 +175,6 @@ class GradNorm(Weighting):
             target = (g.mean() * (ratio / ratio.mean()) ** self.alpha).detach()
             (grad,) = torch.autograd.grad((g - target).abs().sum(), logits)
         self.logits.step(grad)
-
-
-def _flat(grad: Tensor | None, param: nn.Parameter) -> Tensor:
-    return (grad if grad is not None else torch.zeros_like(param)).reshape(-1)
 
 
 def _walks_heads_once(ctx: StepContext, layer: Sequence[nn.Parameter]) -> bool:
