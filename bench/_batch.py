@@ -1,12 +1,18 @@
-"""One PHBS training batch of generated images and its four tasks, as the step benchmarks time them."""
+"""One PHBS training batch of generated images and its four tasks, and the quick network's EW training
+step, as the step benchmarks time them."""
 
 from __future__ import annotations
 
 import tempfile
+import time
+from collections.abc import Callable
 from pathlib import Path
+
+import torch
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.data.toy import write_toy_dataset
+from mtlpose.model.network import build_network
 from mtlpose.training.module import load_tasks
 
 
@@ -26,3 +32,27 @@ def phbs_batch(size: int, batch: int):
         dm.set_tasks(tasks)
         dm.setup("fit")
         return tasks, next(iter(dm.train_dataloader()))
+
+
+def quick_network(tasks, *, freeze: int = 4, **kw):
+    """The quick profile's network: EfficientNet-Lite0 with ImageNet weights + BiFPN width 32."""
+    backbone = {"name": "tf_efficientnet_lite0", "pretrained": "lite0", "freeze": freeze}
+    return build_network(tasks, backbone=backbone, neck={"width": 32, "depth": 3}, **kw)
+
+
+def ew_step(net, tasks, batch, *, fused: bool = True) -> Callable[[], float]:
+    """A timed EW training step (forward, the task losses, backward, clipping, AdamW), warmed up once."""
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-3, fused=fused)
+
+    def step() -> float:
+        t0 = time.perf_counter()
+        out = net(batch["image"])
+        loss = sum(t.loss(out[t.name], batch) for t in tasks)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        return time.perf_counter() - t0
+
+    step()
+    return step

@@ -19,9 +19,8 @@ import statistics
 import time
 
 import torch
-from _batch import phbs_batch
+from _batch import phbs_batch, quick_network
 
-from mtlpose.model.network import build_network
 from mtlpose.weighting.base import StepContext
 from mtlpose.weighting.ew import EW
 from mtlpose.weighting.gradnorm import GradNorm
@@ -38,12 +37,7 @@ def main() -> None:
     tasks, batch = phbs_batch(args.size, args.batch)
 
     def variant(name: str):
-        net = build_network(
-            tasks,
-            backbone={"name": "tf_efficientnet_lite0", "pretrained": "lite0", "freeze": 4},
-            neck={"width": 32, "depth": 3},
-            channels_last=True,
-        )
+        net = quick_network(tasks, channels_last=True)
         params = [p for p in net.parameters() if p.requires_grad]
         opt = torch.optim.AdamW(params, lr=1e-3, fused=True)
         strategy = (

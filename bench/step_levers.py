@@ -17,12 +17,9 @@ import argparse
 import itertools
 import json
 import statistics
-import time
 
 import torch
-from _batch import phbs_batch
-
-from mtlpose.model.network import build_network
+from _batch import ew_step, phbs_batch, quick_network
 
 
 def main() -> None:
@@ -37,26 +34,8 @@ def main() -> None:
     tasks, batch = phbs_batch(args.size, args.batch)
 
     def variant(channels_last: bool, freeze: int, fused: bool):
-        net = build_network(
-            tasks,
-            backbone={"name": "tf_efficientnet_lite0", "pretrained": "lite0", "freeze": freeze},
-            neck={"width": 32, "depth": 3},
-            channels_last=channels_last,
-        )
-        opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=1e-3, fused=fused)
-
-        def step() -> float:
-            t0 = time.perf_counter()
-            out = net(batch["image"])
-            loss = sum(t.loss(out[t.name], batch) for t in tasks)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
-            return time.perf_counter() - t0
-
-        step()  # warm-up
-        return step
+        net = quick_network(tasks, freeze=freeze, channels_last=channels_last)
+        return ew_step(net, tasks, batch, fused=fused)
 
     names = list(itertools.product((False, True), args.freeze, (False, True)))
     steps = {n: variant(*n) for n in names}

@@ -12,6 +12,7 @@ bn_momentum:                 # null keeps SPNv2's (neck 0.01, heads 0.003); shor
   neck: null
   heads: null
 channels_last: true          # NHWC convolutions: same results, faster on CPU (and with AMP on GPU)
+fast_depthwise: true         # CPU: depthwise weight gradients oneDNN is slow at, by a faster route (same values)
 optim:                       # MTLModule's optimisation arguments
   optimizer:
     _target_: torch.optim.AdamW

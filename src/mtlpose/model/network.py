@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
+from mtlpose.model import depthwise
 from mtlpose.model.backbone import Backbone
 from mtlpose.model.bifpn import BiFPN
 
@@ -93,6 +94,7 @@ def build_network(
     neck: Mapping,
     bn_momentum: Mapping | None = None,
     channels_last: bool = False,
+    fast_depthwise: bool = True,
 ) -> MultiTaskNet:
     """Build the network for a set of (set-up) tasks.
 
@@ -105,6 +107,9 @@ def build_network(
             one (e.g. 0.1): at 0.003 the running statistics need ~1000 steps to settle.
         channels_last: NHWC memory format for the convolutions (the same function; on a CPU the
             depthwise convolutions of EfficientNet run ~1.4x faster, see ``bench/train_step.py``).
+        fast_depthwise: the weight gradient of depthwise convolutions that oneDNN computes slowly
+            (5x5 kernels, maps of 2x2 or less) by another route on CPU (:mod:`mtlpose.model.depthwise`):
+            the same gradient, ~0.9x the quick training step (``bench/depthwise.py``).
     """
     bb = Backbone(**backbone)
     fpn = BiFPN(bb.channels, int(neck["width"]), int(neck["depth"]))
@@ -119,4 +124,6 @@ def build_network(
             for layer in mod.modules():
                 if isinstance(layer, nn.BatchNorm2d):
                     layer.momentum = float(m)
+    if fast_depthwise:
+        depthwise.speed_up(net)
     return net.to(memory_format=torch.channels_last) if channels_last else net
