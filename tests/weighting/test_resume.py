@@ -18,9 +18,9 @@ def _strategy(state_dict):
     return {k[len(PREFIX) :]: v for k, v in state_dict.items() if k.startswith(PREFIX)}
 
 
-def _stopped_then_resumed(train_config, out, name, epochs):
+def _stopped_then_resumed(train_config, out, name, epochs, *overrides):
     """(state at the resume point, state of the finished run) of a run stopped before its last epoch."""
-    cfg = [f"weighting={name}", f"trainer.max_epochs={epochs}", "data.batch_size=8"]
+    cfg = [f"weighting={name}", f"trainer.max_epochs={epochs}", "data.batch_size=8", *overrides]
     crash = [
         f"+callbacks.crash._target_={CrashAtEpoch.__module__}.CrashAtEpoch",
         f"+callbacks.crash.epoch={epochs - 1}",
@@ -48,10 +48,15 @@ def test_value_dwa_resume_continues_history(train_config, tmp_path):
 
 
 @pytest.mark.slow
-def test_value_gradnorm_resume_keeps_initial_losses_and_logits(train_config, tmp_path):
-    first, resumed = _stopped_then_resumed(train_config, tmp_path / "gradnorm", "gradnorm", 2)
+@pytest.mark.parametrize("initial_loss", ["epoch_mean", "first_step"])
+def test_value_gradnorm_resume_keeps_initial_losses_and_logits(train_config, tmp_path, initial_loss):
+    """L(0) from the epoch-0 mean (epoch 0 trains with weights 1) or from the first step."""
+    epochs = 3 if initial_loss == "epoch_mean" else 2
+    first, resumed = _stopped_then_resumed(
+        train_config, tmp_path / "gradnorm", "gradnorm", epochs, f"weighting.initial_loss={initial_loss}"
+    )
     assert first["has_initial"] and (first["initial_losses"] > 0).all()
-    assert first["logits.steps"] == 2  # 16 images, batch 8
+    assert first["logits.steps"] == 2  # 16 images, batch 8: the GradNorm steps before the last epoch
     assert not torch.allclose(first["logits.value"], torch.zeros(2))
     torch.testing.assert_close(resumed["initial_losses"], first["initial_losses"])  # not re-taken
     assert resumed["logits.steps"] == 4

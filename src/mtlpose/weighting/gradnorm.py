@@ -44,10 +44,13 @@ class GradNorm(Weighting):
     State (checkpointed buffers): the logits and their Adam moments, ``L(0)``. With one task the
     weight is 1 and no norm is computed.
 
-    ``initial_loss``: ``first_step`` (default) takes ``L(0)`` from the first training step, so the
-    weights adapt from the start, which matters for the short schedules of a sweep; the untrained
-    network's loss scale dominates the first batch, so one batch is representative enough.
-    ``epoch_mean`` uses the mean of epoch 0 (less noisy) and trains epoch 0 with weights 1.
+    ``initial_loss``: ``first_step`` takes ``L(0)`` from the first training step (the paper's
+    ``L_i(0)``), so the weights adapt from the start. ``epoch_mean`` (LibMTL's choice, the grids')
+    uses the mean of epoch 0 and trains epoch 0 with weights 1. An untrained head's first loss is
+    not its scale during training: at the quick profile H's first loss is 3.2x its epoch-0 mean
+    (P's 1.5x, S's 1.7x, B's 1.4x), so from the first step H reads as the fastest learner and
+    loses weight: 0.14-0.15 at the end of PHS against 0.30-0.34 from the epoch-0 mean, and PHS's
+    H median 0.57-0.59 against 0.47-0.50 (two seeds each; PB's and PBS's P alike within the seeds).
 
     ``update_every``: the paper updates the weights every step (1). The T partial backward passes
     cost one extra backward through all heads, which is large when the heads are (SPNv2's map heads
