@@ -13,8 +13,8 @@ Choices where implementations differ (see the strategy's docstring):
   renormalised after each step, which can go negative;
 * optimiser: an internal Adam on ``s`` (own learning rate, no weight decay), stepped every step
   inside :meth:`GradNorm.backward`, independent of the model's optimiser, scheduler and clipping;
-* ``L(0)``: the first step's losses (the paper's ``L_i(0)``), or optionally the epoch-0 mean
-  (LibMTL, which trains epoch 0 with equal weights).
+* ``L(0)``: the epoch-0 mean (LibMTL, which trains epoch 0 with equal weights; the config's
+  default), or the first step's losses (the paper's ``L_i(0)``).
 """
 
 from __future__ import annotations
