@@ -3,6 +3,7 @@ step, as the step benchmarks time them."""
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 import time
 from collections.abc import Callable
@@ -56,3 +57,18 @@ def ew_step(net, tasks, batch, *, fused: bool = True) -> Callable[[], float]:
 
     step()
     return step
+
+
+def step_args(doc: str, rounds: int, extra=None) -> argparse.Namespace:
+    """The step benchmarks' options (input size, batch, threads, rounds; ``extra(parser)`` adds a
+    script's own), parsed, with torch's thread count set."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--size", type=int, default=96)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=rounds)
+    if extra is not None:
+        extra(ap)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    return args

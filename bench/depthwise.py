@@ -10,13 +10,12 @@ the two interleaved round by round so that drift on a shared CPU hits both alike
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
 
 import torch
 import torch.nn.functional as F
-from _batch import ew_step, phbs_batch, quick_network
+from _batch import ew_step, phbs_batch, quick_network, step_args
 
 from mtlpose.model import depthwise
 
@@ -86,13 +85,7 @@ def steps(size: int, batch: int, rounds: int) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=96)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--rounds", type=int, default=12)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    args = step_args(__doc__, rounds=12)
     weight_grads(args.batch)
     steps(args.size, args.batch, args.rounds)
 

@@ -13,13 +13,12 @@ to EW's.
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import time
 
 import torch
-from _batch import phbs_batch, quick_network
+from _batch import phbs_batch, quick_network, step_args
 
 from mtlpose.weighting.base import StepContext
 from mtlpose.weighting.ew import EW
@@ -27,13 +26,7 @@ from mtlpose.weighting.gradnorm import GradNorm
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=96)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--rounds", type=int, default=10)
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    args = step_args(__doc__, rounds=10)
     tasks, batch = phbs_batch(args.size, args.batch)
 
     def variant(name: str):

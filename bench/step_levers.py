@@ -13,24 +13,17 @@ nothing-frozen, per-tensor-AdamW step.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import statistics
 
-import torch
-from _batch import ew_step, phbs_batch, quick_network
+from _batch import ew_step, phbs_batch, quick_network, step_args
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=96)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--rounds", type=int, default=8)
-    ap.add_argument("--freeze", type=int, nargs="+", default=[0, 4])
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    args = step_args(
+        __doc__, rounds=8, extra=lambda ap: ap.add_argument("--freeze", type=int, nargs="+", default=[0, 4])
+    )
     tasks, batch = phbs_batch(args.size, args.batch)
 
     def variant(channels_last: bool, freeze: int, fused: bool):

@@ -65,7 +65,8 @@ def test_the_stock_path_where_the_route_does_not_apply():
     with torch.no_grad():  # inference
         assert conv(x).grad_fn is None
     with torch.autocast("cpu", dtype=torch.bfloat16):  # mixed precision: torch's own
-        assert conv(x).dtype == torch.bfloat16
+        y = conv(x)
+        assert y.dtype == torch.bfloat16 and type(y.grad_fn).__name__ != "_DepthwiseConvBackward"
     y = depthwise.depthwise_conv2d(x.double(), w.double(), None, (1, 1), (2, 2), (1, 1))
     assert type(y.grad_fn).__name__ != "_DepthwiseConvBackward"  # float64: torch's own
     w3 = torch.randn(8, 1, 3, 3, requires_grad=True)  # oneDNN's own fast kernel: 3x3 on 3x3

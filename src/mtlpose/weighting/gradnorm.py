@@ -145,7 +145,8 @@ class GradNorm(Weighting):
                     ctx.loss_of(losses, k) * scale, [*feats, *head], retain_graph=True, allow_unused=True
                 )
                 g_feats = [
-                    torch.zeros_like(f) if g is None else g for g, f in zip(grads, feats, strict=False)
+                    torch.zeros_like(f) if g is None else g
+                    for g, f in zip(grads[: len(feats)], feats, strict=True)
                 ]
                 g_layer = torch.autograd.grad(feats, layer, g_feats, retain_graph=True, allow_unused=True)
                 rows.append(flat_gradient(g_layer, layer).float())
