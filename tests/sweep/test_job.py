@@ -119,3 +119,48 @@ def test_a_finished_cell_started_again_in_its_folder_is_reused_not_retrained(
     runs = client.search_runs([tracking.experiment_id(client, "jobs")])
     assert sorted(r.info.status for r in runs) == ["FINISHED", "FINISHED"]
     assert sum("reused_from" in r.data.tags for r in runs) == 1
+
+
+def test_an_interrupt_during_a_store_write_is_raised_when_the_write_is_done(tmp_path):
+    """The job's SIGTERM handler: immediate outside a write; inside one (a metric logged by the run's
+    logger) the write completes first, and the interrupt follows it. A KeyboardInterrupt inside a
+    sqlite write would leave the connection holding the lock that the cell's KILLED record needs."""
+    import os
+    import signal
+
+    from mtlpose.training.callbacks import RunLogger
+    from mtlpose.training.store import uninterrupted
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    try:
+        signal.signal(signal.SIGTERM, job._sigterm_as_interrupt)
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):
+            os.kill(os.getpid(), signal.SIGTERM)
+            pytest.fail("the interrupt outside a write was not raised at once")
+        signal.signal(signal.SIGTERM, job._sigterm_as_interrupt)
+        done = []
+        with pytest.raises(KeyboardInterrupt, match="signal 15"):
+            with uninterrupted():
+                os.kill(os.getpid(), signal.SIGTERM)
+                done.append("rest of the write")
+        assert done == ["rest of the write"]
+
+        uri = empty_store(tmp_path / "mlflow.db")
+        logger = RunLogger(experiment_name="it", tracking_uri=uri)
+        real = logger.experiment.log_batch
+
+        def log_batch(*args, **kwargs):  # the signal arrives in the middle of the store's write
+            os.kill(os.getpid(), signal.SIGTERM)
+            real(*args, **kwargs)
+            done.append("logged")
+
+        logger.experiment.log_batch = log_batch
+        signal.signal(signal.SIGTERM, job._sigterm_as_interrupt)
+        with pytest.raises(KeyboardInterrupt):
+            logger.log_metrics({"train/loss": 1.0}, step=0)
+        assert done[-1] == "logged"
+        history = tracking.client_for(uri).get_metric_history(logger.run_id, "train/loss")
+        assert [m.value for m in history] == [1.0]
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -21,6 +21,7 @@ from mtlpose import runs
 from mtlpose.sweep import lifecycle, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
+from mtlpose.training import store
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +34,12 @@ INTERRUPTS = (signal.SIGTERM, signal.SIGHUP)  # SIGINT raises KeyboardInterrupt 
 def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`, a closed terminal: KILLED like Ctrl-C
     for s in (*INTERRUPTS, signal.SIGINT):  # one interrupt: recording KILLED is not cut short
         signal.signal(s, signal.SIG_IGN)
-    raise KeyboardInterrupt(f"signal {signum}")
+
+    def interrupt():
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    if not store.writing(interrupt):  # inside a store write: raised when it is done
+        interrupt()
 
 
 def resume_epoch(out: Path) -> int | None:

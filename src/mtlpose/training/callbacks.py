@@ -24,6 +24,7 @@ from mtlpose import runs
 from mtlpose.data.format import describe
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.prior import prior_metrics
+from mtlpose.training.store import uninterrupted
 
 __all__ = ["WEIGHTS", "EpochCurve", "References", "RunLogger", "RunParams", "TestOutputs", "Timings"]
 
@@ -236,6 +237,10 @@ class RunLogger(MLFlowLogger):
     """
 
     records_failure = True
+
+    def log_metrics(self, metrics, step=None) -> None:  # every step: an interrupt waits for the write
+        with uninterrupted():
+            super().log_metrics(metrics, step)
 
     def finalize(self, status: str = "success") -> None:
         if status == "failed" and not self.records_failure:

@@ -2,10 +2,12 @@
 client (a new sqlite store created under a lock), the experiment, and the run of a training
 started on its own (a new run with the cell's tags, or the saved one of a training that resumes).
 The sweep (:mod:`mtlpose.sweep.tracking`) opens its cells' runs through the same functions.
+Writes in a training's hot path run :func:`uninterrupted`, so an interrupt lands between them.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import urllib.error
 import urllib.request
@@ -27,9 +29,39 @@ __all__ = [
     "resumable",
     "saved_run_id",
     "start_run",
+    "uninterrupted",
+    "writing",
 ]
 
 log = logging.getLogger(__name__)
+
+_writes = {"depth": 0, "pending": None}  # the main thread's write in progress, an interrupt it holds
+
+
+@contextlib.contextmanager
+def uninterrupted():
+    """A store write an interrupt must not cut: a signal handler that asks :func:`writing` hands
+    its interrupt here, raised when the write is done. A KeyboardInterrupt raised inside a sqlite
+    write leaves the process's connection holding the database lock, and the job's own record of
+    the interrupt then waits on that lock until the process is ended (its cell left RUNNING)."""
+    _writes["depth"] += 1
+    try:
+        yield
+    finally:
+        _writes["depth"] -= 1
+        if not _writes["depth"] and _writes["pending"] is not None:
+            pending, _writes["pending"] = _writes["pending"], None
+            pending()
+
+
+def writing(then) -> bool:
+    """Whether a write of :func:`uninterrupted` is in progress; if so, ``then()`` runs (raises) when
+    it ends, and the caller must not interrupt now."""
+    if not _writes["depth"]:
+        return False
+    _writes["pending"] = then
+    return True
+
 
 RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
 SQLITE = "sqlite:///"
