@@ -189,3 +189,29 @@ def test_value_decode_picks_best_anchor_and_loss_zero_at_truth():
 def test_error_anchor_count():
     with pytest.raises(InstantiationException, match="num_anchors"):
         make_task(num_anchors=3)
+
+
+def test_value_pose_subnets_and_decoding_stay_fp32_under_bf16_autocast():
+    """Under bf16 autocast (the paper profile's precision) the rotation and translation subnets and
+    the decoding run in fp32: on fixed features the depth is within 1 mm of the fp32 network's, the
+    rotation within 1e-5, while the class logits (left to autocast) are bf16."""
+    torch.manual_seed(0)
+    task = make_task(depth_offset_m=12.0)
+    # batch statistics (an untrained head's running ones shrink its maps 250x): raw depths of
+    # decimetres to metres, as a trained head's
+    head = task.build_head(16, [4, 8, 16, 32, 64, 128]).train()
+    feats = [torch.randn(2, 16, s, s) for s in (16, 8, 4, 2, 1, 1)]
+    K = torch.from_numpy(Camera(64, 64, 35.0).K).float()
+    batch = {"K": K.expand(2, 3, 3)}
+    with torch.no_grad():
+        ref = head(feats)
+        want = task.decode(ref, batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            pred = head(feats)
+            got = task.decode(pred, batch)
+    assert ref["trans"][..., 2].abs().max() > 1  # bf16 would round such raw depths by mm to cm
+    assert pred["anchor_logits"].dtype == torch.bfloat16
+    assert pred["trans"].dtype == torch.float32 and got["t"].dtype == torch.float32
+    assert (got["t"][:, 2] - want["t"][:, 2]).abs().max() < 1e-3
+    assert (pred["trans"][..., 2] - ref["trans"][..., 2]).abs().max() < 1e-3
+    assert (pred["rot6d"] - ref["rot6d"]).abs().max() < 1e-5

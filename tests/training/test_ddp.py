@@ -11,8 +11,9 @@ import mlflow
 import numpy as np
 import pytest
 
+from mtlpose.data.format import read_split
 from mtlpose.training.train import train
-from tests.training.test_train import overrides
+from tests.overrides import train_overrides as overrides
 
 
 @pytest.mark.slow
@@ -24,6 +25,7 @@ def test_ddp_spawn_two_ranks(toy_root, tmp_path, make_cfg):
         "trainer.strategy=ddp_spawn",
         "trainer.devices=2",
         "trainer.accelerator=cpu",
+        "trainer.limit_train_batches=1.0",  # every batch: the steps of an epoch are the global batch's
     )
     metrics = train(make_cfg(overrides(toy_root, out, db, *extra)))
     rows = list(csv.DictReader((out / "test_per_image.csv").open()))
@@ -33,3 +35,6 @@ def test_ddp_spawn_two_ranks(toy_root, tmp_path, make_cfg):
         assert metrics[f"test/{code}/speed_median"] == pytest.approx(np.median(speeds))
     run = mlflow.MlflowClient(f"sqlite:///{db}").get_run((out / "mlflow_run_id.txt").read_text())
     assert run.info.status == "FINISHED" and "weight/P" in run.data.metrics
+    # data.batch_size=4 is the global batch: 2 images a rank, one process's 16 / 4 steps an epoch
+    assert run.data.metrics["train/steps"] == len(read_split(toy_root, "train")) // 4
+    assert run.data.params["batch_per_rank"] == "2" and run.data.params["sync_batchnorm"] == "True"

@@ -45,9 +45,28 @@ def test_cpu_configs_pass_without_cuda(no_cuda, trainer):
     require_accelerator(_trainer(**trainer))
 
 
-def test_gpu_config_passes_with_cuda(monkeypatch):
+def _gpu(monkeypatch, capability):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(
+        torch.cuda, "is_bf16_supported", lambda including_emulation=True: capability >= (8, 0)
+    )
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda device=None: capability)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda device=None: "Tesla V100-SXM2-32GB")
+
+
+def test_gpu_config_passes_with_cuda(monkeypatch):
+    _gpu(monkeypatch, (9, 0))
     require_accelerator(_trainer(accelerator="gpu", precision="bf16-mixed"))
+
+
+@pytest.mark.parametrize("accelerator", ["gpu", "auto"])
+def test_bf16_on_a_gpu_without_it_names_16_mixed(monkeypatch, accelerator):
+    _gpu(monkeypatch, (7, 0))
+    with pytest.raises(AcceleratorUnavailableError, match=r"compute capability 8\.0.*V100.* 7\.0") as err:
+        require_accelerator(_trainer(accelerator=accelerator, precision="bf16-mixed"))
+    assert "trainer.precision=16-mixed" in str(err.value)
+    require_accelerator(_trainer(accelerator=accelerator, precision="16-mixed"))  # what it names runs
+    require_accelerator(_trainer(accelerator="cpu", precision="bf16-mixed"))  # the CPU's bf16 is not asked
 
 
 def _named_overrides(msg: str) -> list[list[str]]:

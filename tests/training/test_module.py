@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from mtlpose.paths import CONF
+from mtlpose.training.module import MTLModule
 from mtlpose.training.train import build as train_build
 from mtlpose.weighting.base import Weighting
 from tests.conftest import compose_config
@@ -171,3 +172,37 @@ def test_gradnorm_walks_each_head_once_with_the_two_pass_gradients(batch, make_c
 
     ctx.task_params = ctx.task_params[1:]  # a parameter no task owns: the two-pass order instead
     assert not _walks_heads_once(ctx, layer)
+
+
+@pytest.mark.parametrize("fused", [True, False])
+@pytest.mark.parametrize("scale", [None, 1024.0])  # bf16 (no scaler) and 16-mixed (a loss scaler)
+def test_value_clipping_acts_on_true_gradients_with_any_optimizer_and_precision(fused, scale):
+    """The module clips itself: a fused AdamW (one Lightning's clipping refuses under mixed precision)
+    is unscaled first and steps once with the clipped true gradients, as a plain AdamW on them."""
+    from types import SimpleNamespace
+
+    torch.manual_seed(0)
+    true_grads = [torch.randn(5, 3) * 4, torch.randn(7) * 4]  # total norm ~20: clipped to 1
+    params = [torch.nn.Parameter(torch.randn_like(g)) for g in true_grads]
+    start = [p.detach().clone() for p in params]
+    opt = torch.optim.AdamW(params, lr=0.1, fused=fused)
+    scaler = torch.amp.GradScaler("cpu", init_scale=scale) if scale else None
+    if scaler is not None:
+        scaler.scale(torch.zeros(()))  # its scale tensor exists once a loss was scaled
+    for p, g in zip(params, true_grads, strict=True):
+        p.grad = g * (scale or 1.0)
+    fake = SimpleNamespace(
+        grad_clip=1.0, trainer=SimpleNamespace(precision_plugin=SimpleNamespace(scaler=scaler))
+    )
+    if scaler is not None and not fused:
+        scaler.unscale_(opt)  # Lightning does it before the hook for an optimizer that cannot
+    MTLModule.on_before_optimizer_step(fake, opt)
+    (scaler.step(opt) if scaler is not None else opt.step())
+    # the reference: the true gradients clipped by hand to norm 1, one plain AdamW step
+    norm = torch.sqrt(sum((g**2).sum() for g in true_grads))
+    ref = [torch.nn.Parameter(s.clone()) for s in start]
+    for r, g in zip(ref, true_grads, strict=True):
+        r.grad = g / norm
+    torch.optim.AdamW(ref, lr=0.1).step()
+    for p, r in zip(params, ref, strict=True):
+        torch.testing.assert_close(p.detach(), r.detach(), rtol=1e-5, atol=1e-6)

@@ -15,27 +15,11 @@ from mtlpose.model.network import count_params as n_params
 from mtlpose.tasks.pose import PoseHead
 from mtlpose.training.guards import TaskSetError
 from mtlpose.training.prior import prior_metrics
-from mtlpose.training.train import load_run, train
+from mtlpose.training.train import build, load_run, train
 from tests.overrides import TINY_MODEL
-from tests.stores import empty_store
+from tests.overrides import train_overrides as overrides
 
 TINY = TINY_MODEL
-
-
-def overrides(root, out, db, *extra):
-    return [
-        f"data.root={root}",
-        f"paths.output_dir={out}",
-        f"tracking.uri={empty_store(db)}",
-        "experiment=quick",
-        *TINY,
-        "trainer.max_epochs=1",
-        "trainer.check_val_every_n_epoch=1",  # the quick profile validates every third epoch
-        "trainer.limit_train_batches=2",
-        "data.batch_size=4",
-        "trainer.log_every_n_steps=1",
-        *extra,
-    ]
 
 
 @pytest.mark.slow
@@ -223,3 +207,53 @@ def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg
         train(make_cfg(overrides(toy_root, tmp_path / "b", db, "tasks=h", stop)))
     (own,) = [r for r in client.search_runs([exp_id]) if r.info.run_id != owned]
     assert own.info.status == "FAILED"
+
+
+@pytest.mark.slow
+def test_a_failing_figure_costs_neither_the_weights_nor_the_run(
+    toy_root, tmp_path, make_cfg, monkeypatch, caplog
+):
+    """The figure comes after the weights, and its failure is a warning in the run's log."""
+    import mtlpose.training.callbacks as callbacks
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("can't convert cuda:0 device type tensor to numpy")
+
+    monkeypatch.setattr(callbacks, "prediction_figure", broken)
+    out, db = tmp_path / "run", tmp_path / "mlflow.db"
+    cfg = make_cfg(overrides(toy_root, out, db, "tasks=p"))
+    with caplog.at_level("WARNING", logger="mtlpose.training.callbacks"):
+        train(cfg)
+    assert "the qualitative figure failed (RuntimeError: can't convert cuda:0" in caplog.text
+    client = mlflow.MlflowClient(f"sqlite:///{db}")
+    run_id = (out / "mlflow_run_id.txt").read_text()
+    assert client.get_run(run_id).info.status == "FINISHED"
+    assert [a.path for a in client.list_artifacts(run_id, "model")] == ["model/weights.pt"]
+    assert client.list_artifacts(run_id, "figures") == []
+    saved = client.download_artifacts(run_id, "model/weights.pt", str(tmp_path))
+    build(cfg)[0].load_state_dict(torch.load(saved, weights_only=True)["state_dict"])  # the whole network
+
+
+@pytest.mark.parametrize(
+    ("trainer", "world"),
+    [
+        ({"devices": 1}, 1),
+        ({"devices": 4, "num_nodes": 2}, 8),
+        ({"devices": [0, 2]}, 2),
+        ({"devices": "0,1,3"}, 3),
+        ({"devices": "auto", "accelerator": "cpu"}, 1),
+        ({"devices": -1, "accelerator": "cpu"}, 1),
+    ],
+)
+def test_value_world_size_of_a_trainer_config(trainer, world):
+    from mtlpose.training.train import world_size_of
+
+    assert world_size_of(trainer) == world
+
+
+def test_value_the_global_batch_divides_among_the_ranks():
+    from mtlpose.training.train import per_rank_batch
+
+    assert per_rank_batch(16, 1) == 16 and per_rank_batch(16, 4) == 4
+    with pytest.raises(ValueError, match=r"data.batch_size=16 is the global batch .* 3 training processes"):
+        per_rank_batch(16, 3)

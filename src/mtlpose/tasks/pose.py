@@ -85,19 +85,32 @@ class PoseHead(nn.Module):
         cls, rot, trans = [], [], []
         for level, x in enumerate(feats[1:]):
             cls.append(flatten_anchors(self.cls_out(self.cls_body(x, level)), A, 1)[..., 0])
-            f = self.rot_body(x, level)
-            r = self.rot_out(f)
-            for it in range(self.num_iter):
-                r = r + self.rot_refine_out(self.rot_refine(torch.cat([f, r], 1), level, it))
-            rot.append(flatten_anchors(r, A, 6))
-            f = self.trans_body(x, level)
-            xy, z = self.trans_xy(f), self.trans_z(f)
-            for it in range(self.num_iter):
-                g = self.trans_refine(torch.cat([f, xy, z], 1), level, it)
-                xy = xy + self.trans_refine_xy(g)
-                z = z + self.trans_refine_z(g)
-            trans.append(torch.cat([flatten_anchors(xy, A, 2), flatten_anchors(z, A, 1)], -1))
+            with full_precision(x):  # the pose subnets in fp32 under AMP (see full_precision)
+                r, t = self._pose_level(x.float(), level)
+            rot.append(r)
+            trans.append(t)
         return {"anchor_logits": torch.cat(cls, 1), "rot6d": torch.cat(rot, 1), "trans": torch.cat(trans, 1)}
+
+    def _pose_level(self, x: Tensor, level: int) -> tuple[Tensor, Tensor]:
+        A = self.num_anchors
+        f = self.rot_body(x, level)
+        r = self.rot_out(f)
+        for it in range(self.num_iter):
+            r = r + self.rot_refine_out(self.rot_refine(torch.cat([f, r], 1), level, it))
+        f = self.trans_body(x, level)
+        xy, z = self.trans_xy(f), self.trans_z(f)
+        for it in range(self.num_iter):
+            g = self.trans_refine(torch.cat([f, xy, z], 1), level, it)
+            xy = xy + self.trans_refine_xy(g)
+            z = z + self.trans_refine_z(g)
+        return flatten_anchors(r, A, 6), torch.cat([flatten_anchors(xy, A, 2), flatten_anchors(z, A, 1)], -1)
+
+
+def full_precision(x: Tensor):
+    """Autocast off on ``x``'s device. The rotation and translation subnets and the pose decoding run
+    in fp32 under mixed precision: the depth is ``offset + scale * raw_z`` around 12 m, and a bf16
+    ``raw_z`` (8 bits of mantissa) would quantise it in steps of centimetres."""
+    return torch.autocast(x.device.type, enabled=False)
 
 
 def rot6d_to_matrix(x: Tensor) -> Tensor:
@@ -224,6 +237,10 @@ class PoseTask(AnchoredTask):
         return R, t
 
     def loss(self, pred, batch) -> Tensor:
+        with full_precision(pred["trans"]):
+            return self._loss(pred, batch)
+
+    def _loss(self, pred, batch) -> Tensor:
         boxes, strides = self._anchors(pred, batch)
         # fp32 here: SPNv2 forces the anchor losses and decoding to fp32 under AMP.
         state = self.assign(boxes, batch["box"])
@@ -238,6 +255,10 @@ class PoseTask(AnchoredTask):
     def decode(self, pred, batch) -> dict[str, Tensor]:
         """Pose of the highest-scoring anchor: ``R`` (B, 3, 3), ``t`` (B, 3) m, ``ok`` (B,) all True,
         ``anchor`` (B,) its index, ``score`` (B,) its probability."""
+        with full_precision(pred["trans"]):
+            return self._decode(pred, batch)
+
+    def _decode(self, pred, batch) -> dict[str, Tensor]:
         boxes, strides = self._anchors(pred, batch)
         logits = pred["anchor_logits"].float()
         best = logits.argmax(dim=1)

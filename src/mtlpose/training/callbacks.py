@@ -177,12 +177,11 @@ class TestOutputs(L.Callback):
         runs.write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if runs.is_test_key(k)}
         (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
-        batch = next(iter(dm.test_loaders()[0]))
-        batch = {k: v.to(pl_module.device) for k, v in batch.items()}
-        figure = prediction_figure(pl_module, batch, out / runs.FIGURES_DIR / "qualitative.png")
+        # the weights first: nothing after them (a figure, an artifact upload) may cost the training
         weights = out / WEIGHTS
         weights.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"state_dict": pl_module.state_dict()}, weights)
+        torch.save({"state_dict": {k: v.detach().cpu() for k, v in pl_module.state_dict().items()}}, weights)
+        figure = self._figure(pl_module, dm, out / runs.FIGURES_DIR / "qualitative.png")
         client, run_id = _mlflow(trainer)
         if client is None:
             return
@@ -193,11 +192,22 @@ class TestOutputs(L.Callback):
             (out / "epochs.csv", runs.EVAL_DIR),
             (figure, runs.FIGURES_DIR),
         ):
-            if path.is_file():
+            if path is not None and path.is_file():
                 client.log_artifact(run_id, str(path), where)
         if self.log_model:
             client.log_artifact(run_id, str(weights), str(WEIGHTS.parent))
             weights.unlink()  # one copy: the run's artifact
+
+    @staticmethod
+    def _figure(pl_module, dm, path: Path) -> Path | None:
+        """The qualitative figure of the first test batch; a failure is a warning in the run's log."""
+        try:
+            return prediction_figure(pl_module, next(iter(dm.test_loaders()[0])), path)
+        except Exception as e:  # noqa: BLE001 - a figure is not worth the run
+            log.warning(
+                "the qualitative figure failed (%s: %s); the run goes on without it", type(e).__name__, e
+            )
+            return None
 
 
 class Timings(L.Callback):

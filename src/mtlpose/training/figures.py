@@ -31,6 +31,9 @@ def prediction_figure(module, batch: dict, path: str | Path, index: int = 0) -> 
     batch = {k: v.to(module.device) for k, v in batch.items()}
     with torch.no_grad():
         _, _, decoded = module.evaluate_batch(batch)
+    # what leaves torch (numpy, OpenCV, matplotlib) works on CPU copies, whatever the module's device
+    batch = {k: v.detach().cpu() for k, v in batch.items()}
+    decoded = {c: {k: v.detach().cpu() for k, v in d.items()} for c, d in decoded.items()}
     image = (batch["image"][index].permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8).copy()
     panels = [("input", image, image)]
     for t in module.tasks:

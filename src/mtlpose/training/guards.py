@@ -65,7 +65,9 @@ def check_tasks(tasks, info, conf_dir: Path = CONF) -> None:
 
 # Overrides that make a GPU profile (e.g. experiment=paper) run on a CPU:
 CPU_OVERRIDES = ("trainer=default",)  # the CPU trainer (accelerator auto, 32-bit)
-CPU_OVERRIDES_KEEP = ("trainer.accelerator=cpu", "trainer.precision=32-true")  # the profile's other keys kept
+CPU_OVERRIDES_KEEP = (
+    "trainer.accelerator=cpu",
+)  # the profile's other keys kept (bf16 autocast runs on a CPU)
 
 _CUDA_ACCELERATORS = {"gpu", "cuda"}
 # Lightning refuses these precisions on a CPU (fp16 AMP has no CPU path; Transformer Engine is CUDA only).
@@ -89,6 +91,8 @@ def require_accelerator(trainer_cfg: Mapping) -> None:
     precision = str(trainer_cfg.get("precision", "32-true")).lower()
     wants_gpu = accelerator in _CUDA_ACCELERATORS
     wants_cuda_precision = precision in _CUDA_PRECISIONS
+    if torch.cuda.is_available() and accelerator in (*_CUDA_ACCELERATORS, "auto"):
+        _require_bf16(precision)
     if not (wants_gpu or wants_cuda_precision) or torch.cuda.is_available():
         return
     if accelerator == "gpu" and not wants_cuda_precision and torch.backends.mps.is_available():
@@ -104,4 +108,18 @@ def require_accelerator(trainer_cfg: Mapping) -> None:
         "(torch.cuda.is_available() is False). To run on this machine's CPU, add "
         f"`{' '.join(CPU_OVERRIDES)}` (the CPU trainer), or `{' '.join(CPU_OVERRIDES_KEEP)}` "
         "(the profile's other trainer settings kept); a GPU profile is slow on a CPU."
+    )
+
+
+def _require_bf16(precision: str) -> None:
+    """bf16 needs compute capability 8.0 (Ampere) or newer; older GPUs would emulate it slowly or fail."""
+    if not precision.startswith("bf16"):
+        return
+    if torch.cuda.is_bf16_supported(including_emulation=False):
+        return
+    major, minor = torch.cuda.get_device_capability()
+    raise AcceleratorUnavailableError(
+        f"trainer.precision={precision} needs a GPU of compute capability 8.0 or newer (bf16); "
+        f"{torch.cuda.get_device_name()} has {major}.{minor}. Use trainer.precision=16-mixed "
+        "(fp16 with a loss scaler) or trainer.precision=32-true."
     )

@@ -182,10 +182,18 @@ class MTLModule(L.LightningModule):
         self.log_dict(logs, on_step=True, on_epoch=False, batch_size=B)
 
     def on_before_optimizer_step(self, optimizer) -> None:
-        # Lightning calls this inside opt.step(), after an AMP scaler has unscaled the gradients, so
-        # the clip acts on true gradient norms under 16-mixed too.
-        if self.grad_clip:
-            self.clip_gradients(optimizer, gradient_clip_val=self.grad_clip, gradient_clip_algorithm="norm")
+        # Lightning calls this inside opt.step(), after an AMP scaler has unscaled the gradients of an
+        # optimizer that does not unscale them itself. Lightning's own clipping refuses a fused
+        # optimizer under mixed precision (it would clip scaled gradients); here a fused one is
+        # unscaled first (GradScaler then skips its own unscale), and bf16 has no scaler at all, so
+        # the clip acts on true gradient norms with every optimizer and precision.
+        if not self.grad_clip:
+            return
+        scaler = getattr(getattr(self.trainer, "precision_plugin", None), "scaler", None)
+        if scaler is not None and getattr(optimizer, "_step_supports_amp_scaling", False):
+            scaler.unscale_(optimizer)
+        params = [p for group in optimizer.param_groups for p in group["params"] if p.grad is not None]
+        torch.nn.utils.clip_grad_norm_(params, self.grad_clip)
 
     def _no_sync(self):
         """DDP's reducer off for the backward passes inside (per-task passes average themselves)."""

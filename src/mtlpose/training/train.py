@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import shutil
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 
 import lightning as L
@@ -28,7 +29,7 @@ from mtlpose.training.callbacks import WEIGHTS, RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
-__all__ = ["build", "load_run", "train"]
+__all__ = ["build", "load_run", "per_rank_batch", "train", "world_size_of"]
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +87,34 @@ def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
     return Path(client.download_artifacts(run_id, WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-")))
 
 
+def world_size_of(trainer: Mapping) -> int:
+    """The training processes a trainer config starts: devices (a count, a list, ``-1``/``auto`` for
+    every visible GPU; one CPU process for ``auto`` on a CPU) times ``num_nodes``."""
+    devices, nodes = trainer.get("devices", "auto"), int(trainer.get("num_nodes") or 1)
+    gpu = str(trainer.get("accelerator", "auto")) in ("gpu", "cuda", "auto") and torch.cuda.is_available()
+    if isinstance(devices, list | tuple):
+        n = len(devices)
+    elif isinstance(devices, str) and "," in devices:
+        n = len([d for d in devices.split(",") if d.strip()])
+    elif str(devices).lstrip("-").isdigit():
+        n = int(devices)
+        n = (torch.cuda.device_count() if gpu else 1) if n == -1 else n
+    else:  # auto
+        n = torch.cuda.device_count() if gpu else 1
+    return max(n, 1) * nodes
+
+
+def per_rank_batch(batch_size: int, world: int) -> int:
+    """Each process's share of the global batch ``data.batch_size``; it must divide evenly."""
+    if batch_size % world:
+        raise ValueError(
+            f"data.batch_size={batch_size} is the global batch and must divide among the {world} "
+            f"training processes (trainer.devices x trainer.num_nodes): choose a batch size that is a "
+            f"multiple of {world}, or another number of devices"
+        )
+    return batch_size // world
+
+
 def _configure_torch(cfg: DictConfig) -> None:
     if cfg.get("torch_threads"):
         # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run 10x slower
@@ -106,12 +135,19 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     require_accelerator(cfg.trainer)
     _configure_torch(cfg)
     module, dm = build(cfg)
+    trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
+    world = world_size_of(trainer_args)
+    if world > 1:  # Table 1's batch is the global batch, whatever the number of processes
+        dm.batch_size = per_rank_batch(cfg.data.batch_size, world)
+        trainer_args["sync_batchnorm"] = True  # one batch's statistics, as on one device
+        log.info("%d processes: %d images a rank, %d a step", world, dm.batch_size, cfg.data.batch_size)
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
     logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
     if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
         logger.records_failure = run_id is None
+    if world > 1:
+        logger.log_hyperparams({"world_size": world, "batch_per_rank": dm.batch_size, "sync_batchnorm": True})
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
-    trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
         trainer_args["max_epochs"] = max(1, round(float(cfg.stop_after) * cfg.trainer.max_epochs))
     trainer = L.Trainer(
