@@ -62,14 +62,23 @@ class SweepCallback(Callback):
         return {**self.__dict__, "progress": None, "_handlers": {}}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
+        """The sweep's setup. Hydra turns a callback's Exception into a warning and launches the
+        jobs anyway (each then fails on its own, or waits in ray.init's retries): a setup that
+        fails ends the launch here, before any job starts, with its error."""
         try:
-            ray_check.check_ray_address(config.hydra.launcher)
-        except ray_check.RayUnreachable as e:
-            # Hydra turns a callback's Exception into a warning and goes on, here into ray.init's retries.
-            raise SystemExit(str(e)) from e
+            self._start(config)
+        except SystemExit:
+            raise
+        except Exception as e:  # noqa: BLE001 - re-raised as the exit Hydra lets through
+            known = isinstance(e, (ValueError, ray_check.RayUnreachable, tracking.TrackingUnreachable))
+            what = str(e) if known else f"{type(e).__name__}: {e}"
+            raise SystemExit(f"the sweep cannot start (no job was launched): {what}") from e
+
+    def _start(self, config: DictConfig) -> None:
+        refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
+        ray_check.check_ray_address(config.hydra.launcher)
         uri = config.tracking.uri
-        tracking.check_reachable(uri)
+        tracking.check_reachable(uri, experiment=config.tracking.experiment_name)
         client = tracking.client_for(uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)

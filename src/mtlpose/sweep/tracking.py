@@ -150,7 +150,7 @@ def cell_run(
     ``parent_id``: the sweep's parent run when the launching process names it (else found by
     ``sweep_id``). ``resumed_from_epoch``: the epoch the training goes on from, tagged on the run.
     """
-    check_reachable(cfg.tracking.uri)
+    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name)
     client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     cell = cell_of(cfg, choices)

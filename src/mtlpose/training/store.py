@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -71,13 +72,55 @@ class TrackingUnreachable(RuntimeError):
     """The tracking server does not answer: raised before any training starts."""
 
 
-def check_reachable(uri: str, timeout_s: float = 5.0) -> None:
-    """Fail fast on a tracking URI that cannot work (an HTTP server that does not answer)."""
+def _auth_header() -> dict[str, str]:
+    """The credentials MLflow's client would send (its environment variables)."""
+    import base64
+    import os
+
+    token = os.environ.get("MLFLOW_TRACKING_TOKEN")
+    if token:
+        return {"Authorization": f"Bearer {token}"}
+    user, password = os.environ.get("MLFLOW_TRACKING_USERNAME"), os.environ.get("MLFLOW_TRACKING_PASSWORD")
+    if user and password:
+        return {"Authorization": "Basic " + base64.b64encode(f"{user}:{password}".encode()).decode()}
+    return {}
+
+
+def _refusal(uri: str, code: int, body: str) -> str:
+    """What to do about an HTTP refusal of the tracking API."""
+    why = f"MLflow tracking server {uri} refuses the tracking API (HTTP {code}: {body[:200].strip()})"
+    if code == 403 and "host" in body.lower():
+        host = urllib.parse.urlsplit(uri).hostname
+        return (
+            f"{why}. The server accepts only the Host headers it allows: start it with "
+            f"--allowed-hosts naming {host!r} (e.g. --allowed-hosts '{host},{host}:*'), "
+            "or reach it by an address it allows"
+        )
+    if code in (401, 403):
+        return (
+            f"{why}. The server asks for credentials (mlflow server --app-name basic-auth): set "
+            "MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD (or MLFLOW_TRACKING_TOKEN) to a "
+            "user allowed to write to the experiment"
+        )
+    return why
+
+
+def check_reachable(uri: str, timeout_s: float = 5.0, experiment: str = "Default") -> None:
+    """Fail fast on a tracking URI that cannot work: an HTTP server that does not answer, or that
+    refuses the tracking API (``/health`` is exempt from MLflow's host check and authentication, so
+    this asks for the experiment, as the sweep's first write does; not found is an answer)."""
     if uri.startswith(("http://", "https://")):
+        query = urllib.parse.urlencode({"experiment_name": experiment})
+        url = f"{uri.rstrip('/')}/api/2.0/mlflow/experiments/get-by-name?{query}"
+        request = urllib.request.Request(url, headers=_auth_header())
         try:
-            with urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout_s) as r:
-                if r.status != 200:
-                    raise TrackingUnreachable(f"MLflow server {uri} answered /health with HTTP {r.status}")
+            with urllib.request.urlopen(request, timeout=timeout_s):
+                return
+        except urllib.error.HTTPError as e:
+            body = e.read().decode(errors="replace")
+            if e.code == 404 and "RESOURCE_DOES_NOT_EXIST" in body:
+                return  # the API answered: the experiment is created on first use
+            raise TrackingUnreachable(_refusal(uri, e.code, body)) from e
         except (urllib.error.URLError, OSError) as e:
             raise TrackingUnreachable(
                 f"MLflow tracking server {uri} cannot be reached ({e}). Start it, or unset "
@@ -159,7 +202,7 @@ def resumable(client, exp_id: str, run_id: str) -> bool:
 def open_run(cfg: DictConfig) -> str:
     """The run of a training started outside a sweep job: the saved one when it resumes, else a new
     run with the cell's name and tags."""
-    check_reachable(cfg.tracking.uri)
+    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name)
     client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     saved = saved_run_id(cfg)
