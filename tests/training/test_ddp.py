@@ -37,4 +37,5 @@ def test_ddp_spawn_two_ranks(toy_root, tmp_path, make_cfg):
     assert run.info.status == "FINISHED" and "weight/P" in run.data.metrics
     # data.batch_size=4 is the global batch: 2 images a rank, one process's 16 / 4 steps an epoch
     assert run.data.metrics["train/steps"] == len(read_split(toy_root, "train")) // 4
-    assert run.data.params["batch_per_rank"] == "2" and run.data.params["sync_batchnorm"] == "True"
+    # synchronised batch norm is a GPU layer (torch refuses it on CPU ranks): the GPU tier runs it
+    assert run.data.params["batch_per_rank"] == "2" and run.data.params["sync_batchnorm"] == "False"

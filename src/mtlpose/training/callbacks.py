@@ -18,6 +18,7 @@ from pathlib import Path
 
 import lightning as L
 import torch
+from lightning.fabric.utilities.apply_func import move_data_to_device
 from lightning.pytorch.loggers import MLFlowLogger
 
 from mtlpose import runs
@@ -180,12 +181,12 @@ class TestOutputs(L.Callback):
         # the weights first: nothing after them (a figure, an artifact upload) may cost the training
         weights = out / WEIGHTS
         weights.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"state_dict": {k: v.detach().cpu() for k, v in pl_module.state_dict().items()}}, weights)
+        # on the CPU, a strategy's extra state (a dict) included: loadable without the training's device
+        torch.save({"state_dict": move_data_to_device(pl_module.state_dict(), "cpu")}, weights)
         figure = self._figure(pl_module, dm, out / runs.FIGURES_DIR / "qualitative.png")
         client, run_id = _mlflow(trainer)
         if client is None:
             return
-        trainer.logger.log_metrics({runs.STEPS: float(trainer.global_step)})
         for path, where in (
             (rows, runs.EVAL_DIR),
             (out / "metrics.json", runs.EVAL_DIR),
@@ -211,7 +212,8 @@ class TestOutputs(L.Callback):
 
 
 class Timings(L.Callback):
-    """Wall seconds of the fit and of the test, logged as ``time/fit_s`` and ``time/test_s``."""
+    """Wall seconds of the fit and of the test, logged as ``time/fit_s`` and ``time/test_s``, and the
+    optimiser steps of the fit (``train/steps``)."""
 
     def __init__(self) -> None:
         self.start: dict[str, float] = {}
@@ -227,6 +229,9 @@ class Timings(L.Callback):
 
     def on_fit_end(self, trainer, pl_module) -> None:
         self._end(trainer, "fit")
+        if trainer.is_global_zero and trainer.logger is not None:
+            # here, not at the test: under ddp_spawn the test runs in new processes, at step 0
+            trainer.logger.log_metrics({runs.STEPS: float(trainer.global_step)})
 
     def on_test_start(self, trainer, pl_module) -> None:
         self.start["test"] = time.perf_counter()

@@ -87,11 +87,15 @@ def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
     return Path(client.download_artifacts(run_id, WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-")))
 
 
+def _on_gpu(trainer: Mapping) -> bool:
+    return str(trainer.get("accelerator", "auto")) in ("gpu", "cuda", "auto") and torch.cuda.is_available()
+
+
 def world_size_of(trainer: Mapping) -> int:
     """The training processes a trainer config starts: devices (a count, a list, ``-1``/``auto`` for
     every visible GPU; one CPU process for ``auto`` on a CPU) times ``num_nodes``."""
     devices, nodes = trainer.get("devices", "auto"), int(trainer.get("num_nodes") or 1)
-    gpu = str(trainer.get("accelerator", "auto")) in ("gpu", "cuda", "auto") and torch.cuda.is_available()
+    gpu = _on_gpu(trainer)
     if isinstance(devices, list | tuple):
         n = len(devices)
     elif isinstance(devices, str) and "," in devices:
@@ -139,14 +143,16 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     world = world_size_of(trainer_args)
     if world > 1:  # Table 1's batch is the global batch, whatever the number of processes
         dm.batch_size = per_rank_batch(cfg.data.batch_size, world)
-        trainer_args["sync_batchnorm"] = True  # one batch's statistics, as on one device
+        # one batch's statistics, as on one device; torch's SyncBatchNorm runs on GPUs only
+        trainer_args["sync_batchnorm"] = _on_gpu(trainer_args)
         log.info("%d processes: %d images a rank, %d a step", world, dm.batch_size, cfg.data.batch_size)
     last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
     logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
     if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
         logger.records_failure = run_id is None
     if world > 1:
-        logger.log_hyperparams({"world_size": world, "batch_per_rank": dm.batch_size, "sync_batchnorm": True})
+        sync = trainer_args["sync_batchnorm"]
+        logger.log_hyperparams({"world_size": world, "batch_per_rank": dm.batch_size, "sync_batchnorm": sync})
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
         trainer_args["max_epochs"] = max(1, round(float(cfg.stop_after) * cfg.trainer.max_epochs))
