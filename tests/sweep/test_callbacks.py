@@ -36,14 +36,36 @@ def test_grids_name_the_paper_configurations_and_seeds():
     assert _compose("sweep=paper").hydra.runtime.choices["experiment"] == "paper"
 
 
-def test_plain_ddp_is_refused_but_spawn_and_slurm_are_fine():
+def test_plain_ddp_is_refused_but_spawn_and_launcher_tasks_are_fine():
+    def launcher(target, **kw):
+        return OmegaConf.create({"_target_": f"hydra_plugins.{target}", **kw})
+
+    joblib = launcher("hydra_joblib_launcher.JoblibLauncher")
     with pytest.raises(ValueError, match="re-execute the whole sweep.*ddp_spawn"):
+        refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp", "devices": 2}), joblib)
+    refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp_spawn", "devices": 2}), joblib)
+    slurm = "hydra_submitit_launcher.submitit_launcher.SlurmLauncher"
+    refuse_subprocess_ddp(
+        OmegaConf.create({"strategy": "ddp", "devices": 4}),
+        launcher(slurm, tasks_per_node=4, gpus_per_node=4),
+    )
+    with pytest.raises(ValueError, match="re-execute"):  # one task a node: Lightning would start the rest
+        refuse_subprocess_ddp(OmegaConf.create({"strategy": "ddp", "devices": 4}), launcher(slurm))
+
+
+def test_a_slurm_job_whose_tasks_or_gpus_differ_from_the_devices_is_refused_naming_both():
+    slurm = OmegaConf.create(
+        {"_target_": "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher"}
+    )
+    with pytest.raises(ValueError, match="tasks_per_node=4 .* trainer.devices=2"):
         refuse_subprocess_ddp(
-            OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_joblib_launcher.JoblibLauncher"
+            OmegaConf.create({"strategy": "ddp", "devices": 2}),
+            {**slurm, "tasks_per_node": 4, "gpus_per_node": 4},
+        )
+    with pytest.raises(ValueError, match="gpus_per_node=4 but trainer.devices=1"):
+        refuse_subprocess_ddp(
+            OmegaConf.create({"devices": 1, "accelerator": "gpu"}), {**slurm, "gpus_per_node": 4}
         )
     refuse_subprocess_ddp(
-        OmegaConf.create({"strategy": "ddp_spawn"}), "hydra._internal.core_plugins.BasicLauncher"
-    )
-    refuse_subprocess_ddp(
-        OmegaConf.create({"strategy": "ddp"}), "hydra_plugins.hydra_submitit_launcher.SlurmLauncher"
+        OmegaConf.create({"devices": 1, "accelerator": "gpu"}), {**slurm, "gpus_per_node": 1}
     )

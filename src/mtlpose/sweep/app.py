@@ -16,6 +16,7 @@ from omegaconf import DictConfig
 from mtlpose.paths import CONF
 from mtlpose.sweep import sweeper
 from mtlpose.sweep.job import run_cell
+from mtlpose.sweep.ranks import job_ranks
 
 __all__ = ["main"]
 
@@ -24,12 +25,14 @@ sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
 
 @hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
+    # The job's ranks before Lightning is imported: it reads its rank-zero-only rank at import.
+    tasks = job_ranks()
     # Imported by the process that trains: a parallel launch's parent never does, and skips the
     # training stack's imports (~5 s of CPU a launch). Before run_cell, which quiets the handlers
     # Lightning attaches on import.
     from mtlpose.training.train import train
 
-    return run_cell(cfg, train)
+    return run_cell(cfg, train, tasks)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import console, lifecycle, ray_check, report, tracking, ui
+from mtlpose.sweep import console, lifecycle, ranks, ray_check, report, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -33,16 +33,20 @@ def sweep_id_of(sweep_dir: str) -> str:
 SUBPROCESS_DDP = ("ddp", "ddp_find_unused_parameters_true", "ddp_find_unused_parameters_false")
 
 
-def refuse_subprocess_ddp(trainer_cfg, launcher_target: str) -> None:
+def refuse_subprocess_ddp(trainer_cfg, launcher_cfg) -> None:
     """Plain ``ddp`` re-executes ``sys.argv`` for each extra device, which inside a multirun relaunches
-    the whole sweep. SLURM tasks (one process per GPU, started by srun) and ``ddp_spawn`` are safe."""
+    the whole sweep. ``ddp_spawn``, and submitit's tasks (one process per device, started by the
+    launcher: :mod:`mtlpose.sweep.ranks`) are safe."""
     strategy = str(trainer_cfg.get("strategy", "auto"))
-    if strategy in SUBPROCESS_DDP and "slurm" not in launcher_target.lower():
+    target = str(launcher_cfg.get("_target_", "")).lower()
+    tasks = int(launcher_cfg.get("tasks_per_node") or 1) if "submitit" in target else 1
+    if strategy in SUBPROCESS_DDP and tasks == 1:
         raise ValueError(
             f"trainer.strategy={strategy} inside a multirun would re-execute the whole sweep for every "
             "extra device (Lightning re-runs sys.argv). Use trainer.strategy=ddp_spawn, or "
             "hydra/launcher=slurm with tasks_per_node = gpus_per_node = trainer.devices."
         )
+    ranks.check_devices(trainer_cfg, launcher_cfg)
 
 
 class SweepCallback(Callback):
@@ -75,7 +79,7 @@ class SweepCallback(Callback):
             raise SystemExit(f"the sweep cannot start (no job was launched): {what}") from e
 
     def _start(self, config: DictConfig) -> None:
-        refuse_subprocess_ddp(config.trainer, str(config.hydra.launcher.get("_target_", "")))
+        refuse_subprocess_ddp(config.trainer, config.hydra.launcher)
         ray_check.check_ray_address(config.hydra.launcher)
         uri = config.tracking.uri
         tracking.check_reachable(uri, experiment=config.tracking.experiment_name)

@@ -21,6 +21,7 @@ from mtlpose import runs
 from mtlpose.sweep import lifecycle, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
+from mtlpose.sweep.ranks import Ranks, job_ranks
 from mtlpose.training import store
 
 log = logging.getLogger(__name__)
@@ -70,6 +71,7 @@ class _Job:
     resumed: int | None
     status: dict
     t0: float = field(default_factory=time.time)
+    tasks: Ranks = field(default_factory=Ranks)  # the launcher's tasks of this job (rank 0: this one)
 
     @classmethod
     def of(cls, cfg: DictConfig) -> _Job:
@@ -77,7 +79,7 @@ class _Job:
         multirun = hc.mode == RunMode.MULTIRUN
         sweep_id = None
         if multirun:
-            refuse_subprocess_ddp(cfg.trainer, str(hc.launcher.get("_target_", "")))
+            refuse_subprocess_ddp(cfg.trainer, hc.launcher)
             # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
             sweep_id = os.environ.get(SWEEP_ENV, sweep_id_of(hc.sweep.dir))
         out = Path(cfg.paths.output_dir)
@@ -104,12 +106,44 @@ class _Job:
         )
 
 
-def run_cell(cfg: DictConfig, train_fn: TrainFn) -> float | None:
+def run_cell(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks | None = None) -> float | None:
     """Train one cell unless MLflow already has it; return its main metric (for sweepers).
 
     Inside a multirun a failing cell is recorded FAILED and the sweep goes on; a single run raises.
+    ``tasks``: this process's rank among the launcher's tasks of the job (:func:`job_ranks` when
+    None); rank 0 runs the cell, the others train under its run (:func:`_follow`).
     """
+    tasks = tasks or job_ranks()
+    if not tasks.lead:
+        return _follow(cfg, tasks, train_fn)
+    try:
+        return _lead(cfg, train_fn, tasks)
+    finally:
+        tasks.announce(Path(cfg.paths.output_dir), None)  # nothing announced yet: nothing to train
+
+
+def _follow(cfg: DictConfig, tasks: Ranks, train_fn: TrainFn) -> None:
+    """A rank > 0 of a job: train under the run rank 0 announces; no record, no status line (rank 0
+    records the cell). Inside a multirun its failure is logged: the job's result is rank 0's."""
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    if multirun:
+        quiet_console()
+    run_id = tasks.wait(Path(cfg.paths.output_dir))
+    if run_id is None:
+        log.info("rank %d: rank 0 trains nothing in this job", tasks.rank)
+        return None
+    try:
+        train_fn(cfg, run_id)
+    except Exception as e:  # noqa: BLE001 - rank 0 records the cell FAILED
+        if not multirun:
+            raise
+        log.error("rank %d of cell run %s failed: %s", tasks.rank, run_id, e)
+    return None
+
+
+def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
     job = _Job.of(cfg)
+    job.tasks = tasks
     watch = lifecycle.watch_launcher() if job.multirun else None
     old = {signal.SIGINT: signal.getsignal(signal.SIGINT)}
     old.update({s: signal.signal(s, _sigterm_as_interrupt) for s in INTERRUPTS})
@@ -138,6 +172,7 @@ def _train(job: _Job, cell: tracking.CellRun, train_fn: TrainFn) -> float | None
     """Train the cell unless it is skipped; its line's status and scores."""
     job.parent_id = job.parent_id or cell.parent_id
     job.status.update(name=cell.cell.name, run_id=cell.run_id)
+    job.tasks.announce(job.out, None if cell.skipped else cell.run_id)
     if cell.skipped:
         log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
         job.status.pop("resumed_from_epoch", None)
