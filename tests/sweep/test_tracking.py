@@ -208,3 +208,27 @@ def test_a_failure_to_record_killed_still_propagates_the_interrupt(tmp_path, sto
         ) as run:
             _vanish(client, run.run_id)
             raise KeyboardInterrupt
+
+
+def test_a_stopped_job_started_again_resumes_its_own_claim(tmp_path, store):
+    """A SLURM requeue or a Ray retry of job 3 finds the claim it wrote and reopens its KILLED run;
+    job 4 of the same sweep with the same cell (a single-task cell under another strategy) does not."""
+    uri, client = store
+    cfg = _cfg(uri, tmp_path, lr=9.0, exp="requeue")
+    exp_id = _parent(client, "requeue", "s1")
+    parent = tracking.find_parent(client, exp_id, "s1")
+    sweep = {"claim_dir": tmp_path / "sweep", "parent_id": parent, "swallow_errors": True}
+    with pytest.raises(KeyboardInterrupt):  # preempted: SIGTERM is an interrupt in the job
+        with tracking.cell_run(cfg, _choices(), "s1", claimant="job 3", **sweep) as first:
+            raise KeyboardInterrupt
+    assert client.get_run(first.run_id).info.status == "KILLED"
+    with tracking.cell_run(cfg, _choices(), "s1", claimant="job 4", **sweep) as other:
+        assert other.skipped == "the same cell runs in this sweep under another name"
+    with tracking.cell_run(
+        cfg, _choices(), "s1", claimant="job 3", resume_run_id=first.run_id, resumed_from_epoch=2, **sweep
+    ) as again:
+        assert again.skipped is None and again.run_id == first.run_id
+        assert client.get_run(first.run_id).info.status == "RUNNING"
+    run = client.get_run(first.run_id)
+    assert run.info.status == "FINISHED" and run.data.tags["resumed_from_epoch"] == "2"
+    assert "error" not in run.data.tags

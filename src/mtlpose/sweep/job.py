@@ -103,6 +103,7 @@ class _Job:
             claim_dir=hc.sweep.dir if self.multirun else None,
             parent_id=self.parent_id,
             resumed_from_epoch=self.resumed,
+            claimant=f"job {hc.job.num}" if self.multirun else "",
         )
 
 

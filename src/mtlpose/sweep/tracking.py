@@ -103,17 +103,30 @@ def children(client, exp_id: str, parent_id: str):
     return client.search_runs([exp_id], filter_string=children_filter(parent_id), max_results=5000)
 
 
-def claim(folder: Path, parent_id: str, config_hash: str) -> bool:
-    """Claim a cell of one sweep (parent run) by creating a file atomically; False if it was claimed."""
+def claim(folder: Path, parent_id: str, config_hash: str, claimant: str = "") -> bool:
+    """Claim a cell of one sweep (parent run) by creating a file atomically; False if another job
+    claimed it. ``claimant`` names the job (its number in the sweep): the same job started again (a
+    SLURM requeue, a Ray task retry) finds its own claim and goes on, from its checkpoint."""
     folder = folder / ".claims"
     folder.mkdir(parents=True, exist_ok=True)
+    file = folder / f"{parent_id}-{config_hash}"
     try:
-        fd = os.open(folder / f"{parent_id}-{config_hash}", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        fd = os.open(file, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
-        return False
-    os.write(fd, str(os.getpid()).encode())
+        return bool(claimant) and _claimant(file) == claimant
+    os.write(fd, claimant.encode())
     os.close(fd)
     return True
+
+
+def _claimant(file: Path) -> str | None:
+    """Who holds a claim; None while its writer has not written it yet (it creates, then writes)."""
+    for _ in range(50):
+        text = file.read_text()
+        if text:
+            return text
+        time.sleep(0.01)
+    return None
 
 
 @dataclass
@@ -138,6 +151,7 @@ def cell_run(
     claim_dir: str | Path | None = None,
     parent_id: str | None = None,
     resumed_from_epoch: int | None = None,
+    claimant: str = "",
 ):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
@@ -149,6 +163,7 @@ def cell_run(
     folder, where identical cells of one sweep claim their config hash so that one of them trains.
     ``parent_id``: the sweep's parent run when the launching process names it (else found by
     ``sweep_id``). ``resumed_from_epoch``: the epoch the training goes on from, tagged on the run.
+    ``claimant``: the job claiming the cell (:func:`claim`).
     """
     check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name)
     client = client_for(cfg.tracking.uri)
@@ -162,7 +177,7 @@ def cell_run(
     tags = {**cell.tags(), runs.GIT_SHA: git_sha(cfg.paths.root)}
     if parent:
         tags.update({runs.PARENT: parent, runs.SWEEP_ID: sweep_id})
-    skipped = _not_trained(client, exp_id, cell, parent, claim_dir, tags)
+    skipped = _not_trained(client, exp_id, cell, parent, tags, claim_dir=claim_dir, claimant=claimant)
     if skipped is not None:
         yield skipped
         return
@@ -173,7 +188,9 @@ def cell_run(
         yield CellRun(run_id, cell, parent_id=parent)
 
 
-def _not_trained(client, exp_id: str, cell: Cell, parent: str | None, claim_dir, tags) -> CellRun | None:
+def _not_trained(
+    client, exp_id: str, cell: Cell, parent: str | None, tags, *, claim_dir, claimant: str
+) -> CellRun | None:
     """Why the cell is not trained, or None: its sweep was stopped (the parent is not RUNNING), the
     same cell runs in this sweep under another name (a single-task configuration under every
     strategy: the first to claim it trains it), it ran in this sweep already, or it FINISHED before
@@ -184,7 +201,7 @@ def _not_trained(client, exp_id: str, cell: Cell, parent: str | None, claim_dir,
 
     if parent and client.get_run(parent).info.status != "RUNNING":
         return skip("the sweep was stopped")
-    if parent and claim_dir is not None and not claim(Path(claim_dir), parent, cell.config_hash):
+    if parent and claim_dir is not None and not claim(Path(claim_dir), parent, cell.config_hash, claimant):
         return skip("the same cell runs in this sweep under another name")
     done = finished_runs(client, exp_id, cell.config_hash)
     if parent and any(r.data.tags.get(runs.PARENT) == parent for r in done):
