@@ -68,3 +68,17 @@ def make_cfg():
     """``make_cfg(overrides)`` -> the composed ``train`` config, as ``mtlpose-train`` would see it."""
     yield lambda overrides: compose_config("train", overrides)
     GlobalHydra.instance().clear()
+
+
+def pytest_collection_modifyitems(config, items):
+    """The GPU tier (``-m gpu``) is skipped, with the reason, where torch sees no CUDA device."""
+    gpu = [item for item in items if "gpu" in item.keywords]
+    if not gpu:
+        return
+    import torch
+
+    if torch.cuda.is_available():
+        return
+    why = "no CUDA device (torch.cuda.is_available() is False): the GPU tier needs one"
+    for item in gpu:
+        item.add_marker(pytest.mark.skip(reason=why))

@@ -38,8 +38,8 @@ def toy(tmp_path_factory):
     }
 
 
-def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY):
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None):
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri, **(env or {})}
     env.pop("MTLPOSE_SWEEP_ID", None)
     cmd = [
         TRAIN,
@@ -97,8 +97,13 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     reuses every cell; a failing cell is recorded FAILED and the others finish."""
     client = tracking.client_for(mlflow_server)
     with_extra = [o for o in TINY if not o.startswith("hydra.sweeper.extra")]
-    log = launch(tmp_path / "s1", mlflow_server, *GRID, f"data.root={toy['masks']}", extra=with_extra)
+    # two listed GPUs, which the two workers of local_parallel share out (on a CPU: trained on the CPU)
+    gpus = {"CUDA_VISIBLE_DEVICES": "5,7"}
+    log = launch(
+        tmp_path / "s1", mlflow_server, *GRID, f"data.root={toy['masks']}", extra=with_extra, env=gpus
+    )
     parent, kids = runs_by_name(client, "s1")
+    _check_gpu_slots(tmp_path / "s1")
     _check_console_and_cells(client, log, tmp_path / "s1", parent, kids)
     _check_extra_cells(kids, tmp_path / "s1" / "report")
     _check_report(client, tmp_path / "s1" / "report", parent, kids)
@@ -165,6 +170,18 @@ def _check_console_and_cells(client, log, sweep_dir, parent, kids):
         for code in "PH":
             for key in ("speed_median", "speed_iqr"):
                 assert (f"test/{code}/{key}" in r.data.metrics) == (code in heads), (name, code, key)
+
+
+def _check_gpu_slots(sweep_dir):
+    """Each job saw one GPU of its worker's slot, and the two workers saw different ones."""
+    import re
+
+    seen = []
+    for log in sweep_dir.glob("*/train.log"):
+        slots = re.findall(r"trains on GPU (\d+) \(CUDA_VISIBLE_DEVICES\)", log.read_text())
+        assert len(slots) == 1, (log, slots)
+        seen += slots
+    assert len(seen) >= len(CELLS) and set(seen) == {"5", "7"}, seen  # a job per folder
 
 
 def _check_extra_cells(kids, report_dir):

@@ -18,7 +18,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import lifecycle, tracking
+from mtlpose.sweep import gpus, lifecycle, tracking
 from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
 from mtlpose.sweep.ranks import Ranks, job_ranks
@@ -80,6 +80,11 @@ class _Job:
         sweep_id = None
         if multirun:
             refuse_subprocess_ddp(cfg.trainer, hc.launcher)
+            gpu = gpus.slot_for_job(cfg.trainer, hc.launcher, hc.sweep.dir)
+            if gpu is not None:
+                log.info(
+                    "job %s trains on GPU %s (CUDA_VISIBLE_DEVICES) of its worker's slot", hc.job.num, gpu
+                )
             # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
             sweep_id = os.environ.get(SWEEP_ENV, sweep_id_of(hc.sweep.dir))
         out = Path(cfg.paths.output_dir)
