@@ -72,7 +72,7 @@ def make_cfg():
 
 def pytest_collection_modifyitems(config, items):
     """The GPU tier (``-m gpu``) is skipped, with the reason, where torch sees no CUDA device."""
-    gpu = [item for item in items if "gpu" in item.keywords]
+    gpu = [item for item in items if item.get_closest_marker("gpu")]
     if not gpu:
         return
     import torch
