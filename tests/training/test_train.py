@@ -116,6 +116,41 @@ def test_a_stopped_run_resumes_into_the_same_run(toy_root, tmp_path, make_cfg):
     assert client.get_run(run_id).info.status == "FINISHED" and not ckpts.exists()
 
 
+class Payload:
+    """An object whose unpickling runs code: what a weights file must never make a load do."""
+
+    ran = False
+
+    def __reduce__(self):
+        return (setattr, (Payload, "ran", True))
+
+
+@pytest.mark.slow
+def test_a_checkpoint_carrying_a_pickled_payload_is_refused_and_runs_nothing(toy_root, tmp_path, make_cfg):
+    """Stopped in epoch 1 of 2, its resume point then given a payload: the resume refuses it with a
+    clear error, as does load_run on a run folder whose weights carry one; nothing ran."""
+    import torch
+
+    from mtlpose.training.train import UnsafeCheckpointError
+
+    out, db = tmp_path / "run", tmp_path / "mlflow.db"
+    with pytest.raises(RuntimeError, match="stopped at epoch 1"):
+        train(make_cfg(overrides(toy_root, out, db, "trainer.max_epochs=2", *CRASH)))
+    last = (out / "checkpoints" / "last.ckpt").resolve()
+    ckpt = torch.load(last, weights_only=True)
+    torch.save({**ckpt, "extra": Payload()}, last)
+    cfg = make_cfg(overrides(toy_root, out, db, "trainer.max_epochs=2"))
+    with pytest.raises(UnsafeCheckpointError, match="last.ckpt holds objects other than tensors"):
+        train(cfg)
+    (out / ".hydra").mkdir()
+    OmegaConf.save(cfg, out / ".hydra" / "config.yaml")  # what a run's folder holds
+    (out / "model").mkdir()
+    torch.save({"state_dict": ckpt["state_dict"], "extra": Payload()}, out / "model" / "weights.pt")
+    with pytest.raises(UnsafeCheckpointError, match="weights.pt holds objects other than tensors"):
+        load_run(out)
+    assert not Payload.ran
+
+
 def test_error_empty_task_set(toy_root, tmp_path, make_cfg):
     cfg = make_cfg(overrides(toy_root, tmp_path / "o", tmp_path / "m.db", "~tasks"))
     with pytest.raises(TaskSetError, match="no task selected.*phbs"):

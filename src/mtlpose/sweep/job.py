@@ -52,7 +52,7 @@ def resume_epoch(out: Path) -> int | None:
     try:
         import torch
 
-        ckpt = torch.load(last, map_location="cpu", weights_only=False, mmap=True)
+        ckpt = torch.load(last, map_location="cpu", weights_only=True, mmap=True)
         return int(ckpt["epoch"]) + 1  # saved at the end of that epoch: the next one starts
     except Exception as e:  # noqa: BLE001 - an unreadable checkpoint is Lightning's error to raise
         log.warning("cannot read the epoch of %s: %s", last, e)

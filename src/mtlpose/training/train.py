@@ -12,6 +12,7 @@ A run whose output folder holds ``checkpoints/last.ckpt`` resumes from it.
 from __future__ import annotations
 
 import logging
+import pickle
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -29,7 +30,15 @@ from mtlpose.training.callbacks import WEIGHTS, RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
-__all__ = ["build", "load_run", "per_rank_batch", "train", "world_size_of"]
+__all__ = [
+    "UnsafeCheckpointError",
+    "build",
+    "load_run",
+    "load_weights",
+    "per_rank_batch",
+    "train",
+    "world_size_of",
+]
 
 log = logging.getLogger(__name__)
 
@@ -67,10 +76,24 @@ def load_run(run_dir: str | Path) -> tuple[MTLModule, SpacecraftDataModule]:
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     cfg.paths.output_dir = str(run_dir)
     module, dm = build(cfg)
-    module.load_state_dict(
-        torch.load(_weights_file(run_dir, cfg), map_location="cpu", weights_only=False)["state_dict"]
-    )
+    module.load_state_dict(load_weights(_weights_file(run_dir, cfg))["state_dict"])
     return module.eval(), dm
+
+
+class UnsafeCheckpointError(ValueError):
+    """A weights or checkpoint file holds objects other than tensors and plain values."""
+
+
+def load_weights(path: str | Path, **kw) -> dict:
+    """A weights or checkpoint file, loaded as data only (``weights_only``): a file that carries
+    pickled objects (code that loading would run, e.g. from a shared server's artifact) is refused."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True, **kw)
+    except pickle.UnpicklingError as e:
+        raise UnsafeCheckpointError(
+            f"{path} holds objects other than tensors and plain values, which loading would execute: "
+            f"refused (torch.load weights_only). {str(e).splitlines()[0]}"
+        ) from e
 
 
 def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
@@ -162,7 +185,9 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
         callbacks=callbacks,
         default_root_dir=cfg.paths.output_dir,
     )
-    trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.is_file() else None)
+    if last.is_file():
+        load_weights(last, mmap=True)  # refused with a clear error if it carries pickled objects
+    trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.is_file() else None, weights_only=True)
     trainer.test(module, datamodule=dm, verbose=False)
     logger.finalize("success")
     # FINISHED: the weights are kept (callbacks.TestOutputs); the resume point is not needed again
