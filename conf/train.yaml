@@ -1,7 +1,7 @@
 # mtlpose-train: one cell of the grid (a task configuration x a weighting strategy).
 #   mtlpose-train tasks=ph weighting=dwa experiment=quick data.root=PATH
 # Groups: tasks/ (the paper's 11 configurations + h), weighting/, experiment/ (quick|paper|learn),
-# data/, model/, trainer/, tracking/, callbacks/, sweep/ (named grids, see sweeps/), hydra/launcher/.
+# data/, model/, trainer/, tracking/, callbacks/, reuse/, sweep/ (named grids, see sweeps/), hydra/launcher/.
 defaults:
   - _self_               # first, so experiment profiles and sweeps override the values below
   - data: default
@@ -11,6 +11,7 @@ defaults:
   - trainer: default
   - tracking: default
   - callbacks: default
+  - reuse: same_code    # what a relaunch reuses: same_code | config | never (conf/reuse/)
   - experiment: quick
   - sweep: null
   - optional local: default

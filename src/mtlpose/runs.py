@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = [
+    "CODE_HASH",
+    "DATA_HASH",
     "ACTING_SHARE",
     "EVAL_DIR",
     "FIGURES_DIR",
@@ -55,6 +57,7 @@ __all__ = [
 TEST = "test"
 SPEED_MEDIAN = "speed_median"  # a pose output's headline: what the grid compares
 STEPS = "train/steps"  # the optimiser steps a run trained
+CODE_HASH, DATA_HASH = "code_hash", "data_hash"  # what trained a run, on what: reuse needs both equal
 ACTING_SHARE = "weight/acting_share"  # the share of steps at which a strategy's weights were not uniform
 
 EVAL_DIR = "eval"  # the run's artifact folder of test outputs
@@ -280,6 +283,8 @@ class Cell:
     note: str = ""
     test_domains: str = ""  # comma-separated, when the test has named domains (SPEED+)
     stop_after: str = ""  # a check cell: the share of the schedule it trains (cfg.stop_after)
+    code_hash: str = ""  # the training code's sources (mtlpose.training.cell.code_hash)
+    data_hash: str = ""  # the dataset's labels and settings (mtlpose.data.format.fingerprint)
 
     def tags(self) -> dict[str, str]:
         tags = {
@@ -298,6 +303,10 @@ class Cell:
             tags[TEST_DOMAINS] = self.test_domains
         if self.stop_after:
             tags["stop_after"] = self.stop_after
+        if self.code_hash:
+            tags[CODE_HASH] = self.code_hash
+        if self.data_hash:
+            tags[DATA_HASH] = self.data_hash
         return tags
 
     @property

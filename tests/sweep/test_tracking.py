@@ -232,3 +232,31 @@ def test_a_stopped_job_started_again_resumes_its_own_claim(tmp_path, store):
     run = client.get_run(first.run_id)
     assert run.info.status == "FINISHED" and run.data.tags["resumed_from_epoch"] == "2"
     assert "error" not in run.data.tags
+
+
+def test_a_resume_point_of_other_code_is_set_aside_not_resumed(tmp_path, store):
+    """The interrupted run was trained by other code: its checkpoint is kept aside, renamed, and the
+    cell starts over in a new run saying why; under reuse=config it resumes."""
+    uri, client = store
+    cfg = _cfg(uri, tmp_path, lr=11.0, exp="stale")
+    _parent(client, "stale", "s1")
+    with pytest.raises(KeyboardInterrupt):
+        with tracking.cell_run(cfg, _choices(), "s1", swallow_errors=True) as first:
+            raise KeyboardInterrupt
+    client.set_tag(first.run_id, "code_hash", "0123456789abcdef")  # as another version recorded it
+    out = tmp_path / "o"
+    (out / "checkpoints").mkdir(parents=True)
+    (out / "checkpoints" / "last.ckpt").write_bytes(b"a resume point")
+    resume = {"resume_run_id": first.run_id, "resume_file": out / tracking.RUN_ID_FILE}
+    cfg.reuse = {"mode": "config"}
+    with tracking.cell_run(cfg, _choices(), "s1", swallow_errors=True, **resume) as kept:
+        assert kept.run_id == first.run_id and kept.retrained is None
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    cfg.reuse = {"mode": "same_code"}
+    client.set_terminated(first.run_id, "KILLED")
+    with tracking.cell_run(cfg, _choices(), "s1", swallow_errors=True, **resume) as fresh:
+        assert fresh.run_id != first.run_id
+        assert fresh.retrained == f"code changed since the resume point of run {first.run_id}"
+    assert not (out / "checkpoints").exists()
+    (aside,) = out.glob("checkpoints.other-code-*")
+    assert (aside / "last.ckpt").read_bytes() == b"a resume point"

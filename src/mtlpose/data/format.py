@@ -27,6 +27,7 @@ no keypoints file: pass ``keypoints_path`` to :func:`read_keypoints`.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -354,3 +355,30 @@ def describe(root: Path) -> dict[str, str]:
     out["data/poses"] = f"{poses.get('mode', 'random')} poses, {r[0]:g}-{r[1]:g} m, {attitude}" if r else "?"
     out["data/images"] = f"{s.get('num_images', '?')} at {s.get('write_resolution', '?')} px"
     return out
+
+
+_fingerprints: dict[tuple, str] = {}  # (file, size, mtime) of every file hashed -> the fingerprint
+
+
+def fingerprint(root: Path, extra: tuple[Path, ...] = ()) -> str:
+    """The identity of a dataset's content for reuse: a hash of its JSON files (camera, keypoints,
+    the split files that hold every image's labels, the render settings; the top folder and one
+    level below, as SPEED+'s ``synthetic/``, ``lightbox/``) and of ``extra`` files (a keypoints file
+    kept elsewhere). The per-image label files are left out (the split files repeat them). Hashed
+    once per dataset and process: the result is kept while no file's size or time changes.
+    Returns "" for a folder without a split file."""
+    root = Path(root)
+    files = sorted(
+        {p for p in (*root.glob("*.json"), *root.glob("*/*.json")) if p.parent.name != LABELS}
+        | {Path(p) for p in extra if Path(p).is_file()}
+    )
+    if not any(p.stem in SPLITS for p in files):
+        return ""
+    key = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in files)
+    if key not in _fingerprints:
+        h = hashlib.sha256()
+        for p in files:
+            h.update(str(p.relative_to(root) if p.is_relative_to(root) else p.name).encode())
+            h.update(p.read_bytes())
+        _fingerprints[key] = h.hexdigest()[:16]
+    return _fingerprints[key]

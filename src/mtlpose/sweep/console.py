@@ -72,6 +72,8 @@ def _line(done: int, total: int, cell: dict, eta: str) -> str:
         body = f"{str(status).lower():>8}  {cell.get('note', '')}"
     if cell.get("resumed_from_epoch") is not None:
         body += f"  (resumed from epoch {cell['resumed_from_epoch']})"
+    if cell.get("retrained"):
+        body += f"  (trained again: {cell['retrained']})"
     return f"{head} {body}" + (f"  — ETA {eta}" if eta else "")
 
 

@@ -184,6 +184,10 @@ def _train(job: _Job, cell: tracking.CellRun, train_fn: TrainFn) -> float | None
         job.status.pop("resumed_from_epoch", None)
         job.status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
         return None
+    if cell.retrained:  # a FINISHED run (or a resume point) of its config, of other code or data
+        job.status["retrained"] = cell.retrained
+        if "resume point" in cell.retrained:
+            job.status.pop("resumed_from_epoch", None)
     metrics = train_fn(job.cfg, cell.run_id)
     poses = cell.cell.pose_outputs
     job.status.update(status="FINISHED", heads=_head_summaries(job.out, metrics, poses))

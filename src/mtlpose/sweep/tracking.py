@@ -26,11 +26,13 @@ from mtlpose.training.cell import cell_of, data_domains, git_sha
 from mtlpose.training.store import (
     RUN_ID_FILE,
     TrackingUnreachable,
+    changed,
     check_reachable,
     client_for,
     experiment_id,
     resumable,
     saved_run_id,
+    set_aside,
     start_run,
 )
 
@@ -53,6 +55,7 @@ __all__ = [  # the store's names too: the sweep's modules reach the store throug
     "git_sha",
     "latest_parent",
     "reuse",
+    "reuse_policy",
     "saved_run_id",
     "split_domains",
 ]
@@ -137,6 +140,7 @@ class CellRun:
     cell: Cell
     skipped: str | None = None  # None: train; otherwise the reason the cell needs no training
     parent_id: str | None = None  # the sweep's parent run
+    retrained: str | None = None  # why it trains though its config FINISHED before (code/data changed)
 
 
 @contextmanager
@@ -177,24 +181,48 @@ def cell_run(
     tags = {**cell.tags(), runs.GIT_SHA: git_sha(cfg.paths.root)}
     if parent:
         tags.update({runs.PARENT: parent, runs.SWEEP_ID: sweep_id})
-    skipped = _not_trained(client, exp_id, cell, parent, tags, claim_dir=claim_dir, claimant=claimant)
-    if skipped is not None:
-        yield skipped
+    policy = reuse_policy(cfg)
+    decision = _not_trained(
+        client, exp_id, cell, parent, tags, claim_dir=claim_dir, claimant=claimant, policy=policy
+    )
+    if decision.skipped is not None:
+        yield decision
         return
+    if resume_run_id and policy == "same_code" and resumable(client, exp_id, resume_run_id):
+        stale = changed(cell, client.get_run(resume_run_id))
+        if stale:  # a checkpoint of other code or data: set aside, the cell trains from the start
+            decision.retrained = f"{stale} since the resume point of run {resume_run_id}"
+            log.warning("cell %s: %s: trained from the start", cell.name, decision.retrained)
+            set_aside(Path(resume_file).parent if resume_file else Path(cfg.paths.output_dir))
+            resume_run_id, resumed_from_epoch = None, None
     run_id = _open(client, exp_id, cfg, tags, resume_run_id, resume_file)
     if resumed_from_epoch is not None:
         client.set_tag(run_id, runs.RESUMED_FROM_EPOCH, str(resumed_from_epoch))
     with _recording(client, run_id, cell, swallow_errors):
-        yield CellRun(run_id, cell, parent_id=parent)
+        yield CellRun(run_id, cell, parent_id=parent, retrained=decision.retrained)
+
+
+REUSE_POLICIES = ("same_code", "config", "never")
+
+
+def reuse_policy(cfg: DictConfig) -> str:
+    """``reuse.mode`` (conf/reuse/): what a relaunch may reuse; same_code without the group."""
+    mode = str((cfg.get("reuse") or {}).get("mode", "same_code"))
+    if mode not in REUSE_POLICIES:
+        raise ValueError(f"reuse.mode={mode!r}: use reuse= one of {', '.join(REUSE_POLICIES)}")
+    return mode
 
 
 def _not_trained(
-    client, exp_id: str, cell: Cell, parent: str | None, tags, *, claim_dir, claimant: str
-) -> CellRun | None:
-    """Why the cell is not trained, or None: its sweep was stopped (the parent is not RUNNING), the
+    client, exp_id: str, cell: Cell, parent: str | None, tags, *, claim_dir, claimant: str, policy: str
+) -> CellRun:
+    """Why the cell is not trained (``skipped``), or a CellRun to train (``retrained`` says why a
+    FINISHED run of its config is not reused): its sweep was stopped (the parent is not RUNNING), the
     same cell runs in this sweep under another name (a single-task configuration under every
     strategy: the first to claim it trains it), it ran in this sweep already, or it FINISHED before
-    (then it is recorded as reused, every metric and parameter copied)."""
+    and ``policy`` allows reusing that run (then it is recorded as reused, every metric and parameter
+    copied): ``same_code`` needs the same code and data hashes, ``config`` the config alone,
+    ``never`` reuses nothing."""
 
     def skip(why: str, run_id: str | None = None) -> CellRun:
         return CellRun(run_id, cell, skipped=why, parent_id=parent)
@@ -206,13 +234,25 @@ def _not_trained(
     done = finished_runs(client, exp_id, cell.config_hash)
     if parent and any(r.data.tags.get(runs.PARENT) == parent for r in done):
         return skip("already run in this sweep")
-    if not done:
-        return None
+    train = CellRun(None, cell, parent_id=parent)
+    if not done or policy == "never":
+        train.retrained = "reuse=never" if done else None
+        return train
     src = done[0]
+    if policy == "same_code":
+        same = [r for r in done if changed(cell, r) is None]
+        if not same:
+            train.retrained = f"{changed(cell, src)} since run {src.info.run_id}"
+            log.info("cell %s: %s: trained again", cell.name, train.retrained)
+            return train
+        src = same[0]
     origin = src.data.tags.get(runs.REUSED_FROM, src.info.run_id)  # always the run that trained
     run_id = reuse(client, exp_id, client.get_run(origin) if origin != src.info.run_id else src, tags)
-    log.info("cell %s: finished before as run %s, reused", cell.name, origin)
-    return skip(f"reused run {origin}", run_id)
+    differs = changed(cell, src) if policy == "config" else None
+    log.info(
+        "cell %s: finished before as run %s, reused%s", cell.name, origin, f" ({differs})" if differs else ""
+    )
+    return skip(f"reused run {origin}" + (f" ({differs}; reuse=config)" if differs else ""), run_id)
 
 
 def _open(client, exp_id: str, cfg: DictConfig, tags: dict[str, str], resume_run_id, resume_file) -> str:
@@ -268,7 +308,11 @@ def reuse(client, exp_id: str, origin, tags: dict[str, str]) -> str:
     test scores, references, strategy weights, steps and times from the cell's own run)."""
     from mlflow.entities import Metric, Param
 
-    run_id = client.create_run(exp_id, tags={**tags, runs.REUSED_FROM: origin.info.run_id}).info.run_id
+    # the code and data that trained it, not this launch's (reuse=config may reuse other code's run)
+    trained = {k: origin.data.tags[k] for k in (runs.CODE_HASH, runs.DATA_HASH) if k in origin.data.tags}
+    run_id = client.create_run(
+        exp_id, tags={**tags, **trained, runs.REUSED_FROM: origin.info.run_id}
+    ).info.run_id
     now = int(time.time() * 1000)
     metrics = [Metric(k, v, now, 0) for k, v in origin.data.metrics.items()]
     params = [Param(k, v) for k, v in origin.data.params.items()]

@@ -1,4 +1,4 @@
-"""A run's cell: which grid cell a resolved config is, and the code it ran.
+"""A run's cell: which grid cell a resolved config is, and the code and data it ran on.
 
 A *cell* is one (task configuration, weighting strategy, seed, profile). Its identity is the hash of
 its resolved config without the keys that do not change results (paths, tracking, sweep); for a
@@ -10,6 +10,7 @@ report reads.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import subprocess
@@ -20,10 +21,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtlpose import runs
 
-__all__ = ["VOLATILE_KEYS", "cell_of", "data_domains", "git_sha", "hydra_choices"]
+__all__ = ["VOLATILE_KEYS", "cell_of", "code_hash", "data_domains", "data_hash", "git_sha", "hydra_choices"]
 
 # keys that do not change results: where things go, how the run is recorded and named
-VOLATILE_KEYS = ("paths", "tracking", "sweep", "callbacks", "run_name", "profile_note")
+VOLATILE_KEYS = ("paths", "tracking", "sweep", "callbacks", "run_name", "profile_note", "reuse")
 
 
 def git_sha(root: str | Path) -> str:
@@ -39,6 +40,30 @@ def git_sha(root: str | Path) -> str:
         return out.stdout.strip() or "unknown"
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+@functools.cache
+def code_hash(package: Path | None = None) -> str:
+    """The identity of the code that trains: a hash of the package's Python sources as this process
+    runs them (``src/mtlpose``, the renderer aside: what it changes reaches training through the
+    data's fingerprint). Read from the files, not from git: it holds for an installed package, a
+    cluster node without the repository, and uncommitted changes alike."""
+    root = Path(package or Path(__file__).resolve().parents[1])
+    h = hashlib.sha256()
+    for f in sorted(root.rglob("*.py")):
+        h.update(f.relative_to(root).as_posix().encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def data_hash(data_cfg) -> str:
+    """The fingerprint of a run's dataset (:func:`mtlpose.data.format.fingerprint`); "" without one."""
+    from mtlpose.data.format import fingerprint
+
+    if data_cfg is None or not data_cfg.get("root") or not Path(str(data_cfg.root)).is_dir():
+        return ""
+    extra = (Path(str(data_cfg.keypoints_path)),) if data_cfg.get("keypoints_path") else ()
+    return fingerprint(Path(str(data_cfg.root)), extra)
 
 
 def data_domains(data_cfg) -> list[str]:
@@ -81,4 +106,6 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> runs.Cell
         note=str(cfg.get("profile_note") or ""),
         test_domains=",".join(data_domains(cfg.get("data"))),
         stop_after=str(cfg.get("stop_after") or ""),
+        code_hash=code_hash(),
+        data_hash=data_hash(cfg.get("data")),
     )

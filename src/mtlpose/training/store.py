@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from mtlpose import runs
 from mtlpose.runs import GIT_SHA
 from mtlpose.training.cell import cell_of, git_sha
 
@@ -29,6 +31,8 @@ __all__ = [
     "open_run",
     "resumable",
     "saved_run_id",
+    "set_aside",
+    "changed",
     "start_run",
     "uninterrupted",
     "writing",
@@ -199,6 +203,28 @@ def resumable(client, exp_id: str, run_id: str) -> bool:
     return info.experiment_id == exp_id and info.lifecycle_stage != "deleted"
 
 
+def changed(cell: runs.Cell, run) -> str | None:
+    """What differs between the code and data of ``cell`` and those that trained ``run`` (an MLflow
+    ``Run``): "code changed", "data changed", both, or None. A run recorded without a hash (before
+    the hashes were kept) counts as changed."""
+    what = [
+        name
+        for name, key, mine in (
+            ("code", runs.CODE_HASH, cell.code_hash),
+            ("data", runs.DATA_HASH, cell.data_hash),
+        )
+        if mine and run.data.tags.get(key) != mine
+    ]
+    return f"{' and '.join(what)} changed" if what else None
+
+
+def set_aside(out: Path) -> None:
+    """Move a resume point of other code out of the way (kept, renamed: nothing is deleted)."""
+    ckpts = out / "checkpoints"
+    if ckpts.is_dir():
+        ckpts.rename(out / f"checkpoints.other-code-{time.strftime('%Y%m%d-%H%M%S')}")
+
+
 def open_run(cfg: DictConfig) -> str:
     """The run of a training started outside a sweep job: the saved one when it resumes, else a new
     run with the cell's name and tags."""
@@ -206,11 +232,17 @@ def open_run(cfg: DictConfig) -> str:
     client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     saved = saved_run_id(cfg)
+    cell = cell_of(cfg)
     if saved and resumable(client, exp_id, saved):
-        client.update_run(saved, status="RUNNING")
-        return saved
+        stale = changed(cell, client.get_run(saved))
+        if stale is None or str((cfg.get("reuse") or {}).get("mode")) == "config":
+            client.update_run(saved, status="RUNNING")
+            return saved
+        log.warning("the resume point of run %s is of %s: trained from the start, in a new run", saved, stale)
+        set_aside(Path(cfg.paths.output_dir))
+        saved = None
     if saved:
         log.warning(
             "%s names run %s, which %s does not hold: a new run", RUN_ID_FILE, saved, cfg.tracking.uri
         )
-    return start_run(client, exp_id, cfg, {**cell_of(cfg).tags(), GIT_SHA: git_sha(cfg.paths.root)})
+    return start_run(client, exp_id, cfg, {**cell.tags(), GIT_SHA: git_sha(cfg.paths.root)})
