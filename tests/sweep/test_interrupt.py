@@ -232,3 +232,48 @@ def test_four_jobs_open_a_new_store_at_once(tmp_path):
             found.append(errors.get())
         assert not found, (i, found)
         assert tracking.client_for(uri).search_experiments()
+
+
+def _outside_client(uri, barrier, errors):
+    """Any MLflow client of the same file (the UI, a notebook): MLflow's own code path, no lock of ours."""
+    from mlflow.tracking import MlflowClient
+
+    try:
+        barrier.wait(timeout=60)
+        MlflowClient(tracking_uri=uri).search_experiments()
+    except Exception as e:  # noqa: BLE001
+        errors.put(f"outside: {type(e).__name__}: {e}")
+
+
+def _sweep_setup(uri, barrier, errors):
+    """What a sweep's start does to the store: open it, its experiment, the parent run."""
+    try:
+        barrier.wait(timeout=60)
+        client = tracking.client_for(uri)
+        client.create_run(tracking.experiment_id(client, "it"))
+    except Exception as e:  # noqa: BLE001
+        errors.put(f"sweep: {type(e).__name__}: {e}")
+
+
+def test_an_outside_client_opening_a_new_store_as_the_sweep_starts_breaks_neither(tmp_path):
+    """Released together on a new sqlite file, 10 times: the sweep's setup and an outside client
+    both succeed (the sweep migrates a private copy and links it in, or waits for the other's)."""
+    ctx = mp.get_context("fork")
+    for i in range(10):
+        uri = f"sqlite:///{tmp_path}/store{i}/mlflow.db"
+        barrier, errors = ctx.Barrier(2), ctx.Queue()
+        procs = [ctx.Process(target=f, args=(uri, barrier, errors)) for f in (_outside_client, _sweep_setup)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(timeout=120)
+        found = []
+        while not errors.empty():
+            found.append(errors.get())
+        assert not found and [p.exitcode for p in procs] == [0, 0], (i, found)
+        assert (
+            len(
+                tracking.client_for(uri).search_runs([tracking.experiment_id(tracking.client_for(uri), "it")])
+            )
+            == 1
+        )

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import time
 import urllib.error
 import urllib.parse
@@ -141,9 +142,10 @@ def check_reachable(uri: str, timeout_s: float = 5.0, experiment: str = "Default
 
 
 def client_for(uri: str):
-    """An MLflow client of ``uri``. A sqlite store is created and migrated under a file lock: jobs
-    that start side by side on a new database would otherwise run its migrations at once (and fail
-    with alembic or sqlalchemy errors)."""
+    """An MLflow client of ``uri``. A new sqlite store is created and migrated where no other client
+    can see it, then linked into place: jobs that start side by side, and any other MLflow client
+    (the UI, a notebook) that opens the same new file, would otherwise run its migrations at once and
+    fail with alembic errors. A store another client is migrating is waited for, not raced."""
     import fcntl
 
     import mlflow
@@ -155,8 +157,60 @@ def client_for(uri: str):
     db = Path(uri[len(SQLITE) :])
     db.parent.mkdir(parents=True, exist_ok=True)
     with open(db.with_name(db.name + ".lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
-        return MlflowClient(tracking_uri=uri)  # opens the store: creates and migrates a new one
+        fcntl.flock(lock, fcntl.LOCK_EX)  # this project's processes, one at a time; released on close
+        if not db.exists():
+            _create_store(db)
+        _wait_for_migration(db)
+        return MlflowClient(tracking_uri=uri)
+
+
+def _create_store(db: Path) -> None:
+    """Create and migrate a sqlite store under a private name, then link it to ``db`` unless another
+    client created ``db`` meanwhile (then that one's migration is waited for)."""
+    from mlflow.tracking import MlflowClient
+
+    private = db.with_name(f".{db.name}.new-{os.getpid()}")
+    try:
+        client = MlflowClient(tracking_uri=SQLITE + str(private))
+        client.search_experiments(max_results=1)  # opening runs the migrations
+        client._tracking_client.store.engine.dispose()
+        os.link(private, db)  # atomic, and never over a file another client made
+    except FileExistsError:
+        pass
+    finally:
+        private.unlink(missing_ok=True)
+
+
+def _schema_head() -> str | None:
+    try:
+        from mlflow.store.db.utils import _get_latest_schema_revision
+
+        return _get_latest_schema_revision()
+    except Exception:  # noqa: BLE001 - a private MLflow helper: without it, open as MLflow would
+        return None
+
+
+def _wait_for_migration(db: Path, timeout_s: float = 120.0, quiet_s: float = 10.0) -> None:
+    """Until the store's schema is MLflow's head, while another client is still changing it; a
+    store left at an older schema (not changing for ``quiet_s``) is opened, and MLflow names the
+    upgrade it needs."""
+    import sqlite3
+
+    head = _schema_head()
+    if head is None:
+        return
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=30)) as con:
+                row = con.execute("SELECT version_num FROM alembic_version").fetchone()
+        except sqlite3.Error:
+            row = None  # not created yet, or locked by a migration
+        if row is not None and row[0] == head:
+            return
+        if time.time() - db.stat().st_mtime > quiet_s:
+            return
+        time.sleep(0.2)
 
 
 def artifact_location(uri: str) -> str | None:
