@@ -57,6 +57,33 @@ def test_a_server_that_answers_health_but_refuses_the_api_is_unreachable(refusin
         tracking.check_reachable(hosts)
 
 
+def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
+    """The launch's check fails fast; a cell's (``wait_s``) waits for a server that comes back, and
+    still fails at once on a refusal."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    uri = f"http://127.0.0.1:{port}"
+    with pytest.raises(tracking.TrackingUnreachable, match="cannot be reached"):
+        tracking.check_reachable(uri, timeout_s=1)
+    handler = type("H", (_Refusing,), {"code": 404, "body": b'{"error_code": "RESOURCE_DOES_NOT_EXIST"}'})
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler, bind_and_activate=False)
+
+    def back():
+        server.allow_reuse_address = True
+        server.server_bind()
+        server.server_activate()
+        server.serve_forever()
+
+    threading.Timer(2.0, back).start()
+    t0 = time.time()
+    try:
+        tracking.check_reachable(uri, timeout_s=1, wait_s=60)
+        assert 1.5 < time.time() - t0 < 30
+    finally:
+        server.shutdown()
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 def test_a_sweep_against_a_refusing_server_stops_before_any_job(refusing, tmp_path):
@@ -135,3 +162,74 @@ def test_the_documented_shared_server_refuses_other_hosts_and_strangers(tmp_path
     finally:
         os.killpg(proc.pid, 15)
         proc.wait(timeout=20)
+
+
+def _serve(store, port, log):
+    return subprocess.Popen(
+        [sys.executable, "-m", "mlflow", "server", "--backend-store-uri", f"sqlite:///{store}/m.db",
+         "--artifacts-destination", str(store / "artifacts"), "--host", "127.0.0.1", "--port", str(port),
+         "--workers", "1"],
+        env={**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"},
+        start_new_session=True, stdout=open(log, "a"), stderr=subprocess.STDOUT,
+    )  # fmt: skip
+
+
+def _until_up(uri, proc, log, timeout_s=120):
+    deadline = time.time() + timeout_s
+    while True:
+        try:
+            tracking.check_reachable(uri, timeout_s=2)
+            return
+        except tracking.TrackingUnreachable:
+            assert proc.poll() is None and time.time() < deadline, log.read_text()[-2000:]
+            time.sleep(0.3)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_tracking_server_restart_mid_sweep_loses_nothing(toy_root, tmp_path):
+    """The server is stopped while the first cell logs every step, for longer than a step, and
+    started again on the same store: the sweep finishes, every cell FINISHED with every step's loss."""
+    from mtlpose.data.format import read_split
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    store, log = tmp_path / "store", tmp_path / "server.log"
+    store.mkdir()
+    uri = f"http://127.0.0.1:{port}"
+    server = _serve(store, port, log)
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    env.pop("MTLPOSE_SWEEP_ID", None)
+    steps = 3 * (len(read_split(toy_root, "train")) // 4)  # 3 epochs of the whole train split, batch 4
+    try:
+        _until_up(uri, server, log)
+        sweep = subprocess.Popen(
+            [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tasks=h,ph", "weighting=ew",
+             "tracking.experiment_name=it", f"data.root={toy_root}",
+             *[o for o in TINY if "limit_train_batches" not in o and "max_epochs" not in o],
+             "trainer.max_epochs=3", "++trainer.limit_train_batches=1.0"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        deadline = time.time() + 300
+        while not list((tmp_path / "s").glob("*/epochs.csv")):  # the first cell is past its first epoch
+            assert sweep.poll() is None and time.time() < deadline
+            time.sleep(0.2)
+        os.killpg(server.pid, 15)
+        server.wait(timeout=30)
+        time.sleep(8)  # the cell trains on, its writes waiting in MLflow's retries
+        server = _serve(store, port, log)
+        out, _ = sweep.communicate(timeout=600)
+        assert sweep.returncode == 0 and "0 failed" in out, out[-3000:]
+        client = tracking.client_for(uri)
+        exp = tracking.experiment_id(client, "it")
+        cells = [r for r in client.search_runs([exp]) if r.data.tags.get("kind") != "sweep"]
+        assert len(cells) == 2
+        for r in cells:
+            assert r.info.status == "FINISHED", r.data.tags.get("error")
+            assert r.data.metrics["train/steps"] == steps
+            history = client.get_metric_history(r.info.run_id, "train/loss_H")
+            assert sorted(m.step for m in history) == list(range(steps)), r.info.run_name
+    finally:
+        os.killpg(server.pid, 15)
+        server.wait(timeout=30)

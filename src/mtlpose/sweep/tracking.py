@@ -169,7 +169,8 @@ def cell_run(
     ``sweep_id``). ``resumed_from_epoch``: the epoch the training goes on from, tagged on the run.
     ``claimant``: the job claiming the cell (:func:`claim`).
     """
-    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name)
+    # the sweep checked the store at its start: a cell that starts while it restarts waits for it
+    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name, wait_s=300 if sweep_id else 0)
     client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     cell = cell_of(cfg, choices)

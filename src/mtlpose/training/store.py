@@ -23,6 +23,7 @@ from mtlpose.runs import GIT_SHA
 from mtlpose.training.cell import cell_of, git_sha
 
 __all__ = [
+    "HTTP_RETRIES",
     "RUN_ID_FILE",
     "TrackingUnreachable",
     "artifact_location",
@@ -110,10 +111,26 @@ def _refusal(uri: str, code: int, body: str) -> str:
     return why
 
 
-def check_reachable(uri: str, timeout_s: float = 5.0, experiment: str = "Default") -> None:
+def check_reachable(
+    uri: str, timeout_s: float = 5.0, experiment: str = "Default", wait_s: float = 0.0
+) -> None:
     """Fail fast on a tracking URI that cannot work: an HTTP server that does not answer, or that
     refuses the tracking API (``/health`` is exempt from MLflow's host check and authentication, so
-    this asks for the experiment, as the sweep's first write does; not found is an answer)."""
+    this asks for the experiment, as the sweep's first write does; not found is an answer).
+    ``wait_s``: how long a server that does not answer is waited for (a cell that starts while the
+    sweep's server restarts); a refusal fails at once."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return _check(uri, timeout_s, experiment)
+        except TrackingUnreachable as e:
+            if "cannot be reached" not in str(e) or time.monotonic() >= deadline:
+                raise
+            log.warning("%s; retrying", e)
+            time.sleep(min(5.0, max(deadline - time.monotonic(), 0.0)))
+
+
+def _check(uri: str, timeout_s: float, experiment: str) -> None:
     if uri.startswith(("http://", "https://")):
         query = urllib.parse.urlencode({"experiment_name": experiment})
         url = f"{uri.rstrip('/')}/api/2.0/mlflow/experiments/get-by-name?{query}"
@@ -141,6 +158,18 @@ def check_reachable(uri: str, timeout_s: float = 5.0, experiment: str = "Default
         )
 
 
+# MLflow's HTTP retries, which carry a cell through a tracking server's restart or a network blip:
+# urllib3 backs off 1, 2, 4 ... s (at most 120 s a wait, ~8 min in all) on refused connections and
+# 429/5xx answers, then the write fails and the cell is FAILED naming the server. A value already
+# in the environment is kept.
+HTTP_RETRIES = {
+    "MLFLOW_HTTP_REQUEST_MAX_RETRIES": "10",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+    "MLFLOW_HTTP_REQUEST_BACKOFF_JITTER": "1",
+    "MLFLOW_HTTP_REQUEST_TIMEOUT": "120",
+}
+
+
 def client_for(uri: str):
     """An MLflow client of ``uri``. A new sqlite store is created and migrated where no other client
     can see it, then linked into place: jobs that start side by side, and any other MLflow client
@@ -153,6 +182,8 @@ def client_for(uri: str):
 
     mlflow.set_tracking_uri(uri)
     if not uri.startswith(SQLITE):
+        for k, v in HTTP_RETRIES.items():  # this process's requests, and its workers'
+            os.environ.setdefault(k, v)
         return MlflowClient(tracking_uri=uri)
     db = Path(uri[len(SQLITE) :])
     db.parent.mkdir(parents=True, exist_ok=True)
