@@ -131,6 +131,7 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
         assert len(kids) == len(lines) == (2 if parallel else 1), log[-3000:]
     n = len(lines)
     assert f"{n} cells, {n} failed (0 trained, {n} killed)" in log
+    assert "Traceback" not in log, log[-3000:]  # not the worker pool's internals either
 
 
 def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):  # noqa: F811

@@ -84,25 +84,46 @@ def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
         server.shutdown()
 
 
+def _failed_setup(tmp_path, uri) -> tuple[str, float]:
+    """A launch whose setup fails: its console, its wall seconds; no job folder, no process left."""
+    from tests.sweep.test_interrupt import _session
+
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    env.pop("MTLPOSE_SWEEP_ID", None)
+    t0 = time.time()
+    proc = subprocess.Popen(
+        [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tasks=h,ph", "weighting=ew",
+         "tracking.experiment_name=it", f"data.root={tmp_path}", *TINY],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
+    )  # fmt: skip
+    out, _ = proc.communicate(timeout=120)
+    wall = time.time() - t0
+    assert proc.returncode != 0 and "the sweep cannot start (no job was launched)" in out, out
+    assert "Traceback" not in out and out.count("the sweep cannot start") == 1, out
+    assert not list((tmp_path / "s").glob("*/train.log")) and not _session(proc.pid)
+    return out, wall
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 def test_a_sweep_against_a_refusing_server_stops_before_any_job(refusing, tmp_path):
     """The launch exits non-zero in seconds with the refusal, and no job folder is created."""
-    uri = refusing(401, b"You are not authenticated.")
-    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
-    env.pop("MTLPOSE_SWEEP_ID", None)
-    t0 = time.time()
-    out = subprocess.run(
-        [TRAIN, "-m", "sweep=quick", f"hydra.sweep.dir={tmp_path / 's'}", "tasks=h,ph", "weighting=ew",
-         f"data.root={tmp_path}", *TINY],
-        env=env, capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    wall = time.time() - t0
-    assert out.returncode != 0
-    err = out.stderr
-    assert "the sweep cannot start (no job was launched)" in err and "MLFLOW_TRACKING_USERNAME" in err, err
-    assert wall < 30, wall
-    assert not list((tmp_path / "s").glob("*/train.log"))
+    out, wall = _failed_setup(tmp_path, refusing(401, b"You are not authenticated."))
+    assert "MLFLOW_TRACKING_USERNAME" in out and wall < 30, (wall, out)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_a_sweep_whose_parent_run_cannot_be_created_stops_before_any_job(tmp_path):
+    """The experiment was deleted (MLflow refuses runs in it): no parent, so no sweep, and no cell."""
+    from tests.stores import empty_store
+
+    uri = empty_store(tmp_path / "mlflow.db")
+    client = tracking.client_for(uri)
+    client.delete_experiment(tracking.experiment_id(client, "it"))
+    out, _ = _failed_setup(tmp_path, uri)
+    assert "active" in out, out
+    assert not client.search_runs([client.get_experiment_by_name("it").experiment_id], run_view_type=3)
 
 
 @pytest.mark.integration

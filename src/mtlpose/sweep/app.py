@@ -10,6 +10,8 @@ Each job is a cell (:func:`mtlpose.sweep.job.run_cell`): its MLflow run opened (
 
 from __future__ import annotations
 
+import sys
+
 import hydra
 from omegaconf import DictConfig
 
@@ -23,8 +25,17 @@ __all__ = ["main"]
 sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
 
 
+def main() -> None:
+    """The command. A stopped sweep (Ctrl-C, SIGTERM, SIGHUP) has said so on the console and
+    recorded its cells KILLED: it exits with 130, without an interpreter traceback."""
+    try:
+        _app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
 @hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")
-def main(cfg: DictConfig) -> float | None:
+def _app(cfg: DictConfig) -> float | None:
     # The job's ranks before Lightning is imported: it reads its rank-zero-only rank at import.
     tasks = job_ranks()
     # Imported by the process that trains: a parallel launch's parent never does, and skips the

@@ -106,15 +106,26 @@ def _signal(pids: list[int], signum: int) -> None:
             pass
 
 
+def _resource_tracker(pid: int) -> bool:
+    """A worker pool's resource tracker (loky's, multiprocessing's): left alone, it ends when its
+    pool's process does, after unlinking what the pool registered. Killed, it leaks those, and the
+    pool's exit starts another that prints a KeyError traceback for every name it never saw."""
+    try:
+        cmd = (_PROC / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return False
+    return b"resource_tracker import main" in cmd
+
+
 def stop_tree(pid: int | None = None, grace_s: float = 5.0) -> list[int]:
     """Stop every process below ``pid`` (default: this one): SIGTERM, and SIGKILL for those still
     running after ``grace_s``. Processes started meanwhile (a pool replacing a worker) are stopped
-    too. Returns the pids that needed SIGKILL."""
+    too; resource trackers end by themselves with their pool. Returns the pids that needed SIGKILL."""
     pid = os.getpid() if pid is None else pid
     deadline = time.monotonic() + grace_s
     termed: set[int] = set()
     while True:
-        left = descendants(pid)
+        left = [p for p in descendants(pid) if not _resource_tracker(p)]
         new = [p for p in left if p not in termed]
         _signal(new, signal.SIGTERM)
         termed.update(new)
