@@ -69,3 +69,16 @@ def test_a_slurm_job_whose_tasks_or_gpus_differ_from_the_devices_is_refused_nami
     refuse_subprocess_ddp(
         OmegaConf.create({"devices": 1, "accelerator": "gpu"}), {**slurm, "gpus_per_node": 1}
     )
+
+
+def test_cells_of_two_versions_of_the_data_are_reported_once():
+    from types import SimpleNamespace
+
+    from mtlpose.sweep.callbacks import _data_changed
+
+    def cell(h):
+        return SimpleNamespace(data=SimpleNamespace(tags={"data_hash": h} if h else {}))
+
+    assert _data_changed([cell("a"), cell("a"), cell(None)]) == ""
+    note = _data_changed([cell("a"), cell("b"), cell("a")])
+    assert note.startswith("the dataset changed during the sweep") and "2 on a, 1 on b" in note

@@ -201,6 +201,9 @@ class SweepCallback(Callback):
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         out = Path(config.hydra.sweep.dir) / "report"
         rep = report.build(client, exp_id, self.parent_id, out)
+        data_note = _data_changed(tracking.children(client, exp_id, self.parent_id))
+        if data_note:
+            client.set_tag(self.parent_id, "data_changed", data_note)
         wall = time.time() - self.t0
         client.log_metric(self.parent_id, "sweep/wall_s", wall)
         client.set_terminated(self.parent_id, "FINISHED")
@@ -216,10 +219,26 @@ class SweepCallback(Callback):
                 if differs
                 else ""
             )
+            + (f"\n  {data_note}" if data_note else "")
             + f"\n  report    {out / 'report.md'}  (also on the parent run {parent}, folder report/)"
             + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,
         )
+
+
+def _data_changed(cells) -> str:
+    """One line when the sweep's cells trained on more than one version of a dataset (its label
+    files changed under the running sweep), else ""."""
+    from collections import Counter
+
+    seen = Counter(r.data.tags.get(runs.DATA_HASH) for r in cells if r.data.tags.get(runs.DATA_HASH))
+    if len(seen) < 2:
+        return ""
+    each = ", ".join(f"{n} on {h}" for h, n in seen.most_common())
+    return (
+        f"the dataset changed during the sweep: its cells trained on {len(seen)} versions of it "
+        f"(data_hash: {each}); a relaunch trains again those of the older versions"
+    )
 
 
 def grid_values(config: DictConfig, key: str) -> str:
