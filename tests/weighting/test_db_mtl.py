@@ -10,11 +10,15 @@ from mtlpose.weighting.db_mtl import DBMTL
 A = torch.tensor([[1.0, 0.0, 2.0], [0.5, -1.0, 0.0], [0.0, 3.0, 1.0]])
 
 
-def _step(strategy, p, c):
-    """Losses L_k = (a_k . p)^2 + c_k; returns the written shared gradient and the weights."""
+def _step(strategy, p, c, as_training=True):
+    """Losses L_k = (a_k . p)^2 + c_k; returns the written shared gradient and the weights. With
+    ``as_training`` the context is the one ``MTLModule.training_step`` builds: the unstacked loss
+    terms and their stack (a pass from a term walks that task alone)."""
     p.grad = None
-    losses = (A @ p) ** 2 + c
-    ctx = StepContext(backward=lambda loss, **kw: loss.backward(**kw), shared_params=[p], params=[p])
+    terms = [(a @ p) ** 2 + ck for a, ck in zip(A, c, strict=True)]
+    losses = torch.stack(terms)
+    extra = {"loss_terms": terms, "losses": losses} if as_training else {}
+    ctx = StepContext(backward=lambda loss, **kw: loss.backward(**kw), shared_params=[p], params=[p], **extra)
     w = strategy.backward(losses, ctx)
     return p.grad.clone(), w
 
@@ -24,7 +28,8 @@ def _log_grads(p, c):
     return 2 * u[:, None] * A / (u**2 + c)[:, None]  # grad of log L_k, one row per task
 
 
-def test_value_matches_the_formula_over_steps():
+@pytest.mark.parametrize("as_training", [True, False], ids=["training_context", "bare_context"])
+def test_value_matches_the_formula_over_steps(as_training):
     beta, sigma = 0.9, 0.5
     s = DBMTL(beta=beta, beta_sigma=sigma, eps=0.0)
     s.setup("PHB")
@@ -35,7 +40,7 @@ def test_value_matches_the_formula_over_steps():
         m = g + beta / t**sigma * (m - g)
         norms = m.norm(dim=1)
         expect_w = norms.max() / norms
-        grad, w = _step(s, p, c)
+        grad, w = _step(s, p, c, as_training)
         torch.testing.assert_close(w, expect_w, rtol=1e-5, atol=1e-6)
         torch.testing.assert_close(grad, expect_w @ m, rtol=1e-5, atol=1e-6)
         # every task's scaled average has the largest one's norm

@@ -163,6 +163,7 @@ class MTLModule(L.LightningModule):
             params=[p for p in self.parameters() if p.requires_grad],
             features=feats,
             loss_terms=terms,
+            losses=losses,
             task_params=[[p for p in self.net.heads[t.name].parameters() if p.requires_grad] for t in tasks],
         )
         opt.zero_grad(set_to_none=True)

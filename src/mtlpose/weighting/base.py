@@ -93,6 +93,9 @@ class StepContext:
         loss_terms: the T losses before they were stacked into ``losses``. A pass from one walks
             its task's graph alone; a pass from ``losses[k]`` walks every head (the stack's backward
             hands the others a zero gradient, which autograd still propagates). Empty: not given.
+        losses: the stack of ``loss_terms`` (what the strategy's ``backward`` receives). A per-task
+            pass takes a term only for this tensor, or one :meth:`transformed` made from it: a
+            strategy that hands its passes other losses (a transform of its own) gets those.
     """
 
     backward: Callable[..., None]
@@ -107,10 +110,31 @@ class StepContext:
     features: list[Tensor] = field(default_factory=list)
     task_params: list[list[nn.Parameter]] = field(default_factory=list)
     loss_terms: list[Tensor] = field(default_factory=list)
+    losses: Tensor | None = None
+    _derived: list[tuple[Tensor, list[Tensor]]] = field(default_factory=list, repr=False)
+
+    def _terms(self, losses: Tensor) -> list[Tensor] | None:
+        """The unstacked terms of ``losses`` when it is the context's stack or made from it, else None."""
+        if self.loss_terms and losses is self.losses:
+            return self.loss_terms
+        return next((terms for stack, terms in self._derived if stack is losses), None)
 
     def loss_of(self, losses: Tensor, k: int) -> Tensor:
-        """Task k's loss, for a pass of its own: the unstacked term when given, else ``losses[k]``."""
-        return self.loss_terms[k] if self.loss_terms else losses[k]
+        """Task k's loss in ``losses``, for a pass of its own: its unstacked term when ``losses`` is
+        the context's stack (or :meth:`transformed` from it), else ``losses[k]``: the same value and
+        gradient, by a walk through every head."""
+        terms = self._terms(losses)
+        return terms[k] if terms is not None else losses[k]
+
+    def transformed(self, losses: Tensor, fn: Callable[[Tensor, int], Tensor]) -> Tensor:
+        """``fn(L_k, k)`` of each task's loss, stacked: the losses a strategy's per-task passes
+        differentiate instead of ``losses`` (DB-MTL's ``log L_k``), each pass still walking its own
+        task's graph alone (:meth:`loss_of`)."""
+        base = self._terms(losses)
+        terms = [fn(t, k) for k, t in enumerate(base if base is not None else losses.unbind())]
+        stack = torch.stack(terms)
+        self._derived.append((stack, terms))
+        return stack
 
 
 class Weighting(nn.Module, abc.ABC):

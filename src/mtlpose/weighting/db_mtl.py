@@ -47,7 +47,8 @@ class DBMTL(Weighting):
         # grad log L = grad L / L. Dividing by the rank-averaged loss (a constant) instead of taking
         # the log keeps DDP exact: the mean over ranks of grad L_r / mean(L) is grad log of the
         # global batch's loss, where a mean of per-rank log gradients would not be.
-        grads = self.per_task_backward(losses / (all_mean(losses) + self.eps), ctx)
+        scale = all_mean(losses) + self.eps
+        grads = self.per_task_backward(ctx.transformed(losses, lambda loss, k: loss / scale[k]), ctx)
         self.steps += 1
         if self.average is None or self.average.shape != grads.shape:
             self.average = torch.zeros_like(grads)
