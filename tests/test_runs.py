@@ -1,11 +1,19 @@
 """The names a run writes and a report reads (mtlpose.runs): spelled as the MLflow store holds them."""
 
 import math
+import re
+from pathlib import Path
 
 import pytest
+from lightning.pytorch.callbacks import ModelCheckpoint
+from omegaconf import OmegaConf
 
+import mtlpose
 from mtlpose import runs
+from mtlpose.paths import compose
 from mtlpose.tasks.base import FAILURE_ROT_RAD
+
+SRC = Path(mtlpose.__file__).parent
 
 
 def test_test_and_reference_keys_per_output_and_domain():
@@ -26,3 +34,24 @@ def test_an_unknown_reference_kind_is_refused_by_name():
 
 def test_the_failure_value_is_the_tasks_definition():
     assert math.isclose(runs.failure_speed(), FAILURE_ROT_RAD + 1)
+
+
+def test_all_lists_every_name_the_package_reads():
+    used = set()
+    for path in SRC.rglob("*.py"):
+        text = path.read_text()
+        used |= set(re.findall(r"\bruns\.([A-Za-z_]\w*)", text)) if "import runs" in text else set()
+        for names in re.findall(r"from mtlpose\.runs import ([\w, ]+)", text):
+            used |= {n.strip() for n in names.split(",")}
+    assert used - set(runs.__all__) == set()
+    assert all(hasattr(runs, n) for n in runs.__all__)
+
+
+def test_the_callbacks_config_writes_where_the_run_reads():
+    """conf/callbacks spells the epoch curve and the resume point's folder; the run reads runs'."""
+    callbacks = OmegaConf.to_container(compose("train").callbacks, resolve=False)
+    assert callbacks["epochs"]["path"] == f"${{paths.output_dir}}/{runs.EPOCHS_FILE}"
+    ckpt = callbacks["checkpoint"]
+    assert ckpt["dirpath"] == f"${{paths.output_dir}}/{runs.LAST_CHECKPOINT.parent}"
+    assert ckpt["save_last"] and runs.LAST_CHECKPOINT.parent == Path(runs.CHECKPOINTS_DIR)
+    assert ModelCheckpoint.CHECKPOINT_NAME_LAST + ModelCheckpoint.FILE_EXTENSION == runs.LAST_CHECKPOINT.name

@@ -25,7 +25,7 @@ params:                      # the run's curated parameters (MLflow params), log
     precision: ${trainer.precision}
 timings:
   _target_: mtlpose.training.callbacks.Timings
-epochs:                      # epochs.csv: the epoch means and validation summaries, one row per epoch
+epochs:                      # epochs.csv (runs.EPOCHS_FILE): the epoch means and validation summaries, one row per epoch
   _target_: mtlpose.training.callbacks.EpochCurve
   path: ${paths.output_dir}/epochs.csv
 test_outputs:                # per-image CSV, metrics.json, qualitative figure, weights, all as artifacts
@@ -34,7 +34,7 @@ test_outputs:                # per-image CSV, metrics.json, qualitative figure, 
   log_model: ${tracking.log_model}
 checkpoint:                  # resume point: the last epoch's, once (last.ckpt links to it); deleted when the run FINISHED
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
-  dirpath: ${paths.output_dir}/checkpoints
+  dirpath: ${paths.output_dir}/checkpoints   # runs.CHECKPOINTS_DIR
   filename: "epoch{epoch:03d}"
   auto_insert_metric_name: false
   save_last: link

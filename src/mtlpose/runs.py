@@ -1,6 +1,11 @@
-"""The names a run writes and a report reads: metric keys, test sets, artifacts, the per-image
-table and the tags. Training writes through these functions and the sweep, the report and the UI
-read through them, so a name changes here and nowhere else.
+"""The names a run writes and a report reads: metric keys, test sets, the run's files and
+artifacts, the per-image table, the tags and the sweep's environment variables. Training writes
+through these names and the sweep, the report and the UI read through them, so a name changes here
+and nowhere else (``conf/callbacks/default.yaml`` spells the epoch curve's file and the checkpoint
+folder too; ``tests/test_runs.py`` holds them equal). Names other programs define stay with the
+module that uses them: MLflow's environment variables, ``CUDA_VISIBLE_DEVICES``
+(:mod:`mtlpose.sweep.gpus`), SLURM's (:mod:`mtlpose.sweep.ranks`). The signals that stop a sweep
+are :data:`mtlpose.sweep.lifecycle.STOP_SIGNALS`.
 
 A run tests each task on every test set: ``test`` (one test set) or ``test/<domain>`` (named
 domains, SPEED+: ``test/lightbox``, ``test/sunlamp``). An *output* is a task code on a test set:
@@ -20,33 +25,75 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = [
-    "CODE_HASH",
-    "DATA_HASH",
+__all__ = [  # every name another module reads (tests/test_runs.py checks)
     "ACTING_SHARE",
+    "BOUNDS",
+    "CHECKPOINTS_DIR",
+    "CODE_HASH",
+    "CONFIG_ARTIFACT",
+    "CONFIG_HASH",
+    "DATA_CHANGED",
+    "DATA_HASH",
+    "EPOCHS_FILE",
+    "ERROR",
+    "ERROR_ARTIFACT",
     "EVAL_DIR",
     "FIGURES_DIR",
+    "GIT_SHA",
+    "GRID",
+    "KIND",
+    "LAST_CHECKPOINT",
+    "LAUNCHER_ENV",
+    "METRICS_FILE",
+    "PARENT",
+    "PARENT_ENV",
     "PER_IMAGE",
     "PER_IMAGE_ARTIFACT",
+    "PRIOR",
+    "PROFILE",
+    "PROFILE_NOTE",
+    "QUALITATIVE",
+    "REPORT_DIR",
+    "RESUMED_FROM_EPOCH",
+    "REUSED_FROM",
+    "RUN_ID_FILE",
+    "RUN_NAME",
+    "SEED",
+    "SINGLE_TASK",
     "SPEED_MEDIAN",
     "STEPS",
+    "STOP_AFTER",
+    "SWEEP_DIR",
+    "SWEEP_ENV",
+    "SWEEP_ID",
+    "SWEEP_KIND",
+    "SWEEP_WALL",
+    "TASKS",
+    "TASK_META",
+    "TEST_DOMAINS",
+    "UNTRAINED",
+    "WEIGHTING",
+    "WEIGHTS",
     "Cell",
     "bound_keys",
     "domain_prefix",
     "failure_speed",
+    "grid_tag",
     "is_test_key",
     "is_test_split",
     "output",
+    "output_code",
     "outputs",
     "per_image_column",
     "pose_outputs",
-    "PRIOR",
-    "UNTRAINED",
     "prior_key",
-    "reference_key",
     "read_rows",
+    "read_task_meta",
+    "reference_key",
+    "reported",
     "split_domain",
     "split_domains",
+    "task_meta",
     "test_key",
     "test_split",
     "untrained_key",
@@ -60,10 +107,24 @@ STEPS = "train/steps"  # the optimiser steps a run trained
 CODE_HASH, DATA_HASH = "code_hash", "data_hash"  # what trained a run, on what: reuse needs both equal
 ACTING_SHARE = "weight/acting_share"  # the share of steps at which a strategy's weights were not uniform
 
+SWEEP_WALL = "sweep/wall_s"  # a parent run's metric: the launch's wall seconds
+
+# -- the run's folder and artifacts -------------------------------------------------------------
+
 EVAL_DIR = "eval"  # the run's artifact folder of test outputs
 FIGURES_DIR = "figures"  # the run's artifact folder of figures (the qualitative one)
 PER_IMAGE = "test_per_image.csv"  # in the run's output folder
 PER_IMAGE_ARTIFACT = f"{EVAL_DIR}/{PER_IMAGE}"
+METRICS_FILE = "metrics.json"  # the test metrics, in the run's output folder and EVAL_DIR
+EPOCHS_FILE = "epochs.csv"  # the epoch curve, in the run's output folder and EVAL_DIR (conf/callbacks)
+QUALITATIVE = "qualitative.png"  # the figure of the first test batch, in FIGURES_DIR
+WEIGHTS = Path("model") / "weights.pt"  # a finished run's weights: in its output folder or as its artifact
+CHECKPOINTS_DIR = "checkpoints"  # the resume point's folder in the run's output folder (conf/callbacks)
+LAST_CHECKPOINT = Path(CHECKPOINTS_DIR) / "last.ckpt"  # Lightning's save_last: what a run resumes from
+RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
+CONFIG_ARTIFACT = "config/config.yaml"  # the run's resolved config
+ERROR_ARTIFACT = "error.txt"  # a FAILED run's traceback
+REPORT_DIR = "report"  # the report's folder: in the sweep's output folder and on the parent run
 
 
 # -- test sets and outputs ---------------------------------------------------------------------
@@ -235,12 +296,22 @@ SWEEP_KIND = "sweep"
 SWEEP_ID = "sweep_id"
 PARENT = "mlflow.parentRunId"
 RUN_NAME = "mlflow.runName"
+# a cell's (Cell.tags)
+TASKS, WEIGHTING, SEED, PROFILE = "tasks", "weighting", "seed", "profile"
+SINGLE_TASK = "single_task"
+CONFIG_HASH = "config_hash"  # what a relaunch finds a FINISHED run of the same config by
 TASK_META = "task_meta"
 TEST_DOMAINS = "test_domains"
+PROFILE_NOTE = "profile_note"
+STOP_AFTER = "stop_after"
 REUSED_FROM = "reused_from"
 RESUMED_FROM_EPOCH = "resumed_from_epoch"
 ERROR = "error"
 GIT_SHA = "git_sha"
+# a parent's
+GRID = "grid"  # the sweep= choice
+SWEEP_DIR = "sweep_dir"
+DATA_CHANGED = "data_changed"  # the dataset changed under the running sweep
 
 
 def grid_tag(key: str) -> str:
@@ -289,20 +360,20 @@ class Cell:
     def tags(self) -> dict[str, str]:
         tags = {
             RUN_NAME: self.name,
-            "tasks": self.tasks,
-            "weighting": self.weighting,
-            "seed": str(self.seed),
-            "profile": self.profile,
-            "single_task": str(self.single_task).lower(),
-            "config_hash": self.config_hash,
+            TASKS: self.tasks,
+            WEIGHTING: self.weighting,
+            SEED: str(self.seed),
+            PROFILE: self.profile,
+            SINGLE_TASK: str(self.single_task).lower(),
+            CONFIG_HASH: self.config_hash,
             TASK_META: self.task_meta,
         }
         if self.note:  # a tag, not a param: params are cut at 250 characters
-            tags["profile_note"] = self.note
+            tags[PROFILE_NOTE] = self.note
         if self.test_domains:
             tags[TEST_DOMAINS] = self.test_domains
         if self.stop_after:
-            tags["stop_after"] = self.stop_after
+            tags[STOP_AFTER] = self.stop_after
         if self.code_hash:
             tags[CODE_HASH] = self.code_hash
         if self.data_hash:
@@ -313,3 +384,12 @@ class Cell:
     def pose_outputs(self) -> list[str]:
         """The cell's pose outputs (``P``, ``lightbox/H``), from its tags' values."""
         return pose_outputs(read_task_meta(self.task_meta), split_domains(self.test_domains))
+
+
+# -- the sweep's environment variables --------------------------------------------------------
+# The launching process sets them for its jobs (mtlpose.sweep.callbacks); launchers that start
+# workers later inherit them.
+
+SWEEP_ENV = "MTLPOSE_SWEEP_ID"  # the sweep's id: jobs find their parent run by it
+PARENT_ENV = "MTLPOSE_SWEEP_PARENT"  # the parent run of this launch
+LAUNCHER_ENV = "MTLPOSE_SWEEP_PID"  # "<host>:<pid>:<start time>" of the launching process

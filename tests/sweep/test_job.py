@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from mtlpose.runs import SWEEP_ENV
 from mtlpose.sweep import job, tracking
-from mtlpose.sweep.callbacks import SWEEP_ENV
 from mtlpose.sweep.console import CELLS_DIR
 from tests.conftest import compose_config
 from tests.stores import empty_store

@@ -23,8 +23,6 @@ from mtlpose.sweep import console, lifecycle, ranks, ray_check, report, tracking
 
 log = logging.getLogger(__name__)
 
-SWEEP_ENV = "MTLPOSE_SWEEP_ID"
-
 
 def sweep_id_of(sweep_dir: str) -> str:
     return Path(sweep_dir).name
@@ -87,7 +85,7 @@ class SweepCallback(Callback):
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)
         # Jobs find their parent by this id; launchers that start workers later inherit it.
-        os.environ[SWEEP_ENV] = sweep_id
+        os.environ[runs.SWEEP_ENV] = sweep_id
         grid = config.hydra.runtime.choices.get("sweep") or "custom"
         domains = tracking.data_domains(config.get("data"))
         run = client.create_run(
@@ -95,12 +93,12 @@ class SweepCallback(Callback):
             tags={
                 runs.KIND: runs.SWEEP_KIND,
                 runs.SWEEP_ID: sweep_id,
-                "grid": grid,
+                runs.GRID: grid,
                 runs.RUN_NAME: f"sweep-{grid}-{sweep_id}",
                 runs.GIT_SHA: tracking.git_sha(config.paths.root),
-                "sweep_dir": str(config.hydra.sweep.dir),
+                runs.SWEEP_DIR: str(config.hydra.sweep.dir),
                 # the grid's order (the report keeps it), command-line values first
-                **{runs.grid_tag(k): grid_values(config, k) for k in ("tasks", "weighting")},
+                **{runs.grid_tag(k): grid_values(config, k) for k in (runs.TASKS, runs.WEIGHTING)},
                 **({runs.TEST_DOMAINS: ",".join(domains)} if domains else {}),
             },
         )
@@ -109,8 +107,8 @@ class SweepCallback(Callback):
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
         # Jobs write their status under this launch's parent and watch this process (lifecycle).
-        os.environ[lifecycle.PARENT_ENV] = self.parent_id
-        os.environ[lifecycle.LAUNCHER_ENV] = lifecycle.process_token()
+        os.environ[runs.PARENT_ENV] = self.parent_id
+        os.environ[runs.LAUNCHER_ENV] = lifecycle.process_token()
         self._install_signal_handlers()
         jobs = console.count_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
@@ -199,13 +197,13 @@ class SweepCallback(Callback):
         counts = self.progress.stop() if self.progress else {}
         client = tracking.client_for(config.tracking.uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
-        out = Path(config.hydra.sweep.dir) / "report"
+        out = Path(config.hydra.sweep.dir) / runs.REPORT_DIR
         rep = report.build(client, exp_id, self.parent_id, out)
         data_note = _data_changed(tracking.children(client, exp_id, self.parent_id))
         if data_note:
-            client.set_tag(self.parent_id, "data_changed", data_note)
+            client.set_tag(self.parent_id, runs.DATA_CHANGED, data_note)
         wall = time.time() - self.t0
-        client.log_metric(self.parent_id, "sweep/wall_s", wall)
+        client.log_metric(self.parent_id, runs.SWEEP_WALL, wall)
         client.set_terminated(self.parent_id, "FINISHED")
         parent, self.parent_id = self.parent_id, None
         # the counts of the lines printed; MLflow's when they disagree (a job that wrote no status)

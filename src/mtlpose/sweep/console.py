@@ -16,6 +16,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from mtlpose import runs
+
 __all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration", "status_file", "summary"]
 
 CELLS_DIR = ".cells"  # <sweep dir>/.cells/<parent run>/<job number>.json: how each job of a launch ended
@@ -70,8 +72,8 @@ def _line(done: int, total: int, cell: dict, eta: str) -> str:
         body = f"{status:>8}  after {duration(cell.get('wall_s', 0))}: {cell.get('note', '')}"
     else:  # REUSED / SKIPPED
         body = f"{str(status).lower():>8}  {cell.get('note', '')}"
-    if cell.get("resumed_from_epoch") is not None:
-        body += f"  (resumed from epoch {cell['resumed_from_epoch']})"
+    if cell.get(runs.RESUMED_FROM_EPOCH) is not None:
+        body += f"  (resumed from epoch {cell[runs.RESUMED_FROM_EPOCH]})"
     if cell.get("retrained"):
         body += f"  (trained again: {cell['retrained']})"
     return f"{head} {body}" + (f"  — ETA {eta}" if eta else "")

@@ -35,7 +35,7 @@ def grid_cells(cells: pd.DataFrame) -> pd.DataFrame:
     """The FINISHED cells of the grid (not its check cells)."""
     if cells.empty:
         return cells
-    check = cells["stop_after"].fillna("").astype(str) != "" if "stop_after" in cells else False
+    check = cells[runs.STOP_AFTER].fillna("").astype(str) != "" if runs.STOP_AFTER in cells else False
     return cells[(cells.status == "FINISHED") & ~check]
 
 
@@ -81,13 +81,13 @@ class Estimates:
         rows, base = {}, None
         if col in grid:
             for key, g in grid[grid[col].notna()].groupby(grid.apply(config_key, axis=1)):
-                g = g.drop_duplicates("seed")
+                g = g.drop_duplicates(runs.SEED)
                 if _alone(g, runs.output_code(head)):
                     base = key
                 xs = [_scores(images, run, head) for run in g.run_id]
                 v = [stats.log_median_var(x) for x in xs if x is not None]
                 rows[key] = {
-                    "single_task": bool(g.single_task.iloc[0]),
+                    runs.SINGLE_TASK: bool(g.single_task.iloc[0]),
                     "n": len(g),
                     "y": float(np.log(g[col].to_numpy()).mean()),
                     # the variance of a mean over n seeds' medians; no per-image scores: no image term
@@ -180,7 +180,7 @@ def power_checks(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) ->
     grid cell it stopped early (same tasks, strategy and seed), scored like any change: a loss known
     to be real, which the report must declare. ``estimate`` < 0: the stopped network scores worse."""
     rows = []
-    if cells.empty or "stop_after" not in cells:
+    if cells.empty or runs.STOP_AFTER not in cells:
         return pd.DataFrame(rows)
     checks = cells[(cells.status == "FINISHED") & (cells.stop_after.fillna("").astype(str) != "")]
     grid = grid_cells(cells)

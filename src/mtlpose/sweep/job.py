@@ -19,7 +19,7 @@ from omegaconf import DictConfig
 
 from mtlpose import runs
 from mtlpose.sweep import gpus, lifecycle, tracking
-from mtlpose.sweep.callbacks import SWEEP_ENV, refuse_subprocess_ddp, sweep_id_of
+from mtlpose.sweep.callbacks import refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
 from mtlpose.sweep.ranks import Ranks, job_ranks
 from mtlpose.training import store
@@ -29,11 +29,12 @@ log = logging.getLogger(__name__)
 TrainFn = Callable[[DictConfig, str], dict[str, float]]
 
 
-INTERRUPTS = (signal.SIGTERM, signal.SIGHUP)  # SIGINT raises KeyboardInterrupt by itself
+# the stop signals a job handles itself: SIGINT raises KeyboardInterrupt by itself
+INTERRUPTS = tuple(s for s in lifecycle.STOP_SIGNALS if s != signal.SIGINT)
 
 
 def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`, a closed terminal: KILLED like Ctrl-C
-    for s in (*INTERRUPTS, signal.SIGINT):  # one interrupt: recording KILLED is not cut short
+    for s in lifecycle.STOP_SIGNALS:  # one interrupt: recording KILLED is not cut short
         signal.signal(s, signal.SIG_IGN)
 
     def interrupt():
@@ -46,7 +47,7 @@ def _sigterm_as_interrupt(signum, frame):  # SLURM preemption, `kill`, a closed 
 def resume_epoch(out: Path) -> int | None:
     """The epoch an interrupted training goes on from (the epochs it had done): that of the
     ``checkpoints/last.ckpt`` in its output folder, else None (a fresh start)."""
-    last = out / "checkpoints" / "last.ckpt"
+    last = out / runs.LAST_CHECKPOINT
     if not last.is_file():
         return None
     try:
@@ -86,14 +87,14 @@ class _Job:
                     "job %s trains on GPU %s (CUDA_VISIBLE_DEVICES) of its worker's slot", hc.job.num, gpu
                 )
             # Launchers that recompose the config in a worker may see another ${now:} than the parent did.
-            sweep_id = os.environ.get(SWEEP_ENV, sweep_id_of(hc.sweep.dir))
+            sweep_id = os.environ.get(runs.SWEEP_ENV, sweep_id_of(hc.sweep.dir))
         out = Path(cfg.paths.output_dir)
         resumed = resume_epoch(out)
         # hydra.job.num is set in a multirun only (a single run leaves it missing)
         status = {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
         if resumed is not None:
-            status["resumed_from_epoch"] = resumed
-        parent_id = os.environ.get(lifecycle.PARENT_ENV) if multirun else None
+            status[runs.RESUMED_FROM_EPOCH] = resumed
+        parent_id = os.environ.get(runs.PARENT_ENV) if multirun else None
         return cls(cfg, multirun, sweep_id, parent_id, out, resumed, status)
 
     def cell_run(self):
@@ -181,13 +182,13 @@ def _train(job: _Job, cell: tracking.CellRun, train_fn: TrainFn) -> float | None
     job.tasks.announce(job.out, None if cell.skipped else cell.run_id)
     if cell.skipped:
         log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
-        job.status.pop("resumed_from_epoch", None)
+        job.status.pop(runs.RESUMED_FROM_EPOCH, None)
         job.status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
         return None
     if cell.retrained:  # a FINISHED run (or a resume point) of its config, of other code or data
         job.status["retrained"] = cell.retrained
         if "resume point" in cell.retrained:
-            job.status.pop("resumed_from_epoch", None)
+            job.status.pop(runs.RESUMED_FROM_EPOCH, None)
     metrics = train_fn(job.cfg, cell.run_id)
     poses = cell.cell.pose_outputs
     job.status.update(status="FINISHED", heads=_head_summaries(job.out, metrics, poses))

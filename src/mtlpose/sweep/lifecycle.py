@@ -22,11 +22,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from mtlpose import runs
+
 log = logging.getLogger(__name__)
 
-LAUNCHER_ENV = "MTLPOSE_SWEEP_PID"  # "<host>:<pid>:<start time>" of the launching process
-PARENT_ENV = "MTLPOSE_SWEEP_PARENT"  # the parent run of this launch
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)  # of the launcher and of each job
 
 _PROC = Path("/proc")
 
@@ -173,7 +173,7 @@ def watch_launcher(interval_s: float = 1.0) -> _Watch | None:
     """Start (once per process) the watch of the launching process named by ``MTLPOSE_SWEEP_PID``;
     None in the launching process itself, or when no launcher is named."""
     global _watch
-    token = os.environ.get(LAUNCHER_ENV, "")
+    token = os.environ.get(runs.LAUNCHER_ENV, "")
     parsed = _parse(token)
     # only a launcher on this host can be watched (a SLURM node's job sees the login node's pid)
     if parsed is None or parsed[0] != socket.gethostname() or parsed[1] == os.getpid():
@@ -186,5 +186,5 @@ def watch_launcher(interval_s: float = 1.0) -> _Watch | None:
 
 def in_worker() -> bool:
     """Whether this process is a job started by a sweep's launching process (not the launcher)."""
-    parsed = _parse(os.environ.get(LAUNCHER_ENV, ""))
+    parsed = _parse(os.environ.get(runs.LAUNCHER_ENV, ""))
     return parsed is not None and (parsed[0], parsed[1]) != (socket.gethostname(), os.getpid())

@@ -83,7 +83,7 @@ def find_parent(client, exp_id: str, sweep_id: str) -> str | None:
 def finished_runs(client, exp_id: str, config_hash: str):
     return client.search_runs(
         [exp_id],
-        filter_string=f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+        filter_string=f"tags.{runs.CONFIG_HASH} = '{config_hash}' and attributes.status = 'FINISHED'",
         order_by=["attributes.start_time DESC"],
     )
 
@@ -336,7 +336,7 @@ def _record_end(client, run_id: str, status: str, error: str | None = None, trac
         if error is not None:
             client.set_tag(run_id, runs.ERROR, error[:4000])
         if trace is not None:
-            client.log_text(run_id, trace, "error.txt")
+            client.log_text(run_id, trace, runs.ERROR_ARTIFACT)
     except Exception as e:  # noqa: BLE001 - the cell's own error must be what propagates
         log.error("could not record the error of run %s in %s: %s", run_id, client.tracking_uri, e)
     try:

@@ -23,14 +23,12 @@ from lightning.pytorch.loggers import MLFlowLogger
 
 from mtlpose import runs
 from mtlpose.data.format import describe
+from mtlpose.runs import WEIGHTS  # re-exported: where a finished run keeps its weights
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.prior import prior_metrics
 from mtlpose.training.store import uninterrupted
 
 __all__ = ["WEIGHTS", "EpochCurve", "References", "RunLogger", "RunParams", "TestOutputs", "Timings"]
-
-# A finished run's weights, relative to its output folder and as its MLflow artifact path
-WEIGHTS = Path("model") / "weights.pt"
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +64,13 @@ class RunParams(L.Callback):
         self.params, self.data_root = dict(params), Path(data_root)
 
     def on_fit_start(self, trainer, pl_module) -> None:
-        if not trainer.is_global_zero or trainer.logger is None or _recorded(trainer, param="tasks"):
+        if not trainer.is_global_zero or trainer.logger is None or _recorded(trainer, param=runs.TASKS):
             return
         net, tasks = pl_module.net, pl_module.tasks
         counts = net.param_counts({t.name: t.code for t in tasks})
         params = {
             **self.params,
-            "tasks": "".join(t.code for t in tasks),
+            runs.TASKS: "".join(t.code for t in tasks),
             **describe(self.data_root),
             **{f"n_params/{k}": v for k, v in counts.items()},
             "n_params/inference": counts["backbone"] + sum(counts[t.code] for t in tasks if t.produces_pose),
@@ -177,20 +175,20 @@ class TestOutputs(L.Callback):
         rows = out / runs.PER_IMAGE
         runs.write_rows(rows, {s: (r, dm.datasets[s].records) for s, r in pl_module.test_rows.items()})
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if runs.is_test_key(k)}
-        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, sort_keys=True))
+        (out / runs.METRICS_FILE).write_text(json.dumps(metrics, indent=1, sort_keys=True))
         # the weights first: nothing after them (a figure, an artifact upload) may cost the training
         weights = out / WEIGHTS
         weights.parent.mkdir(parents=True, exist_ok=True)
         # on the CPU, a strategy's extra state (a dict) included: loadable without the training's device
         torch.save({"state_dict": move_data_to_device(pl_module.state_dict(), "cpu")}, weights)
-        figure = self._figure(pl_module, dm, out / runs.FIGURES_DIR / "qualitative.png")
+        figure = self._figure(pl_module, dm, out / runs.FIGURES_DIR / runs.QUALITATIVE)
         client, run_id = _mlflow(trainer)
         if client is None:
             return
         for path, where in (
             (rows, runs.EVAL_DIR),
-            (out / "metrics.json", runs.EVAL_DIR),
-            (out / "epochs.csv", runs.EVAL_DIR),
+            (out / runs.METRICS_FILE, runs.EVAL_DIR),
+            (out / runs.EPOCHS_FILE, runs.EVAL_DIR),
             (figure, runs.FIGURES_DIR),
         ):
             if path is not None and path.is_file():

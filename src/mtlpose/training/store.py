@@ -19,7 +19,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from mtlpose import runs
-from mtlpose.runs import GIT_SHA
+from mtlpose.runs import GIT_SHA, RUN_ID_FILE
 from mtlpose.training.cell import cell_of, git_sha
 
 __all__ = [
@@ -70,7 +70,6 @@ def writing(then) -> bool:
     return True
 
 
-RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoints/: resume logs there
 SQLITE = "sqlite:///"
 
 
@@ -264,7 +263,7 @@ def start_run(client, exp_id: str, cfg: DictConfig, tags: dict[str, str]) -> str
     out = Path(cfg.paths.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / RUN_ID_FILE).write_text(run_id)
-    client.log_text(run_id, OmegaConf.to_yaml(cfg, resolve=True), "config/config.yaml")
+    client.log_text(run_id, OmegaConf.to_yaml(cfg, resolve=True), runs.CONFIG_ARTIFACT)
     return run_id
 
 
@@ -272,7 +271,7 @@ def saved_run_id(cfg: DictConfig) -> str | None:
     """The run of an interrupted training that resumes (a checkpoint and a run-id file), else None."""
     out = Path(cfg.paths.output_dir)
     file = out / RUN_ID_FILE
-    if (out / "checkpoints" / "last.ckpt").is_file() and file.is_file():
+    if (out / runs.LAST_CHECKPOINT).is_file() and file.is_file():
         return file.read_text().strip() or None
     return None
 
@@ -305,9 +304,9 @@ def changed(cell: runs.Cell, run) -> str | None:
 
 def set_aside(out: Path) -> None:
     """Move a resume point of other code out of the way (kept, renamed: nothing is deleted)."""
-    ckpts = out / "checkpoints"
+    ckpts = out / runs.CHECKPOINTS_DIR
     if ckpts.is_dir():
-        ckpts.rename(out / f"checkpoints.other-code-{time.strftime('%Y%m%d-%H%M%S')}")
+        ckpts.rename(out / f"{runs.CHECKPOINTS_DIR}.other-code-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
 def open_run(cfg: DictConfig) -> str:

@@ -26,7 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from mtlpose import runs
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.training import store
-from mtlpose.training.callbacks import WEIGHTS, RunLogger
+from mtlpose.training.callbacks import RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
 
@@ -97,17 +97,19 @@ def load_weights(path: str | Path, **kw) -> dict:
 
 
 def _weights_file(run_dir: Path, cfg: DictConfig) -> Path:
-    for local in (run_dir / WEIGHTS, run_dir / "checkpoints" / "last.ckpt"):
+    for local in (run_dir / runs.WEIGHTS, run_dir / runs.LAST_CHECKPOINT):
         if local.is_file():
             return local
     id_file = run_dir / store.RUN_ID_FILE
     if not id_file.is_file():
         raise FileNotFoundError(
-            f"{run_dir} holds no weights ({WEIGHTS}, checkpoints/last.ckpt) and no run id"
+            f"{run_dir} holds no weights ({runs.WEIGHTS}, {runs.LAST_CHECKPOINT}) and no run id"
         )
     run_id = id_file.read_text().strip()
     client = store.client_for(cfg.tracking.uri)
-    return Path(client.download_artifacts(run_id, WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-")))
+    return Path(
+        client.download_artifacts(run_id, runs.WEIGHTS.as_posix(), tempfile.mkdtemp(prefix="mtlpose-"))
+    )
 
 
 def _on_gpu(trainer: Mapping) -> bool:
@@ -169,7 +171,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
         # one batch's statistics, as on one device; torch's SyncBatchNorm runs on GPUs only
         trainer_args["sync_batchnorm"] = _on_gpu(trainer_args)
         log.info("%d processes: %d images a rank, %d a step", world, dm.batch_size, cfg.data.batch_size)
-    last = Path(cfg.paths.output_dir) / "checkpoints" / "last.ckpt"
+    last = Path(cfg.paths.output_dir) / runs.LAST_CHECKPOINT
     logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
     if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
         logger.records_failure = run_id is None

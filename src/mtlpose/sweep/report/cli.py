@@ -8,6 +8,7 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from mtlpose import runs
 from mtlpose.paths import CONF
 from mtlpose.sweep import tracking
 from mtlpose.sweep.report import build
@@ -24,7 +25,7 @@ def app(cfg: DictConfig) -> None:
     parent = cfg.parent_run_id or tracking.latest_parent(client, exp.experiment_id)
     if parent is None:
         raise SystemExit(f"experiment {cfg.tracking.experiment_name!r} has no sweep runs yet")
-    sweep_id = client.get_run(parent).data.tags.get("sweep_id", parent)
+    sweep_id = client.get_run(parent).data.tags.get(runs.SWEEP_ID, parent)
     out = Path(
         cfg.out_dir or Path(cfg.paths.output_root) / "reports" / cfg.tracking.experiment_name / sweep_id
     )

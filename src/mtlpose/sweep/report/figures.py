@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mtlpose import runs
+
 __all__ = ["plot_changes"]
 
 
@@ -17,7 +19,7 @@ def _bars(ax, ax2, df: pd.DataFrame, configs: list[str], strategies: list[str]) 
     width = 0.8 / max(len(strategies), 1)
     x0 = np.arange(len(configs))
     for i, w in enumerate(strategies):
-        sub = df[df.weighting == w].set_index("tasks").reindex(configs)
+        sub = df[df.weighting == w].set_index(runs.TASKS).reindex(configs)
         x = x0 + (i - (len(strategies) - 1) / 2) * width
         err = np.vstack([sub.change_pct - sub.lo, sub.hi - sub.change_pct])
         bars = ax.bar(x, sub.change_pct, width, yerr=np.nan_to_num(err), capsize=2, label=w.upper())

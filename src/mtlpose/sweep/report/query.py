@@ -52,22 +52,22 @@ def cells(client, exp_id: str, parent_id: str) -> pd.DataFrame:
     frame = pd.DataFrame(
         {
             "run_id": found.run_id,
-            "tasks": _tag(found, "tasks", "?"),
-            "weighting": _tag(found, "weighting", "?"),
-            "seed": _tag(found, "seed", "0").astype(int),
-            "single_task": _tag(found, "single_task") == "true",
+            runs.TASKS: _tag(found, runs.TASKS, "?"),
+            runs.WEIGHTING: _tag(found, runs.WEIGHTING, "?"),
+            runs.SEED: _tag(found, runs.SEED, "0").astype(int),
+            runs.SINGLE_TASK: _tag(found, runs.SINGLE_TASK) == "true",
             "status": found.status,
-            "reused_from": reused,
-            "error": _tag(found, runs.ERROR),
-            "task_meta": _tag(found, runs.TASK_META, "{}"),
-            "test_domains": _tag(found, runs.TEST_DOMAINS),
-            "stop_after": _tag(found, "stop_after"),
+            runs.REUSED_FROM: reused,
+            runs.ERROR: _tag(found, runs.ERROR),
+            runs.TASK_META: _tag(found, runs.TASK_META, "{}"),
+            runs.TEST_DOMAINS: _tag(found, runs.TEST_DOMAINS),
+            runs.STOP_AFTER: _tag(found, runs.STOP_AFTER),
             "wall_s": seconds.where(reused == "", 0.0),
         }
     )
     metrics = sorted(c for c in found if c.startswith(METRICS) and runs.reported(c[len(METRICS) :]))
     frame = pd.concat([frame, found[metrics].rename(columns=lambda c: c[len(METRICS) :])], axis=1)
-    return frame.sort_values(["tasks", "weighting", "seed"]).reset_index(drop=True)
+    return frame.sort_values([runs.TASKS, runs.WEIGHTING, runs.SEED]).reset_index(drop=True)
 
 
 def per_image_scores(client, cells: pd.DataFrame) -> dict[str, pd.DataFrame]:
@@ -99,7 +99,7 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     steps = run.data.metrics.get(runs.STEPS)
     data = f"{params['data/poses']}; {params.get('data/images', '?')} in " if "data/poses" in params else ""
     out = {
-        "profile": tags.get("profile", "?"),
+        "profile": tags.get(runs.PROFILE, "?"),
         "data": data + params.get("data_root", "?"),
         "input": f"{params.get('image_size', '?')} px",
         "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
@@ -108,14 +108,14 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
         + (f"{int(steps)} steps, " if steps is not None else "")
         + f"batch {params.get('batch_size', '?')}, lr {params.get('lr', '?')}",
     }
-    if tags.get("profile_note"):
-        out["cannot show"] = tags["profile_note"]
+    if tags.get(runs.PROFILE_NOTE):
+        out["cannot show"] = tags[runs.PROFILE_NOTE]
     return out
 
 
 def grid_order(client, parent_id: str) -> list[str]:
     """The strategies of the sweep's grid, in its order (the parent's ``grid/weighting`` tag)."""
-    grid = client.get_run(parent_id).data.tags.get(runs.grid_tag("weighting"), "")
+    grid = client.get_run(parent_id).data.tags.get(runs.grid_tag(runs.WEIGHTING), "")
     return [w for w in grid.split(",") if w]
 
 
@@ -136,7 +136,7 @@ def fetch_figure(client, row, dest: Path) -> Path | None:
 
 def log_files(client, parent_id: str, files: list[Path]) -> None:
     for f in files:
-        client.log_artifact(parent_id, str(f), "report")
+        client.log_artifact(parent_id, str(f), runs.REPORT_DIR)
 
 
 def log_bounds(client, bounds: pd.DataFrame) -> None:

@@ -101,7 +101,7 @@ def table3(estimates: dict[str, Estimates], cells: pd.DataFrame) -> pd.DataFrame
         if key is None:
             continue
         base = grid[grid.single_task & (grid.tasks == key[0])]
-        base = base[base[runs.test_key(head)].notna()].drop_duplicates("seed")
+        base = base[base[runs.test_key(head)].notna()].drop_duplicates(runs.SEED)
         rows.append(_table3_row(head, est, base))
     return pd.DataFrame(rows)
 
@@ -118,8 +118,8 @@ def changes(est: Estimates) -> pd.DataFrame:
         ci, med = est.change(key, base), est.interval(key)
         rows.append(
             {
-                "tasks": key[0],
-                "weighting": key[1],
+                runs.TASKS: key[0],
+                runs.WEIGHTING: key[1],
                 "change_pct": ci.estimate,
                 "lo": ci.lo,
                 "hi": ci.hi,
