@@ -35,4 +35,4 @@ hydra:
       - {match: {tasks: ph, weighting: ew}, set: [stop_after=0.34]}   # named ph-ew-s0-early
   callbacks:
     sweep:
-      _target_: mtlpose.sweep.callbacks.SweepCallback
+      _target_: mtlpose.sweep.launch_hooks.SweepCallback

@@ -387,7 +387,7 @@ class Cell:
 
 
 # -- the sweep's environment variables --------------------------------------------------------
-# The launching process sets them for its jobs (mtlpose.sweep.callbacks); launchers that start
+# The launching process sets them for its jobs (mtlpose.sweep.launch_hooks); launchers that start
 # workers later inherit them.
 
 SWEEP_ENV = "MTLPOSE_SWEEP_ID"  # the sweep's id: jobs find their parent run by it

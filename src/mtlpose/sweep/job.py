@@ -19,8 +19,8 @@ from omegaconf import DictConfig
 
 from mtlpose import runs
 from mtlpose.sweep import gpus, lifecycle, tracking
-from mtlpose.sweep.callbacks import refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.console import status_file
+from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.ranks import Ranks, job_ranks
 from mtlpose.training import store
 
@@ -97,9 +97,9 @@ class _Job:
         parent_id = os.environ.get(runs.PARENT_ENV) if multirun else None
         return cls(cfg, multirun, sweep_id, parent_id, out, resumed, status)
 
-    def cell_run(self):
+    def record(self):
         hc = HydraConfig.get()
-        return tracking.cell_run(
+        return tracking.cell_record(
             self.cfg,
             dict(hc.runtime.choices),
             self.sweep_id,
@@ -161,8 +161,8 @@ def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
         watch.running = True
     interrupted = False
     try:
-        with job.cell_run() as cell:
-            return _train(job, cell, train_fn)
+        with job.record() as record:
+            return _train(job, record, train_fn)
     except (KeyboardInterrupt, SystemExit):
         job.status.update(status="KILLED", note="interrupted")
         interrupted = True
@@ -175,22 +175,22 @@ def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
         _end(job, watch, interrupted)
 
 
-def _train(job: _Job, cell: tracking.CellRun, train_fn: TrainFn) -> float | None:
+def _train(job: _Job, record: tracking.CellRecord, train_fn: TrainFn) -> float | None:
     """Train the cell unless it is skipped; its line's status and scores."""
-    job.parent_id = job.parent_id or cell.parent_id
-    job.status.update(name=cell.cell.name, run_id=cell.run_id)
-    job.tasks.announce(job.out, None if cell.skipped else cell.run_id)
-    if cell.skipped:
-        log.info("cell %s skipped: %s", cell.cell.name, cell.skipped)
+    job.parent_id = job.parent_id or record.parent_id
+    job.status.update(name=record.cell.name, run_id=record.run_id)
+    job.tasks.announce(job.out, None if record.skipped else record.run_id)
+    if record.skipped:
+        log.info("cell %s skipped: %s", record.cell.name, record.skipped)
         job.status.pop(runs.RESUMED_FROM_EPOCH, None)
-        job.status.update(status="REUSED" if cell.run_id else "SKIPPED", note=cell.skipped)
+        job.status.update(status="REUSED" if record.run_id else "SKIPPED", note=record.skipped)
         return None
-    if cell.retrained:  # a FINISHED run (or a resume point) of its config, of other code or data
-        job.status["retrained"] = cell.retrained
-        if "resume point" in cell.retrained:
+    if record.retrained:  # a FINISHED run (or a resume point) of its config, of other code or data
+        job.status["retrained"] = record.retrained
+        if "resume point" in record.retrained:
             job.status.pop(runs.RESUMED_FROM_EPOCH, None)
-    metrics = train_fn(job.cfg, cell.run_id)
-    poses = cell.cell.pose_outputs
+    metrics = train_fn(job.cfg, record.run_id)
+    poses = record.cell.pose_outputs
     job.status.update(status="FINISHED", heads=_head_summaries(job.out, metrics, poses))
     # the sweepers' objective: the first pose head's median SPEED
     return next((float(metrics[runs.test_key(c)]) for c in poses), None)

@@ -39,11 +39,11 @@ from mtlpose.training.store import (
 __all__ = [  # the store's names too: the sweep's modules reach the store through this one
     "RUN_ID_FILE",
     "SWEEP_KIND",
-    "CellRun",
+    "CellRecord",
     "TrackingRecordError",
     "TrackingUnreachable",
     "cell_of",
-    "cell_run",
+    "cell_record",
     "check_reachable",
     "children",
     "claim",
@@ -133,8 +133,8 @@ def _claimant(file: Path) -> str | None:
 
 
 @dataclass
-class CellRun:
-    """What :func:`cell_run` hands the job: the run to log into, or why nothing needs training."""
+class CellRecord:
+    """What :func:`cell_record` hands the job: the run to log into, or why nothing needs training."""
 
     run_id: str | None
     cell: Cell
@@ -144,7 +144,7 @@ class CellRun:
 
 
 @contextmanager
-def cell_run(
+def cell_record(
     cfg: DictConfig,
     choices: dict[str, str],
     sweep_id: str | None,
@@ -159,7 +159,7 @@ def cell_run(
 ):
     """Open (or reuse) the MLflow run of one cell and record how it ends.
 
-    Yields a :class:`CellRun`. When ``skipped`` is set the body must not train (:func:`_not_trained`
+    Yields a :class:`CellRecord`. When ``skipped`` is set the body must not train (:func:`_not_trained`
     says when). An exception in the body marks the run FAILED, Ctrl-C or SIGTERM KILLED
     (:func:`_recording`; ``swallow_errors``: inside a sweep, a failure is logged and the sweep goes
     on). ``resume_run_id`` reopens the run of an interrupted training that resumes from its
@@ -200,7 +200,7 @@ def cell_run(
     if resumed_from_epoch is not None:
         client.set_tag(run_id, runs.RESUMED_FROM_EPOCH, str(resumed_from_epoch))
     with _recording(client, run_id, cell, swallow_errors):
-        yield CellRun(run_id, cell, parent_id=parent, retrained=decision.retrained)
+        yield CellRecord(run_id, cell, parent_id=parent, retrained=decision.retrained)
 
 
 REUSE_POLICIES = ("same_code", "config", "never")
@@ -216,8 +216,8 @@ def reuse_policy(cfg: DictConfig) -> str:
 
 def _not_trained(
     client, exp_id: str, cell: Cell, parent: str | None, tags, *, claim_dir, claimant: str, policy: str
-) -> CellRun:
-    """Why the cell is not trained (``skipped``), or a CellRun to train (``retrained`` says why a
+) -> CellRecord:
+    """Why the cell is not trained (``skipped``), or a CellRecord to train (``retrained`` says why a
     FINISHED run of its config is not reused): its sweep was stopped (the parent is not RUNNING), the
     same cell runs in this sweep under another name (a single-task configuration under every
     strategy: the first to claim it trains it), it ran in this sweep already, or it FINISHED before
@@ -225,8 +225,8 @@ def _not_trained(
     copied): ``same_code`` needs the same code and data hashes, ``config`` the config alone,
     ``never`` reuses nothing."""
 
-    def skip(why: str, run_id: str | None = None) -> CellRun:
-        return CellRun(run_id, cell, skipped=why, parent_id=parent)
+    def skip(why: str, run_id: str | None = None) -> CellRecord:
+        return CellRecord(run_id, cell, skipped=why, parent_id=parent)
 
     if parent and client.get_run(parent).info.status != "RUNNING":
         return skip("the sweep was stopped")
@@ -235,7 +235,7 @@ def _not_trained(
     done = finished_runs(client, exp_id, cell.config_hash)
     if parent and any(r.data.tags.get(runs.PARENT) == parent for r in done):
         return skip("already run in this sweep")
-    train = CellRun(None, cell, parent_id=parent)
+    train = CellRecord(None, cell, parent_id=parent)
     if not done or policy == "never":
         train.retrained = "reuse=never" if done else None
         return train

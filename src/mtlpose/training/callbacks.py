@@ -4,7 +4,8 @@ logger, :class:`RunLogger`).
 Each is one ``conf/callbacks/default.yaml`` entry (``_target_``), so a run's bookkeeping is chosen
 in the config, not in ``train()``: the reference scores (:class:`References`), the run's parameters
 (:class:`RunParams`), the per-epoch curve (:class:`EpochCurve`), the test outputs and artifacts
-(:class:`TestOutputs`) and the timings (:class:`Timings`). Every one writes on rank 0 only.
+(:class:`TestOutputs`) and the timings (:class:`Timings`). Every one writes on rank 0 only. (The
+sweep's Hydra callback, around a whole launch, is ``mtlpose.sweep.launch_hooks``.)
 """
 
 from __future__ import annotations

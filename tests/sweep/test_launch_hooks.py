@@ -3,7 +3,7 @@
 import pytest
 from omegaconf import OmegaConf
 
-from mtlpose.sweep.callbacks import refuse_subprocess_ddp
+from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp
 from tests.conftest import compose_config
 
 
@@ -23,7 +23,7 @@ def test_slurm_launcher_composes_with_gpu_settings():
     assert (launcher.partition, launcher.gpus_per_node, launcher.tasks_per_node) == ("gpu", 4, 4)
     assert launcher.timeout_min > 0 and launcher.array_parallelism > 0
     assert cfg.hydra.sweeper.params.tasks.split(",") == "p,h,phbs,pbs,phs,phb,ph,pb,ps,hb,hs,hsb".split(",")
-    assert cfg.hydra.callbacks.sweep._target_ == "mtlpose.sweep.callbacks.SweepCallback"
+    assert cfg.hydra.callbacks.sweep._target_ == "mtlpose.sweep.launch_hooks.SweepCallback"
 
 
 def test_grids_name_the_paper_configurations_and_seeds():
@@ -74,7 +74,7 @@ def test_a_slurm_job_whose_tasks_or_gpus_differ_from_the_devices_is_refused_nami
 def test_cells_of_two_versions_of_the_data_are_reported_once():
     from types import SimpleNamespace
 
-    from mtlpose.sweep.callbacks import _data_changed
+    from mtlpose.sweep.launch_hooks import _data_changed
 
     def cell(h):
         return SimpleNamespace(data=SimpleNamespace(tags={"data_hash": h} if h else {}))

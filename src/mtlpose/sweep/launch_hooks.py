@@ -1,4 +1,6 @@
-"""Hydra callback that brackets a multirun with an MLflow parent run and writes the report.
+"""The launch's hooks: the Hydra callback (:class:`SweepCallback`, ``hydra.callbacks.sweep``) that
+brackets a multirun with an MLflow parent run and writes the report, and the checks of a launch's
+config (Lightning's callbacks of a training run are :mod:`mtlpose.training.callbacks`).
 
 It runs in the launching process, which under joblib/submitit/ray sees none of the jobs' results:
 everything it reports is read back from MLflow.
