@@ -11,7 +11,7 @@ ARGS ?=
 TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
-.PHONY: help install data sweep learn report ui test bench clean
+.PHONY: help install data sweep learn report ui test bench goldens clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -48,6 +48,9 @@ ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store; print
 
 test: $(STAMP) ## run the test suite (two processes; the 15 slowest tests listed at the end)
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15 $(ARGS)
+
+goldens: $(STAMP) ## regenerate the recorded report the tests compare with (after a deliberate report change)
+	$(PY) -m tests.sweep.recorded.replay
 
 bench: $(STAMP) ## benchmarks: ratios measured side by side in one run
 	@for b in bench/[!_]*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mtlpose.sweep import report, tracking
-from mtlpose.sweep.claims import verdict
+from mtlpose.sweep import report, stats, tracking
+from mtlpose.sweep.claims import EQUIVALENCE_PCT, RULES, detectable, verdict
 from mtlpose.sweep.stats import Interval
 from tests.sweep.test_report import _child
 
@@ -75,9 +75,14 @@ def test_a_grid_that_agrees_with_the_paper_reproduces_its_claims(tmp_path, store
     assert claims.loc["H helps P", "effect"] == pytest.approx(30.0, abs=2.0)  # P x 0.7 with H
     assert claims.loc["S hurts P", "effect"] == pytest.approx(-30.0, abs=2.0)  # P x 1.3 with S
     assert abs(claims.loc["B does not significantly change P", "effect"]) < 2.0
-    assert claims.loc["PH with DWA is the smallest best P model", "effect"] == pytest.approx(37.0, abs=2.0)
+    assert claims.loc["PH with DWA is better than single-task P", "effect"] == pytest.approx(37.0, abs=2.0)
+    assert abs(claims.loc["No P model beats PH with DWA by over 10 %", "effect"]) < 2.0  # PHB-DWA ties it
     md = (tmp_path / "report.md").read_text()
-    assert "The paper's claims" in md and "11 reproduced, 0 contradicted, 0 inconclusive" in md
+    assert "The paper's claims" in md and "12 reproduced, 0 contradicted, 0 inconclusive" in md
+    _verdicts_follow_from_the_table(claims)
+    margin = claims.rule.isin(["none", "not_better"])
+    assert (claims.detectable[margin] > EQUIVALENCE_PCT).all()  # beyond the margin, by the noise
+    assert (claims.detectable[~margin] > 0).all() and (claims.detectable < 30).all()
     t3 = pd.read_csv(tmp_path / "table3.csv").set_index("model")
     assert t3.loc["P", "paper_median"] == 0.052 and t3.loc["H", "paper_iqr"] == 0.035
 
@@ -89,6 +94,13 @@ def test_a_grid_where_s_helps_p_contradicts_that_claim_alone(tmp_path, store):
     assert claims.loc["S hurts P", "lo"] > 0  # S makes P better here
     for claim in ("H helps P", "S hurts H", "P helps H (the one task that does)", "B does not help H"):
         assert claims.loc[claim, "verdict"] == "reproduced", claim
+    _verdicts_follow_from_the_table(claims)
+
+
+def _verdicts_follow_from_the_table(claims: pd.DataFrame) -> None:
+    """Recomputing each verdict from claims.csv's lo, hi and rule gives the table's."""
+    for claim, r in claims.iterrows():
+        assert verdict(r.rule, Interval(r.effect, r.lo, r.hi)) == r.verdict, claim
 
 
 @pytest.mark.parametrize(
@@ -99,12 +111,67 @@ def test_a_grid_where_s_helps_p_contradicts_that_claim_alone(tmp_path, store):
         ("better", (1, -3, 5), "inconclusive"),
         ("worse", (-5, -9, -1), "reproduced"),
         ("none", (1, -4, 6), "reproduced"),  # within +-10 %
+        ("none", (-3.9, -7.4, -0.6), "reproduced"),  # excludes 0 but within the margin: still equivalent
+        ("none", (-5.7, -10.3, -1.3), "inconclusive"),  # neither within +-10 % nor wholly outside
         ("none", (1, -14, 16), "inconclusive"),  # contains 0 but too wide to say "no change"
         ("none", (15, 11, 19), "contradicted"),
+        ("none", (-15, -19, -11), "contradicted"),
         ("not_better", (3, -4, 9), "reproduced"),
+        ("not_better", (5, 2, 8), "reproduced"),  # a gain, but within the margin
+        ("not_better", (12, 5, 19), "inconclusive"),
         ("not_better", (15, 11, 19), "contradicted"),
         ("better", (float("nan"),) * 3, "inconclusive"),
     ],
 )
 def test_verdict_rules(kind, interval, expected):
     assert verdict(kind, Interval(*interval)) == expected
+
+
+@pytest.mark.parametrize("kind", sorted(RULES))
+def test_each_rule_has_one_outcome_per_interval(kind):
+    """No interval is both reproduced and contradicted: sweep lo and hi over a grid and check that
+    every verdict is the one its own rule text gives (the outcomes exclude each other)."""
+    e = EQUIVALENCE_PCT
+    inside = {
+        "better": lambda lo, hi: lo > 0,
+        "worse": lambda lo, hi: hi < 0,
+        "none": lambda lo, hi: -e < lo and hi < e,
+        "not_better": lambda lo, hi: hi < e,
+    }[kind]
+    outside = {
+        "better": lambda lo, hi: hi < 0,
+        "worse": lambda lo, hi: lo > 0,
+        "none": lambda lo, hi: lo > e or hi < -e,
+        "not_better": lambda lo, hi: lo > e,
+    }[kind]
+    bounds = np.linspace(-25, 25, 51)
+    for lo in bounds:
+        for hi in bounds[bounds >= lo]:
+            assert not (inside(lo, hi) and outside(lo, hi))
+            v = verdict(kind, Interval((lo + hi) / 2, lo, hi))
+            assert v == (
+                "reproduced" if inside(lo, hi) else "contradicted" if outside(lo, hi) else "inconclusive"
+            )
+
+
+@pytest.mark.parametrize("kind", sorted(RULES))
+@pytest.mark.parametrize("df", [0, 4])
+def test_detectable_effect_is_declared_four_times_in_five(kind, df):
+    """Simulated contrasts whose true effect is the detectable one: a log ratio drawn around it with
+    the given variance, the variance itself estimated on ``df`` degrees of freedom (as the seed
+    spread is), judged by the claim's rule: about 80 % are declared (beyond 0 or the margin)."""
+    rng = np.random.default_rng(0)
+    var, n = 0.003, 20000
+    x = detectable(kind, var, df)
+    sign = -1 if kind in ("worse", "none") else 1  # the side the detectable effect is on
+    d = -np.log(1 - sign * x / 100)  # its log ratio
+    draws = rng.normal(d, np.sqrt(var), n)
+    est = var * rng.chisquare(df, n) / df if df else np.full(n, var)
+    q = stats.t_quantile(0.975, df)
+    declared = 0
+    for di, vi in zip(draws, est, strict=True):
+        ci = stats.change_interval(di, vi, q)
+        declared += verdict(kind, ci) == ("contradicted" if kind in ("none", "not_better") else "reproduced")
+    assert declared / n == pytest.approx(0.8, abs=0.03), (kind, df, x)
+    # what an inconclusive verdict could see shrinks with the contrast's variance
+    assert detectable(kind, var / 4, df) < x

@@ -6,48 +6,19 @@ an early-stopped check cell, a reused cell, a failed cell and a head whose media
 value; and a SPEED+ sweep with two test domains. ``recorded/<sweep>/`` holds what the report wrote
 from them: ``report.md`` (compared as text, exactly), the CSV files (compared as tables, floats
 within 1e-9) and the list of files (the figures' pixels are not compared). Run ids are MLflow's,
-new at each replay: the outputs are compared with the recorded ids put back.
+new at each replay: the outputs are compared with the recorded ids put back. After a deliberate
+change to the report: ``make goldens`` regenerates ``recorded/<sweep>/`` (read its diff).
 """
 
 import io
 import json
-import tempfile
-from pathlib import Path
 
 import pandas as pd
 import pytest
-from mlflow.entities import Metric, Param
 
 from mtlpose import runs
-from mtlpose.sweep import report, tracking
-
-RECORDED = Path(__file__).parent / "recorded"
-PARENTS = {"grid": "1" * 32, "domains": "2" * 32}
-
-
-def replay(client, record: dict) -> tuple[str, dict[str, str]]:
-    """The recorded runs in ``client``'s store, in their order (a parent before its children, a
-    trained run before its reuse); returns the experiment and {recorded id: new id}."""
-    exp_id = tracking.experiment_id(client, record["experiment"])
-    ids: dict[str, str] = {}
-    for r in record["runs"]:
-        links = ("mlflow.parentRunId", "reused_from")  # run ids: the new ones
-        tags = {k: ids.get(v, v) if k in links else v for k, v in r["tags"].items()}
-        run_id = client.create_run(exp_id, start_time=r["start_time"], tags=tags).info.run_id
-        ids[r["run_id"]] = run_id
-        client.log_batch(
-            run_id,
-            metrics=[Metric(k, v, r["start_time"], 0) for k, v in r["metrics"].items()],
-            params=[Param(k, v) for k, v in r["params"].items()],
-        )
-        with tempfile.TemporaryDirectory() as tmp:
-            for path, text in r["artifacts"].items():
-                f = Path(tmp) / path
-                f.parent.mkdir(parents=True, exist_ok=True)
-                f.write_text(text)
-                client.log_artifact(run_id, str(f), str(Path(path).parent))
-        client.set_terminated(run_id, r["status"], end_time=r["end_time"])
-    return exp_id, ids
+from mtlpose.sweep import report
+from tests.sweep.recorded.replay import PARENTS, RECORDED, recorded_ids, replay
 
 
 @pytest.fixture(scope="module")
@@ -57,12 +28,6 @@ def replayed(store):
     return client, exp_id, ids
 
 
-def _recorded_ids(text: str, ids: dict[str, str]) -> str:
-    for old, new in ids.items():
-        text = text.replace(new, old)
-    return text
-
-
 @pytest.mark.parametrize("sweep", sorted(PARENTS))
 def test_the_report_of_a_recorded_store_is_as_recorded(sweep, replayed, tmp_path):
     client, exp_id, ids = replayed
@@ -70,13 +35,13 @@ def test_the_report_of_a_recorded_store_is_as_recorded(sweep, replayed, tmp_path
     expected = RECORDED / sweep
     files = sorted(p.name for p in tmp_path.iterdir())
     assert files == (expected / "files.txt").read_text().split()
-    assert _recorded_ids((tmp_path / "report.md").read_text(), ids) == (expected / "report.md").read_text()
+    assert recorded_ids((tmp_path / "report.md").read_text(), ids) == (expected / "report.md").read_text()
     for name in (f for f in files if f.endswith(".csv")):
         text = (tmp_path / name).read_text()
         if not text.strip():
             assert not (expected / name).read_text().strip(), name
             continue
-        got = pd.read_csv(io.StringIO(_recorded_ids(text, ids)))
+        got = pd.read_csv(io.StringIO(recorded_ids(text, ids)))
         want = pd.read_csv(expected / name)
         # cells.csv: its metric columns are in name order now (they were in the order MLflow listed them)
         pd.testing.assert_frame_equal(

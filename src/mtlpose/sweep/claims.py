@@ -5,7 +5,10 @@ Every claim is a contrast of log median SPEEDs (:class:`mtlpose.sweep.estimates.
 H). Its interval adds each configuration's variance (seeds and test images), taking configurations
 as independent: they share the test images, which makes differences less variable than that, so
 the interval errs wide. Effects are % changes, positive = the configuration the claim names scores
-lower (better). Verdicts (:data:`RULES`): ``reproduced``, ``contradicted`` or ``inconclusive``.
+lower (better). Verdicts (:data:`RULES`, one per claim kind, so each follows from the row's ``lo``,
+``hi`` and ``rule`` alone): ``reproduced``, ``contradicted`` or ``inconclusive``. ``detectable``: the
+smallest effect the contrast would declare with 80 % probability, from its own variance and quantile
+(:func:`mtlpose.sweep.stats.detectable`): what an inconclusive verdict could have seen.
 """
 
 from __future__ import annotations
@@ -17,35 +20,61 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mtlpose.sweep import stats
-from mtlpose.sweep.estimates import Estimates
+from mtlpose.sweep.estimates import Estimates, config_name
 
-__all__ = ["CLAIMS", "EQUIVALENCE_PCT", "PAPER_TABLE3", "RULES", "claims_table", "verdict"]
+__all__ = ["CLAIMS", "EQUIVALENCE_PCT", "PAPER_TABLE3", "RULES", "claims_table", "detectable", "verdict"]
 
 # The paper's Table 3: single-task median SPEED and IQR
 PAPER_TABLE3 = {"P": (0.052, 0.046), "H": (0.042, 0.035)}
 
-EQUIVALENCE_PCT = 10.0  # "does not change": the whole interval within +-10 %
+EQUIVALENCE_PCT = 10.0  # the margin of "does not change" / "does not help"
 
 RULES = {
-    "better": "reproduced if the interval is above 0, contradicted if below 0",
-    "worse": "reproduced if the interval is below 0, contradicted if above 0",
-    "none": f"reproduced if the interval lies within ±{EQUIVALENCE_PCT:.0f} %, contradicted if it excludes 0",
-    "not_better": f"reproduced if the interval is below +{EQUIVALENCE_PCT:.0f} %, contradicted if above 0",
+    "better": "reproduced if the interval lies above 0, contradicted if below 0",
+    "worse": "reproduced if the interval lies below 0, contradicted if above 0",
+    # two one-sided tests: equivalent within the margin, or different beyond it
+    "none": f"reproduced if the interval lies within ±{EQUIVALENCE_PCT:.0f} %, "
+    f"contradicted if it lies wholly outside ±{EQUIVALENCE_PCT:.0f} %",
+    "not_better": f"reproduced if the interval lies below +{EQUIVALENCE_PCT:.0f} %, "
+    f"contradicted if it lies wholly above +{EQUIVALENCE_PCT:.0f} %",
 }
 
 
 def verdict(kind: str, ci: stats.Interval | None) -> str:
-    """The verdict of an effect's interval under the rule of ``kind`` (see :data:`RULES`)."""
+    """The verdict of an effect's interval under the rule of ``kind`` (see :data:`RULES`); the
+    outcomes of each rule exclude each other."""
     if ci is None or not all(math.isfinite(v) for v in ci):
         return "inconclusive"
     lo, hi, e = ci.lo, ci.hi, EQUIVALENCE_PCT
     outcome = {
         "better": (lo > 0, hi < 0),
         "worse": (hi < 0, lo > 0),
-        "none": (-e < lo and hi < e, lo > 0 or hi < 0),
-        "not_better": (hi < e, lo > 0),
+        "none": (-e < lo and hi < e, lo > e or hi < -e),
+        "not_better": (hi < e, lo > e),
     }[kind]
     return "reproduced" if outcome[0] else "contradicted" if outcome[1] else "inconclusive"
+
+
+def _pct(d: float) -> float:
+    return 100.0 * (1.0 - math.exp(-d))
+
+
+def _log(pct: float) -> float:
+    return -math.log(1.0 - pct / 100.0)
+
+
+def detectable(kind: str, var: float, df: int) -> float:
+    """The smallest effect (%, its magnitude) that a contrast of variance ``var`` on ``df`` degrees of
+    freedom declares with 80 % probability under the rule of ``kind``: a directional claim's interval
+    beyond 0, a margin claim's beyond the margin (on the wider, negative side for ``none``)."""
+    e = EQUIVALENCE_PCT
+    if kind == "better":
+        return _pct(stats.detectable(var, df))
+    if kind == "worse":
+        return -_pct(-stats.detectable(var, df))
+    if kind == "not_better":
+        return _pct(stats.detectable(var, df, margin=_log(e)))
+    return -_pct(-stats.detectable(var, df, margin=-_log(-e)))
 
 
 @dataclass(frozen=True)
@@ -69,7 +98,16 @@ CLAIMS = (
 )
 
 
-def _contrast(terms: Sequence[tuple[Estimates, tuple, float]]) -> stats.Interval | None:
+@dataclass(frozen=True)
+class Contrast:
+    """A claim's effect: its interval, and the variance and degrees of freedom it came from."""
+
+    ci: stats.Interval
+    var: float
+    df: int
+
+
+def _contrast(terms: Sequence[tuple[Estimates, tuple, float]]) -> Contrast | None:
     """Σ w · y over (estimates, configuration, weight) terms, with the summed variance, as a % change
     (weights: + on the side the claim names as the baseline, - on the other)."""
     if not terms:
@@ -79,8 +117,13 @@ def _contrast(terms: Sequence[tuple[Estimates, tuple, float]]) -> stats.Interval
         c = est.configs.loc[[key]].iloc[0]
         d += w * c.y
         var += w * w * (est.spread.var / c.n + c.v_img)
-    q = max(est.q for est, _, _ in terms)  # the fewest degrees of freedom: the widest
-    return stats.change_interval(d, var, q)
+    df = min(est.spread.df for est, _, _ in terms)  # the fewest degrees of freedom: the widest
+    return Contrast(stats.change_interval(d, var, stats.t_quantile(0.5 + stats.LEVEL / 2, df)), var, df)
+
+
+def _change(est: Estimates, key, base) -> Contrast:
+    """Configuration ``key`` against ``base`` of one head, paired over the test images."""
+    return Contrast(est.change(key, base), est.change_var(key, base), est.spread.df)
 
 
 class _Grid:
@@ -109,51 +152,65 @@ class _Grid:
         return out
 
 
-def _add_task_row(g: _Grid, c: AddTask, strategies=None) -> dict:
-    pairs = g.pairs(c, strategies or g.strategies)
+def _add_task_contrast(g: _Grid, c: AddTask, strategies) -> Contrast | None:
+    pairs = g.pairs(c, strategies)
     est = g.est.get(c.head)
-    terms = [(est, k, s / len(pairs)) for with_, without in pairs for k, s in ((without, 1.0), (with_, -1.0))]
-    ci = _contrast(terms)
+    return _contrast(
+        [(est, k, s / len(pairs)) for with_, without in pairs for k, s in ((without, 1.0), (with_, -1.0))]
+    )
+
+
+def _add_task_row(g: _Grid, c: AddTask) -> dict:
+    pairs = g.pairs(c, g.strategies)
     cells = sorted({f"{a[0].upper()} vs {b[0].upper()}" for a, b in pairs})
-    over = ", ".join(w.upper() for w in strategies or g.strategies)
-    return _row(c.claim, f"{c.head}; {', '.join(cells)}; {len(pairs)} pairs over {over}", ci, c.kind)
+    over = ", ".join(w.upper() for w in g.strategies)
+    evidence = f"{c.head}; {', '.join(cells)}; {len(pairs)} pairs over {over}"
+    return _row(c.claim, evidence, _add_task_contrast(g, c, g.strategies), c.kind)
 
 
-def _row(claim: str, evidence: str, ci, kind: str, paper: str = "") -> dict:
+def _row(claim: str, evidence: str, c: Contrast | None, kind: str, paper: str = "") -> dict:
     nan = float("nan")
     return {
         "claim": claim,
         "evidence": evidence,
-        "effect": ci.estimate if ci else nan,
-        "lo": ci.lo if ci else nan,
-        "hi": ci.hi if ci else nan,
-        "verdict": verdict(kind, ci),
+        "effect": c.ci.estimate if c else nan,
+        "lo": c.ci.lo if c else nan,
+        "hi": c.ci.hi if c else nan,
+        "verdict": verdict(kind, c.ci if c else None),
         "rule": kind,
+        "detectable": detectable(kind, c.var, c.df) if c else nan,
         "paper": paper,
     }
 
 
+def _deciding(contrasts: dict, kind: str):
+    """Of several contrasts judged as one ("each of them ..."), the one whose verdict is the whole's:
+    one that contradicts if any does, else the one nearest to failing (reproduced only if all are)."""
+    if kind == "better":
+        worst = min(contrasts, key=lambda k: contrasts[k].ci.hi)
+        return worst if contrasts[worst].ci.hi < 0 else min(contrasts, key=lambda k: contrasts[k].ci.lo)
+    assert kind == "not_better"
+    worst = max(contrasts, key=lambda k: contrasts[k].ci.lo)
+    return (
+        worst
+        if contrasts[worst].ci.lo > EQUIVALENCE_PCT
+        else max(contrasts, key=lambda k: contrasts[k].ci.hi)
+    )
+
+
 def _across_strategies(g: _Grid) -> dict:
-    """'The trends hold across strategies': "H helps P" under each strategy alone."""
-    per = {w: _add_task_row(g, CLAIMS[0], [w]) for w in g.strategies}
-    per = {w: r for w, r in per.items() if math.isfinite(r["effect"])}
+    """'The trends hold across strategies': "H helps P" under each strategy alone; its row is the
+    strategy that decides the verdict."""
+    per = {w: _add_task_contrast(g, CLAIMS[0], [w]) for w in g.strategies}
+    per = {w: c for w, c in per.items() if c is not None}
     claim = "The trends hold across strategies (H helps P under each)"
     if not per:
         return _row(claim, "no strategy has the pairs", None, "better")
-    verdicts = {w: r["verdict"] for w, r in per.items()}
-    worst = min(per, key=lambda w: per[w]["lo"])
-    ci = stats.Interval(per[worst]["effect"], per[worst]["lo"], per[worst]["hi"])
-    seen = set(verdicts.values())
-    v = (
-        "contradicted"
-        if "contradicted" in seen
-        else "reproduced"
-        if seen == {"reproduced"}
-        else "inconclusive"
+    which = _deciding(per, "better")
+    each = ", ".join(
+        f"{w.upper()} {c.ci.estimate:+.1f} % ({verdict('better', c.ci)})" for w, c in per.items()
     )
-    each = ", ".join(f"{w.upper()} {per[w]['effect']:+.1f} % ({verdicts[w]})" for w in per)
-    evidence = f"P; {each}; effect: the weakest ({worst.upper()})"
-    return {**_row(claim, evidence, ci, "better"), "verdict": v}
+    return _row(claim, f"P; {each}; effect: {which.upper()}, the one that decides", per[which], "better")
 
 
 def _strategies(g: _Grid, claim: str, named: Sequence[str], others: Sequence[str], kind: str) -> dict:
@@ -172,40 +229,41 @@ def _strategies(g: _Grid, claim: str, named: Sequence[str], others: Sequence[str
     return _row(claim, evidence, _contrast(terms), kind)
 
 
-def _ph_dwa(g: _Grid) -> dict:
-    """PH + DWA is the smallest best P model: better than P, and no configuration significantly better."""
-    claim = "PH with DWA is the smallest best P model"
-    est = g.est.get("P")
-    key, base = ("ph", "dwa"), ("p", "")
-    if est is None or key not in est.configs.index or base not in est.configs.index:
-        return _row(claim, "needs P and PH-DWA", None, "better", "+75 % vs P, median 0.013")
-    ci = est.change(key, base)
-    better = [k for k in est.configs.index if k != key and est.change(k, key).lo > 0]
-    v = verdict("better", ci)
-    if better:
-        v = "contradicted"
+PH_DWA, SINGLE_P = ("ph", "dwa"), ("p", "")
+BEATS_P, LOWEST = "+75 % vs P", "PH-DWA median 0.013, the lowest"  # the paper's numbers
+
+
+def _ph_dwa(g: _Grid) -> list[dict]:
+    """The paper's smallest best P model, as two claims: PH + DWA beats single-task P, and no
+    configuration beats PH + DWA by more than the margin (its row: the one that decides)."""
+    beats, best = "PH with DWA is better than single-task P", "No P model beats PH with DWA by over 10 %"
+    est, no = g.est.get("P"), "needs P and PH-DWA"
+    if est is None or PH_DWA not in est.configs.index or SINGLE_P not in est.configs.index:
+        return [_row(beats, no, None, "better", BEATS_P), _row(best, no, None, "not_better", LOWEST)]
+    rows = [_row(beats, "P; PH-DWA vs P", _change(est, PH_DWA, SINGLE_P), "better", BEATS_P)]
+    others = {k: _change(est, k, PH_DWA) for k in est.configs.index if k != PH_DWA}
+    which = _deciding(others, "not_better")
+    n = sum(verdict("not_better", c.ci) == "contradicted" for c in others.values())
     evidence = (
-        f"P; PH-DWA vs P; significantly better than PH-DWA: {', '.join(_n(k) for k in better) or 'none'}"
+        f"P; {len(others)} configurations vs PH-DWA, {n} beyond the margin; effect: {config_name(which)}"
     )
-    return {**_row(claim, evidence, ci, "better", "+75 % vs P, median 0.013"), "verdict": v}
-
-
-def _n(key) -> str:
-    return key[0].upper() + (f"-{key[1].upper()}" if key[1] else "")
+    rows.append(_row(best, evidence, others[which], "not_better", LOWEST))
+    return rows
 
 
 def _h_below_p(g: _Grid) -> dict:
     claim = "Single-task H scores below single-task P"
     p, h = g.est.get("P"), g.est.get("H")
-    if p is None or h is None or ("p", "") not in p.configs.index or ("h", "") not in h.configs.index:
+    if p is None or h is None or SINGLE_P not in p.configs.index or ("h", "") not in h.configs.index:
         return _row(claim, "needs P and H", None, "better", "H 0.042 vs P 0.052")
-    ci = _contrast([(p, ("p", ""), 1.0), (h, ("h", ""), -1.0)])
-    return _row(claim, "single-task H vs single-task P", ci, "better", "H 0.042 vs P 0.052")
+    c = _contrast([(p, SINGLE_P, 1.0), (h, ("h", ""), -1.0)])
+    return _row(claim, "single-task H vs single-task P", c, "better", "H 0.042 vs P 0.052")
 
 
 def claims_table(estimates: dict[str, Estimates]) -> pd.DataFrame:
     """One row per finding of the paper: ``claim``, ``evidence`` (cells, head), ``effect`` % with its
-    95 % interval ``lo``/``hi``, ``verdict``, the ``rule`` it was judged by and the ``paper``'s number."""
+    95 % interval ``lo``/``hi``, ``verdict``, the ``rule`` it was judged by, the ``detectable`` effect
+    (%) and the ``paper``'s number."""
     g = _Grid(estimates)
     rows = [_add_task_row(g, c) for c in CLAIMS if c.head in estimates]
     rows.append(_across_strategies(g))
@@ -213,12 +271,12 @@ def claims_table(estimates: dict[str, Estimates]) -> pd.DataFrame:
         _strategies(
             g, "EW and DWA are the most effective strategies", ("ew", "dwa"), ("rlw", "gradnorm"), "better"
         )
-    )  # noqa: E501
+    )
     rows.append(
         _strategies(
             g, "GradNorm is the least effective strategy", ("gradnorm",), ("ew", "rlw", "dwa"), "worse"
         )
     )
-    rows.append(_ph_dwa(g))
+    rows += _ph_dwa(g)
     rows.append(_h_below_p(g))
     return pd.DataFrame(rows)

@@ -23,7 +23,7 @@ import pandas as pd
 from mtlpose import runs
 from mtlpose.sweep import stats
 
-__all__ = ["Estimates", "aa_pairs", "config_key", "grid_cells", "power_checks"]
+__all__ = ["Estimates", "aa_pairs", "config_key", "config_name", "grid_cells", "power_checks"]
 
 
 def config_key(row) -> tuple[str, str]:
@@ -128,6 +128,10 @@ class Estimates:
         c, b = self.configs.loc[[key]].iloc[0], self.configs.loc[[base]].iloc[0]
         return stats.change_interval(b.y - c.y, self._change_var(c, b), self.q)
 
+    def change_var(self, key, base) -> float:
+        """The variance of :meth:`change`'s log ratio."""
+        return self._change_var(self.configs.loc[[key]].iloc[0], self.configs.loc[[base]].iloc[0])
+
     def _change_var(self, c, b) -> float:
         paired = []
         for seed in set(c.runs) & set(b.runs):
@@ -171,7 +175,7 @@ def aa_pairs(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) -> pd.
         for key, c in full.configs[full.configs.n > 1].iterrows() if not full.configs.empty else ():
             est = full.without(key)
             seeds = sorted(c.runs)[:2]
-            rows.append(_pair_row(est, _name(key), seeds, c.runs, c.medians))
+            rows.append(_pair_row(est, config_name(key), seeds, c.runs, c.medians))
     return pd.DataFrame(rows)
 
 
@@ -196,12 +200,13 @@ def power_checks(cells: pd.DataFrame, images: dict[str, pd.DataFrame], heads) ->
                 continue
             f = full.iloc[0]
             run_ids, medians = {0: f.run_id, 1: r.run_id}, {0: float(f[col]), 1: float(r[col])}
-            name = f"{_name(config_key(r))}, {r.stop_after} of the schedule vs all of it"
+            name = f"{config_name(config_key(r))}, {r.stop_after} of the schedule vs all of it"
             row = _pair_row(est, name, (0, 1), run_ids, medians)
             rows.append({k: v for k, v in row.items() if k not in ("seed_a", "seed_b")})
     return pd.DataFrame(rows)
 
 
-def _name(key) -> str:
+def config_name(key) -> str:
+    """A configuration's name in the report: PH-DWA, P."""
     tasks, weighting = key
     return tasks.upper() + (f"-{weighting.upper()}" if weighting else "")

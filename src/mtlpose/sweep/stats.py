@@ -21,12 +21,14 @@ __all__ = [
     "SeedSpread",
     "bootstrap_median",
     "change_interval",
+    "detectable",
     "log_median_var",
     "paired_log_ratio_var",
 ]
 
 N_BOOT = 2000
 LEVEL = 0.95
+POWER = 0.8
 
 
 class Interval(tuple):
@@ -104,10 +106,7 @@ class SeedSpread:
 
     def quantile(self, level: float = LEVEL) -> float:
         """The two-sided t quantile of ``df`` (the normal's without replicates)."""
-        from scipy import stats
-
-        p = 0.5 + level / 2.0
-        return float(stats.t.ppf(p, self.df) if self.df else stats.norm.ppf(p))
+        return t_quantile(0.5 + level / 2.0, self.df)
 
 
 def change_interval(log_ratio: float, var: float, q: float) -> Interval:
@@ -119,3 +118,20 @@ def change_interval(log_ratio: float, var: float, q: float) -> Interval:
         return 100.0 * (1.0 - math.exp(-d))
 
     return Interval(pct(log_ratio), pct(log_ratio - half), pct(log_ratio + half))
+
+
+def t_quantile(p: float, df: int) -> float:
+    """The ``p`` quantile of Student's t with ``df`` degrees of freedom (the normal's for ``df`` 0)."""
+    from scipy import stats
+
+    return float(stats.t.ppf(p, df) if df else stats.norm.ppf(p))
+
+
+def detectable(
+    var: float, df: int, *, margin: float = 0.0, power: float = POWER, level: float = LEVEL
+) -> float:
+    """The smallest true log ratio whose interval ``d +- q sqrt(var)`` lies wholly beyond ``margin``
+    (a log ratio) with probability ``power``: ``margin + (q + t_power) sqrt(var)``, both quantiles
+    of ``df`` degrees of freedom (a normal approximation of the noncentral t)."""
+    q = t_quantile(0.5 + level / 2.0, df)
+    return margin + (q + t_quantile(power, df)) * math.sqrt(max(var, 0.0))

@@ -62,8 +62,11 @@ def header(parent_id: str, cells: pd.DataFrame, profile: dict[str, str]) -> list
 def claims_section(claims: pd.DataFrame) -> list[str]:
     if claims.empty:
         return []
-    view = claims.assign(effect=[with_interval(r.effect, r.lo, r.hi, "+.1f") for r in claims.itertuples()])
-    view = view.drop(columns=["lo", "hi"])
+    view = claims.assign(
+        effect=[with_interval(r.effect, r.lo, r.hi, "+.1f") for r in claims.itertuples()],
+        verdict=[_verdict(r) for r in claims.itertuples()],
+    )
+    view = view.drop(columns=["lo", "hi", "detectable"])
     counts = claims.verdict.value_counts()
     rules = "; ".join(f"**{k}**: {v}" for k, v in RULES.items())
     return [
@@ -71,9 +74,21 @@ def claims_section(claims: pd.DataFrame) -> list[str]:
         f"{counts.get('reproduced', 0)} reproduced, {counts.get('contradicted', 0)} contradicted, "
         f"{counts.get('inconclusive', 0)} inconclusive (`claims.csv`). Effect: % change of the median SPEED, "
         "positive = the configuration the claim names scores lower (better), with its 95 % interval "
-        "(seeds and test images, see *Intervals*). Rules: " + rules + ".\n",
+        "(seeds and test images, see *Intervals*). Rules: " + rules + ". Beside an inconclusive "
+        "verdict: the smallest effect the grid would have declared with 80 % probability "
+        "(`detectable`).\n",
         md(view),
     ]
+
+
+_SIDE = {"better": "+", "worse": "-", "none": "±", "not_better": "+"}
+
+
+def _verdict(r) -> str:
+    """An inconclusive verdict with what the grid could have seen: "no effect beyond ±x %"."""
+    if r.verdict != "inconclusive" or not math.isfinite(r.detectable):
+        return r.verdict
+    return f"inconclusive (no effect beyond {_SIDE[r.rule]}{r.detectable:.0f} %)"
 
 
 def floor_section(cells: pd.DataFrame) -> list[str]:
