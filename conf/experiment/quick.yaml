@@ -1,7 +1,8 @@
 # @package _global_
-# The quick grid (`make sweep`): every cell learns on a 2-core CPU, 42 cells in under 30 minutes.
+# The quick grid (`make sweep`): every cell learns on a 2-core CPU; 49 cells (sweeps/quick.yaml), its
+# times in docs/measurements.md.
 # Data: data/quick (conf/render/preset/quick.yaml: the realistic look, 3-6 m, attitudes within 60 deg, 128 px).
-# What buys the learning in 180 steps (measured, docs/quick_profile.md): ImageNet weights
+# What buys the learning in 180 steps (docs/quick_profile.md): ImageNet weights
 # (EfficientNet-Lite0 from an offline package, mtlpose.model.weights), batch 8 at lr 3e-3, frozen
 # early stages and NHWC convolutions (cheaper steps), a narrow neck, 96 px input, no augmentation.
 # Parameter counts are logged per run: they show this configuration, not the paper's.
@@ -24,15 +25,14 @@ data:
   cache_images: true
   augment:
     p: 0                  # 180 x 8 = 1,440 samples of 1,680 images: no image is seen twice, and the
-                          # realistic look brings its own noise, defocus and exposure jitter (with the
-                          # photometric augmentation PH-EW scored H 0.571 / P 0.648, without it 0.468 / 0.584)
+                          # realistic look brings its own noise, defocus and exposure jitter
   limit:
     validation: 48          # the per-epoch curve on a fixed subset; the test set (240) is complete
 model:
   backbone:
     name: tf_efficientnet_lite0
     pretrained: lite0
-    freeze: 4               # stem + the stride-2/4/8 stages fixed: 0.77x the step time
+    freeze: 4               # stem + the stride-2/4/8 stages fixed: a cheaper step
   neck:
     width: 32
   bn_momentum:            # few steps: running statistics must settle fast

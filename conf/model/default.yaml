@@ -17,7 +17,7 @@ optim:                       # MTLModule's optimisation arguments
   optimizer:
     _target_: torch.optim.AdamW
     _partial_: true          # called with the parameter groups and lr
-    fused: true              # one kernel for all tensors: the quick step 0.90x (bench/step_levers.py)
+    fused: true              # one kernel for all tensors: a cheaper step (bench/step_levers.py)
   lr: 5.0e-4
   weight_decay: 1.0e-4
   milestones: [0.75, 0.9]    # fractions of the epochs where the LR is multiplied by gamma

@@ -6,7 +6,7 @@ mode: trajectory
 num_images: 4000
 look: realistic
 spp: 8                       # 32 samples per written pixel after the 2 x 2 area filter; the detailed
-                             # materials cost ~1.5x the simple look's at equal spp
+                             # materials cost more than the simple look's at equal spp
 background:
   earth: true
   earth_probability: 0.5

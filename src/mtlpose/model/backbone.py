@@ -1,4 +1,5 @@
-"""timm feature extractor: any timm model with ``features_only`` and taps at strides 4, 8, 16, 32."""
+"""timm feature extractor: a timm model with ``features_only`` and taps at strides 4, 8, 16, 32;
+``freeze`` reads the stem and stages by the names of timm's EfficientNet family."""
 
 from __future__ import annotations
 
@@ -29,7 +30,9 @@ class Backbone(nn.Module):
             path to a local checkpoint. See :mod:`mtlpose.model.weights`.
         out_indices: timm feature indices; (1, 2, 3, 4) are strides 4-32 for most CNN families.
         freeze: leading stages kept fixed (the stem counts as one): no gradient, batch-norm
-            statistics frozen. 0 trains everything.
+            statistics frozen. 0 trains everything. Above 0 the model must have timm's
+            EfficientNet layout (``conv_stem``, ``bn1``, ``blocks``: EfficientNet, EfficientNet-Lite,
+            MobileNetV2/V3); another family trains with ``freeze=0`` only.
 
     Attributes:
         weights: where the initial weights came from (``random``, ``hub``, a source or a path).

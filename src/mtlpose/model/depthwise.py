@@ -2,8 +2,8 @@
 
 oneDNN (torch's CPU convolutions) has a fast backward-weights kernel for 3x3 depthwise convolutions
 only: a 5x5 one (EfficientNet's later stages) falls back to a generic kernel, and a map of 2x2 or
-less (the BiFPN's coarsest levels at 96 px) to a GEMM per channel. At the quick profile's shapes
-those take 10-50x the forward's time and ~12 % of the whole training step (``bench/depthwise.py``).
+less (the BiFPN's coarsest levels at 96 px) to a GEMM per channel: at the quick profile's shapes
+many times the forward's time (``bench/depthwise.py``; the figures in ``docs/measurements.md``).
 The gradient is the same function either way:
 
     dL/dw[c, i, j] = sum_n sum_o g[n, c, o] * x_pad[n, c, o * stride + (i, j) * dilation]

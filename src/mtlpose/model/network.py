@@ -106,10 +106,10 @@ def build_network(
             neck (SPNv2: 0.01) or of the heads (0.003); None keeps those. Short runs need a larger
             one (e.g. 0.1): at 0.003 the running statistics need ~1000 steps to settle.
         channels_last: NHWC memory format for the convolutions (the same function; on a CPU the
-            depthwise convolutions of EfficientNet run ~1.4x faster, see ``bench/train_step.py``).
+            depthwise convolutions of EfficientNet run faster, see ``bench/train_step.py``).
         fast_depthwise: the weight gradient of depthwise convolutions that oneDNN computes slowly
             (5x5 kernels, maps of 2x2 or less) by another route on CPU (:mod:`mtlpose.model.depthwise`):
-            the same gradient, ~0.9x the quick training step (``bench/depthwise.py``).
+            the same gradient, a cheaper training step (``bench/depthwise.py``).
     """
     bb = Backbone(**backbone)
     fpn = BiFPN(bb.channels, int(neck["width"]), int(neck["depth"]))

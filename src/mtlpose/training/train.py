@@ -1,7 +1,8 @@
 """One cell of the grid (a task configuration x a weighting strategy) trained and tested.
 
 :func:`train` is the recipe: build the data, tasks, network and strategy from the config, fit
-(validating every epoch), test. Every component is a ``_target_`` in ``conf/``: the network
+(validating every ``trainer.check_val_every_n_epoch`` epochs: every one by default, every third in the
+quick profile), test. Every component is a ``_target_`` in ``conf/``: the network
 (``model``), the optimiser (``model.optim.optimizer``), the logger (``tracking.logger``) and the
 callbacks that record the run (``callbacks``: reference scores, parameters, epoch curve, test
 outputs and artifacts, timings, checkpoints). The sweep layer drives it: ``mtlpose-train``
@@ -146,7 +147,7 @@ def per_rank_batch(batch_size: int, world: int) -> int:
 
 def _configure_torch(cfg: DictConfig) -> None:
     if cfg.get("torch_threads"):
-        # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run 10x slower
+        # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run far slower
         torch.set_num_threads(int(cfg.torch_threads))
     if "spawn" in str(cfg.trainer.get("strategy", "")):
         # Spawned ranks unpickle the module and data; the default file-descriptor sharing fails on

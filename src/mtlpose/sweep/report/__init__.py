@@ -21,8 +21,11 @@ task's headline metric; the strategies keep the order of the sweep's grid (the p
 * The qualitative figure of the cell with the most tasks under the grid's first strategy (the
   paper's Fig. 5: PHBS-EW), logged by that run.
 * Every cell: each pose head's median, its failures, and every other task's headline metric.
-* Intervals (:mod:`mtlpose.sweep.stats`): one seed, bootstrap over the test images (paired for the
-  changes), from each run's per-image CSV; several seeds, t-intervals across seeds.
+* Intervals (:mod:`mtlpose.sweep.estimates`, :mod:`mtlpose.sweep.stats`): on the log median, the
+  test-image variance (bootstrap of each run's per-image CSV, paired for the changes) plus the seed
+  variance pooled over the configurations trained with several seeds, divided by a configuration's
+  seeds; the t quantile of that pooled spread's degrees of freedom. A one-seed cell's interval holds
+  both parts too.
 """
 
 from __future__ import annotations
