@@ -79,13 +79,6 @@ def tango_keypoints() -> tuple[list[str], np.ndarray]:
     return names, np.stack(pts)
 
 
-def speed_subset() -> np.ndarray:
-    """(11,) indices into :func:`tango_keypoints` of the points closest to the 11 SPEED keypoints."""
-    _, pts = tango_keypoints()
-    d = np.linalg.norm(SPEED_KEYPOINTS_M[:, None] - pts[None], axis=-1)
-    return d.argmin(axis=1)
-
-
 # Physically based materials (Mitsuba BSDF dicts). MLI foil is a rough conductor; solar cells are a
 # dark substrate under a smooth glass cover, i.e. a specular dielectric coating.
 MATERIALS: dict[str, dict] = {

@@ -22,7 +22,7 @@ def test_value_focal_from_fov():
     cam = Camera(1024, 1024, 35.0)
     assert cam.fx == pytest.approx(512.0 / math.tan(math.radians(17.5)))
     assert cam.fx == pytest.approx(1623.8, abs=0.1)
-    assert cam.fov_y_deg == pytest.approx(35.0)
+    assert math.degrees(2.0 * math.atan(512.0 / cam.fy)) == pytest.approx(35.0)  # square pixels
 
 
 def test_convention_principal_point_is_image_centre():

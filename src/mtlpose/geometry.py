@@ -79,10 +79,6 @@ class Camera:
         return self.fx
 
     @property
-    def fov_y_deg(self) -> float:
-        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))
-
-    @property
     def K(self) -> np.ndarray:  # noqa: N802 - the name used by every paper and by OpenCV
         """(3, 3) intrinsics in the continuous-pixel convention (principal point at W/2, H/2)."""
         return np.array(

@@ -27,7 +27,7 @@ OmegaConf.register_new_resolver("mtlpose.root", lambda: str(ROOT), replace=True)
 # the run-name suffix of a check cell that stops early (cfg.stop_after set): ph-ew-s0-early
 OmegaConf.register_new_resolver(
     "mtlpose.early", lambda share: "" if share is None else "-early", replace=True
-)  # noqa: E501
+)
 
 
 @contextlib.contextmanager

@@ -5,7 +5,6 @@ from mtlpose.render.tango import (
     SPEED_KEYPOINTS_M,
     box_mesh,
     cad_model,
-    speed_subset,
     tango_keypoints,
     tango_model,
     tube_mesh,
@@ -23,7 +22,7 @@ def test_keypoints_names_and_count():
 
 def test_speed_keypoints_are_a_subset():
     _, pts = tango_keypoints()
-    idx = speed_subset()
+    idx = np.linalg.norm(SPEED_KEYPOINTS_M[:, None] - pts[None], axis=-1).argmin(axis=1)  # the closest
     assert len(set(idx.tolist())) == 11
     assert np.abs(pts[idx] - SPEED_KEYPOINTS_M).max() < 0.01
 

@@ -1,4 +1,5 @@
 """A small synthetic dataset in ``mtlpose.data.format``, drawn with OpenCV (tests and smoke runs).
+Public API: the benchmarks (``bench/``) and the tests write their data with :func:`write_toy_dataset`.
 
 The "spacecraft" is 18 body-frame keypoints (a box with a top panel and three antennas, sized like
 Tango). Each image projects them with a random pose through a pinhole camera and fills their

@@ -141,10 +141,6 @@ class Estimates:
         v_img = float(np.mean(paired)) / len(paired) if paired else c.v_img + b.v_img
         return self.spread.var * (1.0 / c.n + 1.0 / b.n) + v_img
 
-    def baseline(self) -> tuple[str, str] | None:
-        """The single-task configuration of the head (H's: ("h", "")), if the grid has it."""
-        return self.base
-
 
 def _pair_row(est: Estimates, config: str, seeds, ids, medians) -> dict:
     """Two runs scored like two one-seed configurations (paired over the test images)."""

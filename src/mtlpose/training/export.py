@@ -61,7 +61,11 @@ def inference_net(net: MultiTaskNet, tasks) -> InferenceNet:
 
 
 def export_onnx(net: MultiTaskNet, tasks, path: str | Path, image_size: tuple[int, int]) -> int:
-    """Export the inference network to ONNX (batch dimension dynamic).
+    """Export the inference network to ONNX (batch dimension dynamic). Public API, the way to
+    deploy a trained network (docs/network.md; tested in ``tests/training/test_export.py``)::
+
+        module, _ = load_run(run_dir)  # mtlpose.training.train.load_run
+        export_onnx(module.net, module.tasks, "model.onnx", (96, 96))
 
     Args:
         net: the trained network; tasks: its tasks; path: output ``.onnx``; image_size: (W, H).

@@ -50,7 +50,8 @@ def build_tasks(tasks_cfg: Mapping) -> list[Task]:
 
 
 def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = None) -> list[Task]:
-    """Build tasks from ``conf/task/<name>.yaml``, where their defaults live (for tests and benchmarks).
+    """Build tasks from ``conf/task/<name>.yaml``, where their defaults live. Public API, for scripts
+    and notebooks: the benchmarks (``bench/``) and the tests build their tasks with it.
 
     Args:
         names: task names in order, e.g. ``["pose", "heatmap"]``.

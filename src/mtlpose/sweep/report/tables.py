@@ -74,7 +74,7 @@ def failure_medians(cells: pd.DataFrame) -> dict[str, tuple[int, int]]:
 
 
 def _table3_row(head: str, est: Estimates, base: pd.DataFrame) -> dict:
-    ci = est.interval(est.baseline())
+    ci = est.interval(est.base)
     paper = PAPER_TABLE3.get(runs.output_code(head), (nan, nan))
     return {
         "model": head,
@@ -97,7 +97,7 @@ def table3(estimates: dict[str, Estimates], cells: pd.DataFrame) -> pd.DataFrame
     rows = []
     grid = grid_cells(cells)
     for head, est in estimates.items():
-        key = est.baseline()
+        key = est.base
         if key is None:
             continue
         base = grid[grid.single_task & (grid.tasks == key[0])]
@@ -110,7 +110,7 @@ def changes(est: Estimates) -> pd.DataFrame:
     """% change of the head's SPEED median vs its single-task baseline, per (tasks, weighting), with
     the interval of :meth:`Estimates.change` (seeds and the paired test images). ``significant``: the
     interval excludes 0. Also the configuration's median and its interval."""
-    base = est.baseline()
+    base = est.base
     rows = []
     if base is None:
         return pd.DataFrame(rows)
