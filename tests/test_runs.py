@@ -4,14 +4,16 @@ import math
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import OmegaConf
 
 import mtlpose
 from mtlpose import runs
 from mtlpose.paths import compose
-from mtlpose.tasks.base import FAILURE_ROT_RAD
+from mtlpose.tasks.base import pose_metrics
 
 SRC = Path(mtlpose.__file__).parent
 
@@ -32,8 +34,18 @@ def test_an_unknown_reference_kind_is_refused_by_name():
         runs.reference_key("baseline", "speed_median")
 
 
-def test_the_failure_value_is_the_tasks_definition():
-    assert math.isclose(runs.failure_speed(), FAILURE_ROT_RAD + 1)
+def test_the_failure_value_is_what_the_tasks_score_a_failed_image():
+    """Failed images, whatever was predicted for them, as the tasks score them: SPEED failure_speed()."""
+    n = 3
+    labels = {
+        "q": torch.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]]),
+        "t": torch.tensor([[0.0, 0.0, 5.0], [0.3, -0.2, 9.0], [1.0, 0.0, 20.0]]),
+    }
+    guess_R, guess_t = torch.eye(3).expand(n, 3, 3), torch.ones(n, 3)
+    scores = pose_metrics(guess_R, guess_t, torch.zeros(n, dtype=torch.bool), labels)
+    assert scores["failure"].tolist() == [1.0] * n
+    assert np.allclose(scores["speed"], runs.failure_speed())
+    assert math.isclose(runs.failure_speed(), math.pi + 1)  # the worst rotation, a zero translation
 
 
 def test_all_lists_every_name_the_package_reads():

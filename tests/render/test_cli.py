@@ -48,7 +48,9 @@ def test_presets():
 
 
 def test_every_preset_composes():
-    for p in sorted((REPO / "conf" / "render" / "preset").glob("*.yaml")):
+    presets = sorted((REPO / "conf" / "render" / "preset").glob("*.yaml"))
+    assert {"learn", "paper", "quick"} <= {p.stem for p in presets}  # the folder the configs use
+    for p in presets:
         settings_from_config(_compose(f"preset={p.stem}", "out_dir=/tmp/unused"))
 
 
