@@ -8,7 +8,7 @@ from torch import nn
 
 from mtlpose.model import depthwise
 from mtlpose.model.network import build_network
-from tests.model.test_network import make_tasks
+from tests.helpers.tasks import make_tasks
 
 # (channels, map, kernel, stride, padding, dilation): the slow shapes of the quick network (5x5 on
 # 3x3 and 6x6 maps, 3x3 on 1x1 and 2x2 maps), a strided and a dilated one

@@ -1,17 +1,7 @@
 import torch
 
-from mtlpose.data.dataset import DataInfo
-from mtlpose.data.toy import TOY_KEYPOINTS
 from mtlpose.model.network import build_network
-from mtlpose.training.module import load_tasks
-
-
-def make_tasks(size=64):
-    info = DataInfo(18, TOY_KEYPOINTS, (size, size), ("mask",))
-    tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"], {"pose": {"depth_offset_m": 0.0}})
-    for t in tasks:
-        t.setup(info)
-    return tasks
+from tests.helpers.tasks import make_tasks
 
 
 def test_value_param_counts_paper_table2():
