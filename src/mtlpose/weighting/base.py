@@ -47,6 +47,22 @@ import torch.distributed as dist
 from torch import Tensor, nn
 
 
+def check_range(key: str, value, *, low=None, high=None, open_low=False, open_high=False) -> None:
+    """Raise ``ValueError`` naming ``weighting.<key>`` and its range unless ``value`` lies in it (a
+    strategy's constructor checks its yaml's values, so a bad one fails before training)."""
+    above = low is None or (value > low if open_low else value >= low)
+    below = high is None or (value < high if open_high else value <= high)
+    if above and below:
+        return
+    if low is not None and high is not None:
+        span = f"in {'(' if open_low else '['}{low}, {high}{')' if open_high else ']'}"
+    elif low is not None:
+        span = f"{'>' if open_low else '>='} {low}"
+    else:
+        span = f"{'<' if open_high else '<='} {high}"
+    raise ValueError(f"weighting.{key} must be {span}, got {value}")
+
+
 def world_size() -> int:
     """Number of data-parallel ranks (1 without an initialised process group)."""
     return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
@@ -144,12 +160,10 @@ class Weighting(nn.Module, abc.ABC):
     the optimiser is built, so learnable parameters created there join the optimiser.
 
     Class attributes:
-        requires_grads: True for gradient-level methods (per-task gradients each step).
         param_lr: learning rate of the strategy's own parameters (their own group, no weight decay);
             None means the model's learning rate.
     """
 
-    requires_grads: bool = False
     param_lr: float | None = None
 
     def __init__(self) -> None:
@@ -256,8 +270,6 @@ class GradientWeighting(Weighting):
     ``ctx.grad_scale``, which the optimiser step divides out). The returned weights are those of the
     shared update. A single task takes the plain ``sum_backward`` path (weight 1).
     """
-
-    requires_grads = True
 
     @abc.abstractmethod
     def weigh(self, grads: Tensor, losses: Tensor) -> Tensor:

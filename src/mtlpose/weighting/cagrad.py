@@ -15,7 +15,7 @@ import torch
 from scipy.optimize import minimize
 from torch import Tensor
 
-from mtlpose.weighting.base import GradientWeighting, gram
+from mtlpose.weighting.base import GradientWeighting, check_range, gram
 
 
 def cagrad_weights(g: np.ndarray, c: float) -> np.ndarray:
@@ -60,8 +60,9 @@ class CAGrad(GradientWeighting):
 
     def __init__(self, *, c: float, rescale: int) -> None:
         super().__init__()
+        check_range("c", c, low=0)
         if rescale not in (0, 1, 2):
-            raise ValueError(f"rescale must be 0, 1 or 2, got {rescale}")
+            raise ValueError(f"weighting.rescale must be 0, 1 or 2, got {rescale}")
         self.c, self.rescale = c, rescale
 
     def weigh(self, grads: Tensor, losses: Tensor) -> Tensor:

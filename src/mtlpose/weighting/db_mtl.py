@@ -15,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import StepContext, Weighting, all_mean
+from mtlpose.weighting.base import StepContext, Weighting, all_mean, check_range
 
 
 class DBMTL(Weighting):
@@ -31,12 +31,11 @@ class DBMTL(Weighting):
         eps: added to the losses before the log and to the norms.
     """
 
-    requires_grads = True  # per-task gradients every step, like the GradientWeighting family
-
     def __init__(self, *, beta: float, beta_sigma: float, eps: float = 1e-8) -> None:
         super().__init__()
-        if not 0 <= beta < 1:
-            raise ValueError(f"beta must lie in [0, 1), got {beta}")
+        check_range("beta", beta, low=0, high=1, open_high=True)
+        check_range("beta_sigma", beta_sigma, low=0, high=1)
+        check_range("eps", eps, low=0)
         self.beta, self.beta_sigma, self.eps = beta, beta_sigma, eps
         self.average: Tensor | None = None
         self.steps = 0

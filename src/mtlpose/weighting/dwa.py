@@ -2,7 +2,7 @@
 CVPR 2019).
 
 Follows the original code (lorenmt/mtan, ``im2im_pred``) and LibMTL's ``DWA``, which agree: weights 1
-in epochs 0 and 1; from epoch 2 on ``w = T * softmax(r / temperature)`` with
+in epochs 0 and 1; from epoch 2 on ``w = K * softmax(r / temperature)`` over the K tasks, with
 ``r_k = Lbar_k(e-1) / Lbar_k(e-2)``, the ratio of the two previous epochs' mean *unweighted* training
 losses, fixed for the whole epoch. Not the iteration-window variant of nash-mtl/FAMO.
 """
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import StepContext, Weighting, all_mean
+from mtlpose.weighting.base import StepContext, Weighting, all_mean, check_range
 
 log = logging.getLogger(__name__)
 
@@ -23,16 +23,17 @@ log = logging.getLogger(__name__)
 class DWA(Weighting):
     """Dynamic weight average from the previous two epochs' loss ratios.
 
-    Scale: the weights sum to T (EW's sum convention; equal ratios give weights 1).
+    Scale: the weights sum to K, the number of tasks (EW's sum convention; equal ratios give weights 1).
     State (checkpointed buffers): the last two epoch means and the current weights, so a run
     resumed at an epoch boundary uses the same weights. With one task the weight is always 1.
 
     Args:
-        temperature: softmax temperature T of the paper (2.0); larger is closer to equal weights.
+        temperature: the softmax temperature (the paper's T, 2.0); larger is closer to equal weights.
     """
 
     def __init__(self, *, temperature: float) -> None:
         super().__init__()
+        check_range("temperature", temperature, low=0, open_low=True)
         self.temperature = temperature
 
     def setup(self, task_codes: Sequence[str]) -> None:

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, check_range
 
 _EPS = 1e-8
 
@@ -39,6 +39,8 @@ class FAMO(Weighting):
 
     def __init__(self, *, lr: float, weight_decay: float, min_loss: float) -> None:
         super().__init__()
+        check_range("lr", lr, low=0, open_low=True)
+        check_range("weight_decay", weight_decay, low=0)
         self.lr, self.weight_decay, self.min_loss = lr, weight_decay, min_loss
 
     def setup(self, task_codes: Sequence[str]) -> None:

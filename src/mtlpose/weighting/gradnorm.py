@@ -24,7 +24,15 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, flat_gradient, world_size
+from mtlpose.weighting.base import (
+    AdamLogits,
+    StepContext,
+    Weighting,
+    all_mean,
+    check_range,
+    flat_gradient,
+    world_size,
+)
 
 _INITIAL_LOSS = ("first_step", "epoch_mean")
 
@@ -38,23 +46,21 @@ class GradNorm(Weighting):
     ``ctx.grad_scale`` before differentiation (no fp16 underflow) and the norms divided by it;
     a step whose norms are not finite (an AMP overflow step) leaves the weights unchanged.
     Cost: with the step context's shared features, each head's backward once (as under EW) plus T
-    vector-Jacobian products of the last shared layer (:meth:`_backward_once`; 1.14x EW's PHBS step
-    of the quick profile, against 1.55x for the two-pass order, ``bench/gradnorm_step.py``); without
-    them, T partial backward passes down to the last shared layer plus the usual full backward.
+    vector-Jacobian products of the last shared layer (:meth:`_backward_once`); without them, T
+    partial backward passes down to the last shared layer plus the usual full backward (measured
+    by ``bench/gradnorm_step.py``, figures in ``docs/measurements.md``).
     State (checkpointed buffers): the logits and their Adam moments, ``L(0)``. With one task the
     weight is 1 and no norm is computed.
 
     ``initial_loss``: ``first_step`` takes ``L(0)`` from the first training step (the paper's
     ``L_i(0)``), so the weights adapt from the start. ``epoch_mean`` (LibMTL's choice, the grids')
     uses the mean of epoch 0 and trains epoch 0 with weights 1. An untrained head's first loss is
-    not its scale during training: at the quick profile H's first loss is 3.2x its epoch-0 mean
-    (P's 1.5x, S's 1.7x, B's 1.4x), so from the first step H reads as the fastest learner and
-    loses weight: 0.14-0.15 at the end of PHS against 0.30-0.34 from the epoch-0 mean, and PHS's
-    H median 0.57-0.59 against 0.47-0.50 (two seeds each; PB's and PBS's P alike within the seeds).
+    not its scale during training (H's is several times its epoch-0 mean), so from the first step
+    H reads as the fastest learner and loses weight (measured in ``docs/measurements.md``).
 
-    ``update_every``: the paper updates the weights every step (1). The T partial backward passes
-    cost one extra backward through all heads, which is large when the heads are (SPNv2's map heads
-    at stride 4); updating every N steps divides that cost by N, the weights held in between.
+    ``update_every``: the paper updates the weights every step (1). The norms cost T vector-Jacobian
+    products of the last shared layer (T partial backward passes without the shared features);
+    updating every N steps divides that cost by N, the weights held in between.
 
     Args:
         alpha: restoring-force exponent (1.5 in the paper for NYUv2).
@@ -63,14 +69,13 @@ class GradNorm(Weighting):
         update_every: update the weights on steps where ``ctx.step % update_every == 0``.
     """
 
-    requires_grads = True
-
     def __init__(self, *, alpha: float, lr: float, initial_loss: str, update_every: int) -> None:
         super().__init__()
         if initial_loss not in _INITIAL_LOSS:
-            raise ValueError(f"initial_loss must be one of {_INITIAL_LOSS}, got {initial_loss!r}")
-        if update_every < 1:
-            raise ValueError(f"update_every must be >= 1, got {update_every}")
+            raise ValueError(f"weighting.initial_loss must be one of {_INITIAL_LOSS}, got {initial_loss!r}")
+        check_range("alpha", alpha, low=0)
+        check_range("lr", lr, low=0, open_low=True)
+        check_range("update_every", update_every, low=1)
         self.alpha, self.lr, self.initial_loss, self.update_every = alpha, lr, initial_loss, update_every
 
     def setup(self, task_codes: Sequence[str]) -> None:

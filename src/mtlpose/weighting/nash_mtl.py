@@ -23,7 +23,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import GradientWeighting, StepContext, gram
+from mtlpose.weighting.base import GradientWeighting, StepContext, check_range, gram
 
 
 def nash_weights(G: Tensor, *, tol: float = 1e-10, max_iter: int = 100) -> Tensor:
@@ -67,8 +67,7 @@ class NashMTL(GradientWeighting):
 
     def __init__(self, *, eps: float = 1e-12) -> None:
         super().__init__()
-        if eps < 0:
-            raise ValueError(f"weighting.eps must be >= 0, got {eps}")
+        check_range("eps", eps, low=0)
         self.eps = eps
 
     def weigh(self, grads: Tensor, losses: Tensor) -> Tensor:

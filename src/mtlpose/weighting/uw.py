@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from mtlpose.weighting.base import StepContext, Weighting
+from mtlpose.weighting.base import StepContext, Weighting, check_range
 
 
 class UW(Weighting):
@@ -32,6 +32,8 @@ class UW(Weighting):
 
     def __init__(self, *, init_log_var: float, param_lr: float | None) -> None:
         super().__init__()
+        if param_lr is not None:
+            check_range("param_lr", param_lr, low=0, open_low=True)
         self.init_log_var = init_log_var
         self.param_lr = param_lr
 
