@@ -11,7 +11,7 @@ ARGS ?=
 TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
-.PHONY: help install data sweep learn report ui test bench goldens clean
+.PHONY: help install data sweep learn report ui test check lint bench goldens clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -51,6 +51,13 @@ test: $(STAMP) ## run the test suite (two processes; the 15 slowest tests listed
 
 goldens: $(STAMP) ## regenerate the recorded report the tests compare with (after a deliberate report change)
 	$(PY) -m tests.sweep.recorded.replay
+
+check: $(STAMP) ## the quick tier: every test but the real launches (sweeps, servers, DDP, Ray, browser)
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal -m "not slow" --durations=5 $(ARGS)
+
+lint: $(STAMP) ## ruff's lint and format checks (as CI runs them)
+	$(VENV)/bin/ruff check src tests render bench
+	$(VENV)/bin/ruff format --check src tests render bench
 
 bench: $(STAMP) ## benchmarks: ratios measured side by side in one run
 	@for b in bench/[!_]*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -70,3 +70,15 @@ def mlflow_server(tmp_path_factory):
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    """Two toy datasets a test module's sweeps train on: with masks (``masks``) and without (``nomasks``)."""
+    from mtlpose.data.toy import write_toy_dataset
+
+    base = tmp_path_factory.mktemp("sweepdata")
+    return {
+        "masks": write_toy_dataset(base / "masks"),
+        "nomasks": write_toy_dataset(base / "nomasks", masks=False),
+    }

@@ -7,7 +7,7 @@ import pytest
 from mtlpose.sweep import report, stats, tracking
 from mtlpose.sweep.claims import EQUIVALENCE_PCT, RULES, detectable, verdict
 from mtlpose.sweep.stats import Interval
-from tests.sweep.test_report import _child
+from tests.helpers.mlflow_runs import child_run as _child
 
 GRID = ("p", "h", "phbs", "pbs", "phs", "phb", "ph", "pb", "ps", "hb", "hs", "hsb")
 STRATEGIES = {"ew": 0.9, "dwa": 0.9, "rlw": 1.0, "gradnorm": 1.2}  # EW and DWA best, GradNorm worst

@@ -8,15 +8,15 @@ import re
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
 from mtlpose import runs
 from mtlpose.sweep import tracking
+from tests.helpers.processes import session_processes
+from tests.helpers.sweeps import TINY, TRAIN, sweep_runs
 from tests.stores import empty_store
-from tests.sweep.test_sweep import TINY, TRAIN, sweep_runs, toy  # noqa: F401 - toy is a fixture
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -39,23 +39,6 @@ def _start(tmp_path, uri, *overrides):
         start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-
-
-def _session(sid: int) -> list[str]:
-    """The live processes of session ``sid`` (the sweep and everything it started): 'pid cmdline'."""
-    out = []
-    for p in Path("/proc").iterdir():
-        if not p.name.isdigit():
-            continue
-        try:
-            stat = (p / "stat").read_text()
-            cmd = (p / "cmdline").read_bytes().replace(b"\0", b" ").decode()[:120]
-        except OSError:
-            continue
-        fields = stat[stat.rindex(")") + 2 :].split()
-        if int(fields[3]) == sid and fields[0] not in ("Z", "X"):
-            out.append(f"{p.name} {cmd}")
-    return out
 
 
 def _job_lines(log: str) -> list[str]:
@@ -86,9 +69,11 @@ def _stop(proc, send, within_s):
         send()
         t0 = time.time()
         proc.wait(timeout=within_s)
-        _wait_until(lambda: not _session(proc.pid), within_s - (time.time() - t0), "the sweep's processes")
+        _wait_until(
+            lambda: not session_processes(proc.pid), within_s - (time.time() - t0), "the sweep's processes"
+        )
     finally:
-        left = _session(proc.pid)
+        left = session_processes(proc.pid)
         if left:
             os.killpg(proc.pid, signal.SIGKILL)
     assert not left, left
@@ -105,7 +90,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
+def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):
     launcher, signum, group = CASES[case]
     uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
@@ -134,7 +119,7 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):  # noqa: F811
     assert "Traceback" not in log, log[-3000:]  # not the worker pool's internals either
 
 
-def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):  # noqa: F811
+def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):
     """SIGKILL: the launcher cleans nothing up; its workers notice and end, their runs KILLED."""
     uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
@@ -147,7 +132,7 @@ def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):  # noqa: F
     assert len(kids) == 2 and {r.info.status for r in kids.values()} == {"KILLED"}
 
 
-def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):  # noqa: F811
+def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):
     """Launch 1 (one job at a time): H finishes, PH is interrupted after a checkpoint. Launch 2 into
     the same folder: H reused with the original's numbers and interval, PH resumed and finished,
     the console shows this launch's two jobs and a summary that agrees with them."""

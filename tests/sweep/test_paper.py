@@ -13,8 +13,8 @@ from omegaconf import OmegaConf
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.paths import CONF
 from mtlpose.sweep import tracking
+from tests.helpers.sweeps import launch, runs_by_name
 from tests.stores import empty_store
-from tests.sweep.test_sweep import launch, runs_by_name
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

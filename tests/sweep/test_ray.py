@@ -17,8 +17,8 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import ray_check, tracking
+from tests.helpers.sweeps import launch, sweep_runs
 from tests.stores import empty_store
-from tests.sweep.test_sweep import launch, sweep_runs
 
 RAY = str(Path(sys.executable).parent / "ray")
 

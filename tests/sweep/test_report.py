@@ -1,8 +1,6 @@
 """The report's numbers against hand computation, from runs in a real MLflow store."""
 
-import tempfile
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
@@ -12,51 +10,8 @@ from scipy import stats
 from mtlpose import runs
 from mtlpose.sweep import report, tracking
 from mtlpose.sweep import stats as boot
-from mtlpose.training.module import load_tasks
+from tests.helpers.mlflow_runs import cell_tags, child_run, log_per_image
 from tests.stores import empty_store
-
-# the task objects of conf/task/, by code: a run tags what they are (task_meta)
-TASKS = {t.code: t for t in load_tasks(["pose", "heatmap", "bbox", "segmentation"])}
-
-
-def cell_tags(parent, tasks, weighting, seed, domains=()) -> dict[str, str]:
-    """A child run's tags as a sweep job writes them (:class:`mtlpose.runs.Cell`)."""
-    cell = runs.Cell(
-        name=f"{tasks}-{weighting}-s{seed}",
-        tasks=tasks,
-        weighting=weighting,
-        seed=seed,
-        profile="quick",
-        single_task=len(tasks) == 1,
-        config_hash=f"{tasks}-{weighting}-{seed}",
-        task_meta=runs.task_meta(TASKS[c] for c in tasks.upper()),
-        test_domains=",".join(domains),
-    )
-    return {**cell.tags(), runs.PARENT: parent}
-
-
-def log_per_image(client, run_id, scores: dict[str, dict[str, np.ndarray]]) -> None:
-    """The per-image test CSV a training run logs, written by its writer: ``scores`` {test set:
-    {column: values}}, the same file names on every test set (as SPEED+'s can be)."""
-    sets = {}
-    for split, cols in scores.items():
-        n = len(next(iter(cols.values())))
-        rows = [{"index": i, **{c: float(v[i]) for c, v in cols.items()}} for i in range(n)]
-        sets[split] = (rows, [SimpleNamespace(filename=f"img{i:04d}.png") for i in range(n)])
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / runs.PER_IMAGE
-        runs.write_rows(path, sets)
-        client.log_artifact(run_id, str(path), runs.EVAL_DIR)
-
-
-def _child(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None):
-    run_id = client.create_run(exp_id, tags=cell_tags(parent, tasks, weighting, seed)).info.run_id
-    for k, v in metrics.items():
-        client.log_metric(run_id, k, v)
-    if per_image is not None:  # {column: values}
-        log_per_image(client, run_id, {runs.test_split(): per_image})
-    client.set_terminated(run_id, status)
-    return run_id
 
 
 def _sweep(client, name, seeds=(0,)):
@@ -64,7 +19,7 @@ def _sweep(client, name, seeds=(0,)):
     tags = {"kind": tracking.SWEEP_KIND, "sweep_id": name, "grid/weighting": "ew,rlw,dwa,gradnorm"}
     parent = client.create_run(exp_id, tags=tags).info.run_id
     for s in seeds:
-        _child(
+        child_run(
             client,
             exp_id,
             parent,
@@ -73,8 +28,10 @@ def _sweep(client, name, seeds=(0,)):
             s,
             {"test/P/speed_median": 0.20 + 0.01 * s, "test/P/speed_iqr": 0.1},
         )
-        _child(client, exp_id, parent, "h", "ew", s, {"test/H/speed_median": 0.10, "test/H/speed_iqr": 0.05})
-        _child(
+        child_run(
+            client, exp_id, parent, "h", "ew", s, {"test/H/speed_median": 0.10, "test/H/speed_iqr": 0.05}
+        )
+        child_run(
             client,
             exp_id,
             parent,
@@ -83,7 +40,7 @@ def _sweep(client, name, seeds=(0,)):
             s,
             {"test/P/speed_median": 0.10 + 0.02 * s, "test/H/speed_median": 0.12},
         )
-        _child(
+        child_run(
             client,
             exp_id,
             parent,
@@ -92,7 +49,7 @@ def _sweep(client, name, seeds=(0,)):
             s,
             {"test/P/speed_median": 0.19 + 0.03 * s * (-1) ** s, "test/H/speed_median": 0.09},
         )
-    _child(client, exp_id, parent, "hs", "ew", 0, {}, status="FAILED")
+    child_run(client, exp_id, parent, "hs", "ew", 0, {}, status="FAILED")
     return exp_id, parent
 
 
@@ -122,10 +79,12 @@ def test_report_flags_medians_that_are_the_failure_value(tmp_path, store):
     parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "fails"}).info.run_id
     fail = float(np.pi) + 1
     iqr = {"test/P/speed_iqr": 0.1, "test/H/speed_iqr": 0.0}
-    _child(client, exp_id, parent, "h", "ew", 0, {"test/H/speed_median": fail, **iqr})
-    _child(client, exp_id, parent, "ph", "ew", 0, {"test/P/speed_median": 0.3, "test/H/speed_median": fail})
-    _child(client, exp_id, parent, "hb", "ew", 0, {"test/H/speed_median": 0.9})
-    _child(client, exp_id, parent, "p", "ew", 0, {"test/P/speed_median": 0.4, **iqr})
+    child_run(client, exp_id, parent, "h", "ew", 0, {"test/H/speed_median": fail, **iqr})
+    child_run(
+        client, exp_id, parent, "ph", "ew", 0, {"test/P/speed_median": 0.3, "test/H/speed_median": fail}
+    )
+    child_run(client, exp_id, parent, "hb", "ew", 0, {"test/H/speed_median": 0.9})
+    child_run(client, exp_id, parent, "p", "ew", 0, {"test/P/speed_median": 0.4, **iqr})
     report.build(client, exp_id, parent, tmp_path)
     md = (tmp_path / "report.md").read_text()
     assert "in 2 of 3 cells the H median SPEED is the failure value" in md
@@ -171,7 +130,6 @@ def test_cli_rebuilds_the_latest_sweep(tmp_path):
     import os
     import subprocess
     import sys
-    from pathlib import Path
 
     uri = empty_store(tmp_path / "mlflow.db")
     _sweep(tracking.client_for(uri), "cli")
@@ -207,7 +165,7 @@ def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path,
 
     def cell(tasks, w, scores):
         m = {"test/H/speed_median": float(np.median(scores)), "test/H/speed_iqr": 0.1, **ref}
-        _child(client, exp_id, parent, tasks, w, 0, m, per_image={"H/speed": scores})
+        child_run(client, exp_id, parent, tasks, w, 0, m, per_image={"H/speed": scores})
 
     cell("h", "ew", h)
     cell("hb", "ew", h.copy())

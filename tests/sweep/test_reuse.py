@@ -9,8 +9,8 @@ from mtlpose.data.format import fingerprint
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import tracking
 from mtlpose.training.cell import code_hash
+from tests.helpers.sweeps import launch, sweep_runs
 from tests.stores import empty_store
-from tests.sweep.test_sweep import launch, sweep_runs
 
 
 def test_the_code_hash_follows_every_source_file_and_nothing_else(tmp_path):

@@ -11,7 +11,8 @@ import time
 import pytest
 
 from mtlpose.sweep import tracking
-from tests.sweep.test_sweep import TINY, TRAIN
+from tests.helpers.processes import session_processes
+from tests.helpers.sweeps import TINY, TRAIN
 
 
 class _Refusing(http.server.BaseHTTPRequestHandler):
@@ -86,8 +87,6 @@ def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
 
 def _failed_setup(tmp_path, uri) -> tuple[str, float]:
     """A launch whose setup fails: its console, its wall seconds; no job folder, no process left."""
-    from tests.sweep.test_interrupt import _session
-
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
     env.pop("MTLPOSE_SWEEP_ID", None)
     t0 = time.time()
@@ -100,7 +99,7 @@ def _failed_setup(tmp_path, uri) -> tuple[str, float]:
     wall = time.time() - t0
     assert proc.returncode != 0 and "the sweep cannot start (no job was launched)" in out, out
     assert "Traceback" not in out and out.count("the sweep cannot start") == 1, out
-    assert not list((tmp_path / "s").glob("*/train.log")) and not _session(proc.pid)
+    assert not list((tmp_path / "s").glob("*/train.log")) and not session_processes(proc.pid)
     return out, wall
 
 

@@ -5,7 +5,7 @@ import textwrap
 
 from mtlpose.paths import CONF
 from mtlpose.sweep import tracking, ui
-from tests.sweep.test_report import cell_tags
+from tests.helpers.mlflow_runs import cell_tags
 
 
 def test_a_sweep_stores_its_view_and_the_url_opens_it(store):

@@ -82,18 +82,7 @@ def test_train_end_to_end_keeps_the_weights_once(toy_root, tmp_path, make_cfg):
         assert float(again.callback_metrics[key]) == pytest.approx(metrics[key], rel=1e-4), key
 
 
-class CrashAtEpoch(L.Callback):
-    """Raise when epoch ``epoch`` starts: a run stopped mid-training, its resume point kept."""
-
-    def __init__(self, epoch: int) -> None:
-        self.epoch = epoch
-
-    def on_train_epoch_start(self, trainer, pl_module) -> None:
-        if trainer.current_epoch == self.epoch:
-            raise RuntimeError(f"stopped at epoch {self.epoch}")
-
-
-CRASH = ["+callbacks.crash._target_=tests.training.test_train.CrashAtEpoch", "+callbacks.crash.epoch=1"]
+CRASH = ["+callbacks.crash._target_=tests.helpers.callbacks.CrashAtEpoch", "+callbacks.crash.epoch=1"]
 
 
 @pytest.mark.slow
@@ -215,13 +204,6 @@ def test_the_optimiser_is_fused_adamw_with_the_per_tensor_update(toy_root, tmp_p
     assert moved < 1e-6
 
 
-class StopAtFirstStep(L.Callback):
-    """Ctrl-C (or SIGTERM, which a sweep job turns into it) during the first training step."""
-
-    def on_train_batch_end(self, *args) -> None:
-        raise KeyboardInterrupt("stopped")
-
-
 def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg):
     """Lightning finalizes its logger "failed" on an interrupt, before the interrupt reaches train()'s
     caller. A run the caller opened (a sweep job, which then records KILLED) stays RUNNING for the
@@ -229,7 +211,7 @@ def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg
     opened itself ends FAILED, as Lightning marks it."""
     from mtlpose.training import store
 
-    stop = "+callbacks.stop._target_=tests.training.test_train.StopAtFirstStep"
+    stop = "+callbacks.stop._target_=tests.helpers.callbacks.StopAtFirstStep"
     db = tmp_path / "m.db"
     cfg = make_cfg(overrides(toy_root, tmp_path / "a", db, "tasks=h", stop))
     client = store.client_for(cfg.tracking.uri)

@@ -9,7 +9,7 @@ import torch
 
 from mtlpose.training.callbacks import WEIGHTS
 from mtlpose.training.train import train
-from tests.training.test_train import CrashAtEpoch
+from tests.helpers.callbacks import CrashAtEpoch
 
 PREFIX = "weighting."
 
