@@ -3,13 +3,25 @@ composer (the one place tests compose ``conf/``)."""
 
 from __future__ import annotations
 
+import os
+
 import pytest
+import torch
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.paths import compose, hydra_on_conf
+
+
+def pytest_configure(config):
+    """Each pytest-xdist worker gets its share of the cores, as the sweep's side-by-side cells do:
+    torch's default (every core in every process) oversubscribes them, and its small ops then wait
+    on each other's threads."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1:
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // workers))
 
 
 @pytest.fixture(scope="session")

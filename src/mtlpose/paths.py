@@ -24,9 +24,11 @@ ROOT = Path(__file__).resolve().parents[2]  # src/mtlpose/paths.py -> the reposi
 CONF = ROOT / "conf"
 
 OmegaConf.register_new_resolver("mtlpose.root", lambda: str(ROOT), replace=True)
-# the run-name suffix of a check cell that stops early (cfg.stop_after set): ph-ew-s0-early
+# the run-name suffix of a check cell that stops early (cfg.stop_after set): 0.34 -> ph-ew-s0-stop34
 OmegaConf.register_new_resolver(
-    "mtlpose.early", lambda share: "" if share is None else "-early", replace=True
+    "mtlpose.early",
+    lambda share: "" if share is None else f"-stop{round(float(share) * 100)}",
+    replace=True,
 )
 
 

@@ -49,7 +49,7 @@ def sweep_runs(client, sweep_id):
 
 def runs_by_name(client, sweep_id):
     """The parent run of a sweep and its cells by name: the run name (``ph-ew-s1``,
-    ``ph-ew-s0-early``) less the strategy of a single-task cell (``h-s0``), which is named after
+    ``ph-ew-s0-stop34``) less the strategy of a single-task cell (``h-s0``), which is named after
     whichever strategy listing it started first."""
     parent, _ = sweep_runs(client, sweep_id)
     kids = tracking.children(client, tracking.experiment_id(client, "it"), parent.info.run_id)

@@ -140,6 +140,7 @@ def test_cli_rejects_a_lens_that_contradicts_the_fov(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow  # a real render through the entry point
 def test_render_log_to_a_file_has_no_progress_frames(tmp_path):
     """`mtlpose-render > log 2>&1`: no carriage-return frames of a bar, and the log still says how
     long the render took (progress=true is the default: the bar is for terminals only)."""

@@ -61,7 +61,7 @@ def test_the_paper_profile_shrunk_trains_every_cell_with_its_outputs(tmp_path):
     assert "0 failed" in log, log[-3000:]
     client = tracking.client_for(uri)
     parent, kids = runs_by_name(client, "s")
-    assert sorted(kids) == ["p-s0", "p-s1", "ph-ew-s0", "ph-ew-s0-early", "ph-ew-s1"]
+    assert sorted(kids) == ["p-s0", "p-s1", "ph-ew-s0", "ph-ew-s0-stop34", "ph-ew-s0-stop67", "ph-ew-s1"]
     for name, r in kids.items():
         assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
         p = r.data.params
@@ -72,7 +72,8 @@ def test_the_paper_profile_shrunk_trains_every_cell_with_its_outputs(tmp_path):
         assert "figures/qualitative.png" in {
             a.path for a in client.list_artifacts(r.info.run_id, "figures")
         }, name
-        assert r.data.metrics["train/steps"] == (2 if name.endswith("early") else 6), name
+        steps = {"ph-ew-s0-stop34": 2, "ph-ew-s0-stop67": 4}.get(name, 6)  # 1, 2 or 3 epochs
+        assert r.data.metrics["train/steps"] == steps, name
     report = tmp_path / "s" / "report"
     md = (report / "report.md").read_text()
     assert "A/A check" in md and "Power" in md and "The paper's claims" in md

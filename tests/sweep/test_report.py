@@ -126,6 +126,7 @@ def test_seeds_give_intervals_and_mark_changes_indistinguishable_from_zero(tmp_p
     assert len(aa) == 6 and set(aa.config) == {"P", "H", "PH-EW", "PH-DWA"}
 
 
+@pytest.mark.slow  # two launches of the mtlpose-report entry point
 def test_cli_rebuilds_the_latest_sweep(tmp_path):
     import os
     import subprocess

@@ -58,6 +58,7 @@ def test_a_server_that_answers_health_but_refuses_the_api_is_unreachable(refusin
         tracking.check_reachable(hosts)
 
 
+@pytest.mark.slow  # starts a real mlflow server twice
 def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
     """The launch's check fails fast; a cell's (``wait_s``) waits for a server that comes back, and
     still fails at once on a refusal."""

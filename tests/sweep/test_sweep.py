@@ -19,11 +19,11 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 # The grid every test of a finished sweep reads (one launch, on a real server, under the quick grid's
 # own launcher, local_parallel): single-task cells listed under two strategies, the extra cells of the
-# quick grid that match it (a second seed of P, H and PH-EW; PH-EW stopped after a third of the
-# schedule), 3 epochs so that the check cell stops early.
+# quick grid that match it (a second seed of P, H and PH-EW; PH-EW stopped after a third and after two
+# thirds of the schedule), 3 epochs so that each check cell stops early.
 GRID = ["tasks=p,h,ph,hb", "weighting=ew,dwa", "trainer.max_epochs=3"]
 CELLS = ["h-s0", "h-s1", "hb-dwa-s0", "hb-ew-s0", "p-s0", "p-s1", "ph-dwa-s0", "ph-ew-s0"]
-CELLS = sorted([*CELLS, "ph-ew-s0-early", "ph-ew-s1"])
+CELLS = sorted([*CELLS, "ph-ew-s0-stop34", "ph-ew-s0-stop67", "ph-ew-s1"])
 
 
 def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path):
@@ -84,10 +84,10 @@ def _check_console_and_cells(client, log, sweep_dir, parent, kids):
     """A header, one line per cell with its score and interval, a summary; no chatter. Each cell
     FINISHED with its tags and SPEED metrics; a single-task cell listed under two strategies trained
     once, though the launcher starts cells side by side (the cells claim their config)."""
-    assert "12 jobs" in log and client.tracking_uri in log and "sweep done in" in log
+    assert "13 jobs" in log and client.tracking_uri in log and "sweep done in" in log
     assert "0 failed" in log and "report.md" in log
     for name in CELLS:
-        line = next(x for x in log.splitlines() if f"/12] {kids[name].info.run_name} " in x)
+        line = next(x for x in log.splitlines() if f"/13] {kids[name].info.run_name} " in x)
         if "h" in name.split("-")[0]:
             assert f"H {kids[name].data.metrics['test/H/speed_median']:.3f} [" in line, line
     assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
@@ -120,11 +120,12 @@ def _check_gpu_slots(sweep_dir):
 
 
 def _check_extra_cells(kids, report_dir):
-    """The quick grid's extra cells: a second seed, PH-EW stopped after a third of the schedule; the
+    """The quick grid's extra cells: a second seed, PH-EW stopped after a third and two thirds; the
     report's A/A pairs, power check and claims come from them, and every cell carries its interval's
     bounds for the MLflow view."""
-    early = kids["ph-ew-s0-early"]
-    assert early.data.tags["stop_after"] == "0.34" and early.data.metrics["train/steps"] == 2  # 1 of 3 epochs
+    for name, share, steps in (("ph-ew-s0-stop34", "0.34", 2), ("ph-ew-s0-stop67", "0.67", 4)):
+        early = kids[name]  # 1 and 2 of 3 epochs, 2 steps each
+        assert early.data.tags["stop_after"] == share and early.data.metrics["train/steps"] == steps
     full = kids["ph-ew-s0"]
     assert full.data.metrics["train/steps"] == 6 and "weight/acting_share" in full.data.metrics
     assert {"test/P/speed_median_lo", "test/P/speed_median_hi", "test/H/speed_median_lo"} <= set(
@@ -138,7 +139,7 @@ def _check_extra_cells(kids, report_dir):
         ("PH-EW", "P"),
     ]
     power = pd.read_csv(report_dir / "power.csv")
-    assert sorted(power["head"]) == ["H", "P"]
+    assert sorted(power["head"]) == ["H", "H", "P", "P"]  # each check cell against the full PH-EW
     claims = pd.read_csv(report_dir / "claims.csv")
     assert claims.loc[claims.claim == "H helps P", "evidence"].iloc[0].startswith("P; PH vs P")
     md = (report_dir / "report.md").read_text()

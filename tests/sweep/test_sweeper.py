@@ -18,7 +18,7 @@ def test_extra_cells_copy_the_first_matching_job_and_replace_keys():
     assert out[5] == ["tasks=ph", "weighting=ew", "seed=0", "trainer.max_epochs=2", "+stop_after=0.34"]
 
 
-def test_the_grids_use_the_sweeper_with_seed_replicates_and_an_early_check():
+def test_the_grids_use_the_sweeper_with_seed_replicates_and_two_early_checks():
     from tests.conftest import compose_config
 
     for grid in ("quick", "paper"):
@@ -30,5 +30,7 @@ def test_the_grids_use_the_sweeper_with_seed_replicates_and_an_early_check():
         jobs = expand(sweeper.params, [], sweeper.extra)
         seeds = [j for j in jobs if "seed=1" in j]
         early = [j for j in jobs if any(o.startswith("stop_after=") for o in j)]
-        assert len(jobs) == 48 + len(seeds) + len(early) and len(seeds) >= 6 and len(early) == 1, grid
+        assert len(jobs) == 48 + len(seeds) + len(early) and len(seeds) >= 6, grid
+        shares = sorted(o for j in early for o in j if o.startswith("stop_after="))
+        assert shares == ["stop_after=0.34", "stop_after=0.67"], grid  # a large and a moderate known loss
         assert cfg.stop_after is None  # a grid cell trains the whole schedule

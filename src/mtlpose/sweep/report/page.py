@@ -143,9 +143,11 @@ def _checks(aa: pd.DataFrame, power: pd.DataFrame) -> list[str]:
             md(aa.drop(columns=["spread_df"]), ".1f"),
         ]
     if not power.empty:
+        seen = power[power.declared].estimate.abs()
+        smallest = f"; the smallest declared: {seen.min():.0f} %" if len(seen) else ""
         parts += [
-            f"\n**Power** (`power.csv`): the same network stopped early against the finished one, a loss "
-            f"known to be real: {int(power.declared.sum())} of {len(power)} declared.\n",
+            f"\n**Power** (`power.csv`): the same network stopped early against the finished one, losses "
+            f"known to be real: {int(power.declared.sum())} of {len(power)} declared{smallest}.\n",
             md(power.drop(columns=["spread_df"]), ".1f"),
         ]
     return parts
