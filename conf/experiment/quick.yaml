@@ -1,5 +1,5 @@
 # @package _global_
-# The quick grid (`make sweep`): every cell learns on a 2-core CPU; 49 cells (sweeps/quick.yaml), its
+# The quick grid (`make sweep`): every cell learns on a 2-core CPU; 50 cells (sweeps/quick.yaml), its
 # times in docs/measurements.md.
 # Data: data/quick (conf/render/preset/quick.yaml: the realistic look, 3-6 m, attitudes within 60 deg, 128 px).
 # What buys the learning in 180 steps (docs/quick_profile.md): ImageNet weights
