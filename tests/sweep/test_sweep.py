@@ -1,5 +1,6 @@
 """The sweep end to end: Hydra multirun -> MLflow parent + children -> report; relaunch; failures."""
 
+import json
 import os
 import subprocess
 import warnings
@@ -8,6 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from mtlpose import runs
 from mtlpose.sweep import tracking
 from tests.helpers.sweeps import TINY, TRAIN, launch, runs_by_name, sweep_runs
 from tests.stores import empty_store
@@ -234,48 +236,61 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     assert parent.info.status == "KILLED"
 
 
-def _chromium(url: str, *, screenshot=None, size="1600,900") -> str:
-    """The DOM of ``url`` after headless Chromium rendered it (the app's scripts ran); optionally a PNG."""
-    import shutil
-    import tempfile
-
-    exe = shutil.which("chromium")  # make install installs Debian's chromium where apt-get works
-    flags = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        f"--window-size={size}",
-        "--virtual-time-budget=20000",
-    ]
-    with tempfile.TemporaryDirectory() as profile:
-        flags.append(f"--user-data-dir={profile}")
-        if screenshot is not None:
-            subprocess.run([exe, *flags, f"--screenshot={screenshot}", url], capture_output=True, timeout=120)
-        out = subprocess.run([exe, *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120)
-    return out.stdout
+# The runs table's header and value cells as laid out: column id, box, text, and whether every box
+# that clips its content holds it whole (scrollWidth <= clientWidth where overflow is not visible).
+TABLE_JS = """(() => {
+  const laid = c => {
+    const r = c.getBoundingClientRect();
+    const clips = [c, ...c.querySelectorAll('*')].filter(e => getComputedStyle(e).overflowX !== 'visible');
+    return {id: c.getAttribute('col-id'), left: r.left, right: r.right, top: r.top, bottom: r.bottom,
+            text: c.innerText.trim(), whole: clips.every(e => e.scrollWidth <= e.clientWidth)};
+  };
+  return {html: document.documentElement.outerHTML,
+          headers: [...document.querySelectorAll('.ag-header-cell[col-id]')].map(laid),
+          cells: [...document.querySelectorAll('.ag-row .ag-cell[col-id]')].map(laid)};
+})()"""
 
 
 def _check_in_a_browser(client, log, parent, kids, tmp_path):
-    """The URL the sweep prints opens MLflow's runs table on this sweep's cells with their SPEED
-    columns, in headless Chromium; the parent's report.html, as the server hands it out, shows
-    Table 3's numbers."""
+    """The URL the sweep prints opens MLflow's runs table on this sweep's cells, in headless
+    Chromium: each pose head's median, interval bounds and IQR side by side in that order, every
+    name shown whole (measured in the laid-out page, and its label painted in the screenshot), the
+    stored values displayed exactly and whole; the parent's report.html, as the server hands it out, shows Table
+    3's numbers."""
     import re
-    import shutil
     import urllib.request
 
-    if shutil.which("chromium") is None:
+    from PIL import Image
+
+    from mtlpose.sweep import ui
+    from tests.helpers import browser
+
+    if browser.chromium() is None:
         warnings.warn("chromium is not installed: the URL is not opened in a browser", stacklevel=2)
         return
     url = re.search(r"(http://127\.0\.0\.1:\d+/#/experiments/\d+/runs\?viewStateShareKey=\S+)", log).group(1)
     shots = REPO / "outputs" / "test-artifacts"
     shots.mkdir(parents=True, exist_ok=True)
-    dom = _chromium(url, screenshot=shots / "mlflow_runs.png")
-    assert "test/H/speed_median" in dom and "test/P/speed_median" in dom  # the columns are shown
+    heads = ["H", "P"]
+    wanted = [c for c in ui.columns(heads) if c.startswith("metrics.")]
+    header = '`.ag-header-cell[col-id="${CSS.escape(id)}"]`'
+    rows = "document.querySelectorAll('.ag-center-cols-container .ag-row').length"
+    ready = f"{json.dumps(wanted)}.every(id => document.querySelector({header})) && {rows} >= {len(kids)}"
+    shot = shots / "mlflow_runs.png"
+    page = browser.evaluate(url, TABLE_JS, ready=ready, screenshot=shot, size=(2400, 900))
+    dom, cells = page["html"], {h["id"]: h for h in page["headers"]}
+    image = Image.open(shot).convert("L")
+    for head in heads:
+        row = [cells[c] for c in wanted if f"/{head}/" in c]
+        assert [h["text"] for h in row] == [runs.test_key(head, m) for m in ui.VIEW_METRICS]
+        for a, b in zip(row, row[1:], strict=False):  # side by side, median first
+            assert a["left"] < b["left"] and abs(a["right"] - b["left"]) <= 1, (a, b)
+        for h in row:
+            assert h["whole"], f"{h['text']!r} is cut at {h['right'] - h['left']:.0f} px"
+            box = image.crop((round(h["left"]), round(h["top"]), round(h["right"]), round(h["bottom"])))
+            assert box.getextrema()[0] < 128, f"{h['text']!r}: no label painted in {shot}"
+    values = [c for c in page["cells"] if c["id"] in wanted and c["text"] not in ("", "-")]
+    assert values and all(c["whole"] for c in values), [c["text"] for c in values if not c["whole"]]
     for name, run in kids.items():
         assert run.info.run_name in dom
         for key in ("test/H/speed_median", "test/P/speed_median"):
@@ -288,7 +303,11 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     page = f"{client.tracking_uri}/get-artifact?path=report/report.html&run_uuid={parent.info.run_id}"
     with urllib.request.urlopen(page, timeout=30) as r:
         (tmp_path / "report.html").write_bytes(r.read())
-    html = _chromium((tmp_path / "report.html").as_uri(), screenshot=shots / "report_html.png")
+    html = browser.evaluate(
+        (tmp_path / "report.html").as_uri(),
+        "document.documentElement.outerHTML",
+        screenshot=shots / "report_html.png",
+    )
     table3 = pd.read_csv(tmp_path / "s1" / "report" / "table3.csv").set_index("model")
     shown = html.split("Table 3")[1].split("Fig. 3")[0]
     for model in ("P", "H"):

@@ -42,6 +42,16 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
         "metrics.`test/lightbox/H/speed_iqr`",
     ]
     assert state["orderByKey"] == "metrics.`test/sunlamp/P/speed_median`"
+    # the columns stay in that order and each is as wide as its name needs (the UI would sort them
+    # alphabetically and cut each name at 100 px; the browser test measures the fit)
+    assert state["columnOrder"] == state["selectedColumns"]
+    widths = state["columnWidths"]
+    assert set(widths) == set(state["selectedColumns"])
+    assert (
+        widths["metrics.`test/lightbox/H/speed_median_lo`"]
+        > widths["metrics.`test/lightbox/H/speed_iqr`"]
+        > 100
+    )
     runs = [client.create_run(exp_id, tags={"sweep_id": "d", "tasks": "ph"}).info.run_id for _ in range(2)]
     for run, v in zip(runs, (0.7, 0.5), strict=True):
         client.log_metric(run, "test/sunlamp/P/speed_median", v)

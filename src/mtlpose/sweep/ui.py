@@ -3,8 +3,10 @@
 MLflow 3 keeps the runs table's state (filter, sort, visible columns) in the browser; a *shared view*
 is that state stored as the experiment tag ``mlflow.sharedViewState.<key>`` and opened with
 ``#/experiments/<id>/runs?viewStateShareKey=<key>``. Each sweep stores one, keyed by its sweep id:
-the filter lists the sweep's cells flat (the parent row is left out), with the median SPEED and IQR
-of every pose head, sorted by the last. The heads: those of the sweep's cells (their ``task_meta``
+the filter lists the sweep's cells flat (the parent row is left out), with each pose head's median
+SPEED, its 95 % interval and its IQR side by side in that order, each column wide enough for its
+whole name (the UI would order them alphabetically and cut every name at 100 px), sorted by the
+last head's median. The heads: those of the sweep's cells (their ``task_meta``
 tags), or before any cell ran, every task config Hydra composes that produces a pose (in ``conf/task/``
 and in every ``hydra.searchpath`` folder: P and H in this repository).
 
@@ -21,10 +23,13 @@ from pathlib import Path
 from mtlpose import runs
 from mtlpose.sweep import tracking
 
-__all__ = ["cell_heads", "columns", "known_heads", "share_view", "ui_base", "view_url"]
+__all__ = ["cell_heads", "columns", "header_width", "known_heads", "share_view", "ui_base", "view_url"]
 
 SHARED_VIEW_TAG = "mlflow.sharedViewState."
-VIEW_METRICS = (runs.SPEED_MEDIAN, *runs.BOUNDS, "speed_iqr")
+VIEW_METRICS = (runs.SPEED_MEDIAN, *runs.BOUNDS, "speed_iqr")  # a head's columns, in their order
+# A header's width for its name: the UI's 13 px sans-serif at ~7.5 px a character, its padding and
+# the sort arrow (the browser test measures that every name fits).
+CHAR_PX, HEADER_PAD_PX = 7.5, 48
 
 
 def known_heads(domains: Sequence[str] = (), folders: Sequence[str | Path] | None = None) -> list[str]:
@@ -61,13 +66,18 @@ def cell_heads(client, exp_id: str, parent_id: str, domains: Sequence[str]) -> l
 
 def columns(heads: list[str]) -> list[str]:
     """The runs table's columns: each head's median, the bounds of its 95 % interval (seeds and test
-    images, logged by the report) and its IQR, then the cell's tags (the UI orders metrics
-    alphabetically itself: median, _hi, _lo)."""
+    images, logged by the report) and its IQR, then the cell's tags."""
     return [
         *(f"metrics.`{runs.test_key(h, m)}`" for h in heads for m in VIEW_METRICS),
         "tags.`tasks`",
         "tags.`weighting`",
     ]
+
+
+def header_width(column: str) -> int:
+    """The width in px that shows a column's whole name (``metrics.`name``` shows as ``name``)."""
+    name = column.split("`")[1] if "`" in column else column
+    return round(HEADER_PAD_PX + CHAR_PX * len(name))
 
 
 def ui_base(uri: str, port: int = 5000) -> str:
@@ -83,6 +93,9 @@ def share_view(client, exp_id: str, sweep_id: str, heads: list[str] | None = Non
         "orderByKey": f"metrics.`{runs.test_key(heads[-1])}`" if heads else "attributes.start_time",
         "orderByAsc": True,
         "selectedColumns": columns(heads),
+        # the UI applies a stored order and widths (a view it saved itself carries them too)
+        "columnOrder": columns(heads),
+        "columnWidths": {c: header_width(c) for c in columns(heads)},
     }
     client.set_experiment_tag(exp_id, SHARED_VIEW_TAG + sweep_id, json.dumps(state))
     return sweep_id
