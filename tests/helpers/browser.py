@@ -11,8 +11,10 @@ import asyncio
 import base64
 import itertools
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -50,18 +52,20 @@ def evaluate(
     """Load ``url`` in a ``size`` viewport, wait until the expression ``ready`` is true, and return the
     value of the expression ``script`` (JSON-serialisable); the PNG of the viewport goes to
     ``screenshot``. Raises TimeoutError, with the page's text, when ``ready`` never holds."""
-    with tempfile.TemporaryDirectory() as profile:
+    # its own session, so that the browser's helper processes go with it
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen(
             [chromium(), *FLAGS, f"--user-data-dir={profile}", "--remote-debugging-port=0", "about:blank"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
+            start_new_session=True,
         )
         try:
             endpoint = _devtools_endpoint(proc, timeout)
             return asyncio.run(_session(endpoint, url, script, ready, screenshot, size, timeout))
         finally:
-            proc.kill()
+            os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
 
 

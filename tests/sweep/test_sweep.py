@@ -236,14 +236,29 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
     assert parent.info.status == "KILLED"
 
 
-# The runs table's header and value cells as laid out: column id, box, text, and whether every box
-# that clips its content holds it whole (scrollWidth <= clientWidth where overflow is not visible).
+# The runs table's header and value cells as laid out: column id, box, text, and whether the text is
+# shown whole: each text run's box lies within every box of the cell that clips (overflow not
+# visible; an ellipsis is painted over a run that does not fit, its layout box stays whole).
 TABLE_JS = """(() => {
+  const whole = c => {
+    const walk = document.createTreeWalker(c, NodeFilter.SHOW_TEXT);
+    for (let n = walk.nextNode(); n; n = walk.nextNode()) {
+      const range = document.createRange();
+      range.selectNodeContents(n);
+      const t = range.getBoundingClientRect();
+      if (!n.textContent.trim() || t.width === 0) continue;
+      for (let e = n.parentElement; e && c.contains(e); e = e.parentElement) {
+        const b = e.getBoundingClientRect();
+        if (getComputedStyle(e).overflowX !== 'visible' && (t.left < b.left - 0.5 || t.right > b.right + 0.5))
+          return false;
+      }
+    }
+    return true;
+  };
   const laid = c => {
     const r = c.getBoundingClientRect();
-    const clips = [c, ...c.querySelectorAll('*')].filter(e => getComputedStyle(e).overflowX !== 'visible');
     return {id: c.getAttribute('col-id'), left: r.left, right: r.right, top: r.top, bottom: r.bottom,
-            text: c.innerText.trim(), whole: clips.every(e => e.scrollWidth <= e.clientWidth)};
+            text: c.innerText.trim(), whole: whole(c)};
   };
   return {html: document.documentElement.outerHTML,
           headers: [...document.querySelectorAll('.ag-header-cell[col-id]')].map(laid),
@@ -255,8 +270,8 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     """The URL the sweep prints opens MLflow's runs table on this sweep's cells, in headless
     Chromium: each pose head's median, interval bounds and IQR side by side in that order, every
     name shown whole (measured in the laid-out page, and its label painted in the screenshot), the
-    stored values displayed exactly and whole; the parent's report.html, as the server hands it out, shows Table
-    3's numbers."""
+    stored values displayed exactly and whole; the parent's report.html, as the server hands it
+    out, shows Table 3's numbers."""
     import re
     import urllib.request
 
@@ -277,7 +292,7 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     rows = "document.querySelectorAll('.ag-center-cols-container .ag-row').length"
     ready = f"{json.dumps(wanted)}.every(id => document.querySelector({header})) && {rows} >= {len(kids)}"
     shot = shots / "mlflow_runs.png"
-    page = browser.evaluate(url, TABLE_JS, ready=ready, screenshot=shot, size=(2400, 900))
+    page = browser.evaluate(url, TABLE_JS, ready=ready, screenshot=shot, size=(3000, 900))
     dom, cells = page["html"], {h["id"]: h for h in page["headers"]}
     image = Image.open(shot).convert("L")
     for head in heads:
