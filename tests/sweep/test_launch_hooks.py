@@ -1,4 +1,4 @@
-"""Launcher configs compose; subprocess DDP is refused inside a multirun."""
+"""Launcher configs compose; subprocess DDP is refused inside a multirun; a stop records every cell."""
 
 import pytest
 from omegaconf import OmegaConf
@@ -82,3 +82,39 @@ def test_cells_of_two_versions_of_the_data_are_reported_once():
     assert _data_changed([cell("a"), cell("a"), cell(None)]) == ""
     note = _data_changed([cell("a"), cell("b"), cell("a")])
     assert note.startswith("the dataset changed during the sweep") and "2 on a, 1 on b" in note
+
+
+def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
+    """A job killed between its KILLED line and its run's record leaves its run RUNNING: the stop
+    records it KILLED without printing its line again; a cell whose job said nothing gets its line."""
+    import io
+    import json
+    import time
+
+    from mtlpose import runs
+    from mtlpose.sweep import console, tracking
+    from mtlpose.sweep.launch_hooks import SweepCallback
+    from tests.stores import empty_store
+
+    uri = empty_store(tmp_path / "mlflow.db")
+    client = tracking.client_for(uri)
+    exp_id = tracking.experiment_id(client, "it")
+    parent = client.create_run(exp_id).info.run_id
+    cells = {
+        name: client.create_run(exp_id, tags={runs.PARENT: parent, runs.RUN_NAME: name}).info.run_id
+        for name in ("ph-ew-s0", "hb-ew-s0")
+    }
+    out = io.StringIO()
+    cb = SweepCallback()
+    cb.t0 = time.time()
+    cb.parent_id, cb.progress = parent, console.Progress(tmp_path, total=2, parallel=2, out=out)
+    folder = tmp_path / console.CELLS_DIR
+    folder.mkdir(parents=True)
+    status = {"job": 0, "name": "hb-ew-s0", "run_id": cells["hb-ew-s0"], "status": "KILLED", "wall_s": 8.0}
+    (folder / "0.json").write_text(json.dumps(status))
+    cb._close_interrupted(uri, "it")
+    lines = [x for x in out.getvalue().splitlines() if x.startswith("[")]
+    assert len(lines) == 2 and sum("hb-ew-s0" in x for x in lines) == 1 and "ph-ew-s0" in lines[1]
+    assert "2 cells, 2 failed (0 trained, 2 killed)" in capsys.readouterr().out  # as many as lines
+    assert {client.get_run(r).info.status for r in cells.values()} == {"KILLED"}
+    assert client.get_run(parent).info.status == "KILLED"

@@ -167,11 +167,13 @@ class SweepCallback(Callback):
         progress, self.progress = self.progress, None
         if progress is not None:
             progress.stop()
+        # a job killed between its KILLED line and its run's record has its line already
+        printed = {c.get("run_id") for c in progress.seen.values()} if progress is not None else set()
         for run in tracking.children(client, exp_id, self.parent_id):
             if run.info.status == "RUNNING":
                 client.set_tag(run.info.run_id, runs.ERROR, "interrupted")
                 client.set_terminated(run.info.run_id, "KILLED")
-                if progress is not None:  # its job could not say so itself
+                if progress is not None and run.info.run_id not in printed:  # its job could not say so
                     progress.add(
                         {
                             "name": run.data.tags.get(runs.RUN_NAME),
