@@ -12,7 +12,6 @@ import base64
 import itertools
 import json
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -57,27 +56,27 @@ def evaluate(
         proc = subprocess.Popen(
             [chromium(), *FLAGS, f"--user-data-dir={profile}", "--remote-debugging-port=0", "about:blank"],
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
+            stderr=subprocess.DEVNULL,
             start_new_session=True,
         )
         try:
-            endpoint = _devtools_endpoint(proc, timeout)
+            endpoint = _devtools_endpoint(proc, Path(profile), timeout)
             return asyncio.run(_session(endpoint, url, script, ready, screenshot, size, timeout))
         finally:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
 
 
-def _devtools_endpoint(proc: subprocess.Popen, timeout: float) -> str:
-    """The browser's ``http://host:port`` from the line Chromium prints when its DevTools listen."""
+def _devtools_endpoint(proc: subprocess.Popen, profile: Path, timeout: float) -> str:
+    """The browser's ``http://127.0.0.1:<port>``: with port 0 Chromium picks one and writes it as the
+    first line of ``DevToolsActivePort`` in its profile."""
     deadline = time.monotonic() + timeout
-    for line in proc.stderr:
-        found = re.search(r"DevTools listening on ws://([^/]+)/", line)
-        if found:
-            return f"http://{found.group(1)}"
-        if time.monotonic() > deadline:
-            break
+    port_file = profile / "DevToolsActivePort"
+    while time.monotonic() < deadline and proc.poll() is None:
+        lines = port_file.read_text().split() if port_file.exists() else []
+        if lines:
+            return f"http://127.0.0.1:{lines[0]}"
+        time.sleep(0.1)
     raise RuntimeError(f"chromium did not open its DevTools port (exit {proc.poll()})")
 
 

@@ -85,8 +85,8 @@ def test_cells_of_two_versions_of_the_data_are_reported_once():
 
 
 def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
-    """A job killed between its KILLED line and its run's record leaves its run RUNNING: the stop
-    records it KILLED without printing its line again; a cell whose job said nothing gets its line."""
+    """A job that wrote its KILLED line while its run stayed RUNNING: the stop records the run KILLED
+    without printing its line again; a cell whose job said nothing gets its line."""
     import io
     import json
     import time

@@ -1,5 +1,6 @@
 """The sweep end to end: Hydra multirun -> MLflow parent + children -> report; relaunch; failures."""
 
+import itertools
 import json
 import os
 import subprocess
@@ -298,7 +299,7 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     for head in heads:
         row = [cells[c] for c in wanted if f"/{head}/" in c]
         assert [h["text"] for h in row] == [runs.test_key(head, m) for m in ui.VIEW_METRICS]
-        for a, b in zip(row, row[1:], strict=False):  # side by side, median first
+        for a, b in itertools.pairwise(row):  # side by side, median first
             assert a["left"] < b["left"] and abs(a["right"] - b["left"]) <= 1, (a, b)
         for h in row:
             assert h["whole"], f"{h['text']!r} is cut at {h['right'] - h['left']:.0f} px"

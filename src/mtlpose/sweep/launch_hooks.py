@@ -167,7 +167,7 @@ class SweepCallback(Callback):
         progress, self.progress = self.progress, None
         if progress is not None:
             progress.stop()
-        # a job killed between its KILLED line and its run's record has its line already
+        # a job can have written its KILLED line while its run stayed RUNNING: one line a cell
         printed = {c.get("run_id") for c in progress.seen.values()} if progress is not None else set()
         for run in tracking.children(client, exp_id, self.parent_id):
             if run.info.status == "RUNNING":

@@ -27,8 +27,8 @@ __all__ = ["cell_heads", "columns", "header_width", "known_heads", "share_view",
 
 SHARED_VIEW_TAG = "mlflow.sharedViewState."
 VIEW_METRICS = (runs.SPEED_MEDIAN, *runs.BOUNDS, "speed_iqr")  # a head's columns, in their order
-# A header's width for its name: the UI's 13 px sans-serif at ~7.5 px a character, its padding and
-# the sort arrow (the browser test measures that every name fits).
+# A header's width for its name: ~7.5 px a character of the header's font, plus its padding and the
+# sort arrow (a margin: the browser test measures that every name and value fits).
 CHAR_PX, HEADER_PAD_PX = 7.5, 48
 
 
@@ -88,14 +88,15 @@ def ui_base(uri: str, port: int = 5000) -> str:
 def share_view(client, exp_id: str, sweep_id: str, heads: list[str] | None = None) -> str:
     """Store the sweep's view on the experiment; returns its share key."""
     heads = known_heads() if heads is None else heads
+    shown = columns(heads)
     state = {
         "searchFilter": f"tags.{runs.SWEEP_ID} = '{sweep_id}' and tags.tasks != ''",
         "orderByKey": f"metrics.`{runs.test_key(heads[-1])}`" if heads else "attributes.start_time",
         "orderByAsc": True,
-        "selectedColumns": columns(heads),
+        "selectedColumns": shown,
         # the UI applies a stored order and widths (a view it saved itself carries them too)
-        "columnOrder": columns(heads),
-        "columnWidths": {c: header_width(c) for c in columns(heads)},
+        "columnOrder": shown,
+        "columnWidths": {c: header_width(c) for c in shown},
     }
     client.set_experiment_tag(exp_id, SHARED_VIEW_TAG + sweep_id, json.dumps(state))
     return sweep_id
