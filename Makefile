@@ -11,7 +11,7 @@ ARGS ?=
 TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
-.PHONY: help install data sweep learn report ui test check lint bench goldens clean
+.PHONY: help install services data sweep learn report ui test check lint bench goldens clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -46,7 +46,10 @@ ui: $(STAMP) ## MLflow UI on http://127.0.0.1:5000 over the default store; print
 	@$(PY) -m mtlpose.sweep.ui sqlite:///$(CURDIR)/outputs/mlflow.db quick
 	$(VENV)/bin/mlflow ui --backend-store-uri sqlite:///$(CURDIR)/outputs/mlflow.db --host 127.0.0.1 --port 5000
 
-test: $(STAMP) ## run the test suite (two processes; the 15 slowest tests listed at the end)
+services: ## the real services the integration tests start (SLURM, MariaDB, PostgreSQL): installed when missing
+	@bash tests/services/install.sh
+
+test: $(STAMP) services ## run the test suite (two processes; the 15 slowest tests listed at the end)
 	$(PY) -m pytest -q -n $(TEST_JOBS) --dist worksteal --durations=15 $(ARGS)
 
 goldens: $(STAMP) ## regenerate the recorded report the tests compare with (after a deliberate report change)

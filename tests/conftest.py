@@ -8,11 +8,9 @@ import os
 import pytest
 import torch
 from hydra.core.global_hydra import GlobalHydra
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import open_dict
 
 from mtlpose.data.toy import write_toy_dataset
-from mtlpose.paths import compose, hydra_on_conf
+from tests.helpers.configs import compose_config
 
 
 def pytest_configure(config):
@@ -36,7 +34,7 @@ def speedplus_root(tmp_path_factory):
     :mod:`tests.speedplus`; the keypoints stay out of the folder, as in SPEED+
     (:func:`speedplus_keypoints`)."""
     from mtlpose.render.dataset import render_dataset
-    from tests.render.conftest import small_settings
+    from tests.helpers.render import small_settings
     from tests.speedplus import write_speedplus_copy
 
     src = tmp_path_factory.mktemp("renders")
@@ -46,33 +44,6 @@ def speedplus_root(tmp_path_factory):
     root = write_speedplus_copy(src, tmp_path_factory.mktemp("speedplus") / "speedplus")
     (root.parent / "keypoints.json").write_text((src / "keypoints.json").read_text())
     return root
-
-
-def speedplus_keypoints(root):
-    """The renders' own 18 keypoints, kept beside the SPEED+ copy (pass as data.keypoints_path)."""
-    return root.parent / "keypoints.json"
-
-
-def compose_config(name: str | None, overrides=(), *, hydra: bool = False):
-    """``conf/<name>.yaml`` composed as its entry point would: ``${hydra:...}`` values resolve as in a
-    run (the Hydra config is installed, then dropped from the returned config). ``hydra``: the config
-    with its ``hydra`` node instead, not installed (what a job's start sets is the caller's). With
-    ``name`` None, only what the overrides add (``+weighting=ew``)."""
-    GlobalHydra.instance().clear()
-    cfg = compose(name, overrides, hydra=True)
-    if hydra:
-        return cfg
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    return cfg
-
-
-def group_options(group: str, overrides=()) -> list[str]:
-    """The options of a config group of ``train``, as a sweep's ``glob(*)`` lists them."""
-    GlobalHydra.instance().clear()
-    with hydra_on_conf() as gh:
-        return gh.config_loader().get_group_options(group, config_name="train", overrides=list(overrides))
 
 
 @pytest.fixture

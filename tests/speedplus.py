@@ -83,3 +83,8 @@ def write_speedplus_copy(src: Path, dst: Path, dist=SPEEDPLUS_DIST, splits=SPLIT
             out.append({k: r[k] for k in ("q_vbs2tango_true", "r_Vo2To_vbs_true")} | {"filename": name})
         (dst / domain / f"{split}.json").write_text(json.dumps(out, indent=1))
     return dst
+
+
+def speedplus_keypoints(root):
+    """The renders' own 18 keypoints, kept beside the SPEED+ copy (pass as data.keypoints_path)."""
+    return root.parent / "keypoints.json"

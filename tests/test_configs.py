@@ -16,7 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf, open_dict
 
 from mtlpose.paths import CONF, ROOT
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
 
 # Folders of conf/ that are not option groups of conf/train.yaml: Hydra's own groups (below, with
 # hydra/), mtlpose-render's presets (below, with render.yaml), and machine-local settings (git-ignored).

@@ -19,8 +19,7 @@ from mtlpose.data.dataset import SpacecraftDataset
 from mtlpose.data.format import DatasetError, read_split
 from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score
 from mtlpose.training.module import load_tasks
-from tests.conftest import speedplus_keypoints
-from tests.speedplus import SPEEDPLUS_DIST
+from tests.speedplus import SPEEDPLUS_DIST, speedplus_keypoints
 
 SIZE = (128, 96)  # from 192 x 120: x scaled by 2/3, y by 4/5
 

@@ -68,7 +68,7 @@ def test_a_shrunk_paper_cell_trains_on_cuda_in_bf16(toy_root, tmp_path, make_cfg
 def test_cuda_render_labels_equal_the_llvm_renders(tmp_path):
     from mtlpose.render.dataset import render_dataset
     from mtlpose.render.writer import read_png
-    from tests.render.conftest import small_settings
+    from tests.helpers.render import small_settings
 
     roots = {}
     for variant in ("llvm_ad_rgb", "cuda_ad_rgb"):

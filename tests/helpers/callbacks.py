@@ -19,3 +19,19 @@ class StopAtFirstStep(L.Callback):
 
     def on_train_batch_end(self, *args) -> None:
         raise KeyboardInterrupt("stopped")
+
+
+class StallInFirstAllocation(L.Callback):
+    """A cell too slow for its first SLURM allocation: from epoch ``epoch`` on, the job's first start
+    (``SLURM_RESTART_COUNT`` unset or 0) waits for its time limit's signal; a requeued start trains
+    at full speed."""
+
+    def __init__(self, epoch: int = 1) -> None:
+        self.epoch = epoch
+
+    def on_train_epoch_start(self, trainer, pl_module) -> None:
+        import os
+        import time
+
+        while trainer.current_epoch >= self.epoch and os.environ.get("SLURM_RESTART_COUNT", "0") == "0":
+            time.sleep(0.5)

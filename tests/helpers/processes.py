@@ -1,6 +1,12 @@
-"""The processes a test started, found through /proc."""
+"""Processes of the tests: those a test started (found through /proc), free loopback ports, and a
+process made a DDP rank."""
 
+import logging
+import os
+import socket
 from pathlib import Path
+
+import torch
 
 
 def session_processes(sid: int) -> list[str]:
@@ -18,3 +24,30 @@ def session_processes(sid: int) -> list[str]:
         if int(fields[3]) == sid and fields[0] not in ("Z", "X"):
             out.append(f"{p.name} {cmd}")
     return out
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct loopback ports free now (bound together, then released for the caller)."""
+    socks = [socket.socket() for _ in range(n)]
+    try:
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def as_rank(rank: int, world: int, port: int) -> None:
+    """Make this process rank ``rank`` of ``world`` CPU processes of one node, as SLURM's tasks are
+    started (Lightning then starts no processes itself): its environment, one thread, Lightning's
+    rank messages quiet."""
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        WORLD_SIZE=str(world),
+        NODE_RANK="0",
+        LOCAL_RANK=str(rank),
+    )
+    torch.set_num_threads(1)
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)

@@ -1,13 +1,6 @@
 import pytest
 
-from mtlpose.render.config import RenderConfig, ResolutionConf
-
-
-def small_settings(out_dir, render_resolution=(96, 96), write_resolution=(48, 48), **kw) -> RenderConfig:
-    """A dataset small enough to render in a second: 6 images, 96 px rendered, 48 px written."""
-    base = dict(out_dir=out_dir, num_images=6, seed=3, spp=4, progress=False, contact_sheet=4)
-    resolution = ResolutionConf(list(render_resolution), list(write_resolution))
-    return RenderConfig(**{**base, **kw}, resolution=resolution)
+from tests.helpers.render import small_settings
 
 
 @pytest.fixture(scope="session")

@@ -6,21 +6,13 @@ from pathlib import Path
 import pytest
 
 from mtlpose.render.config import RenderConfig, RenderConfigError, SplitsConf, settings_from_config
-from tests.conftest import compose_config
+from tests.helpers.render import render_config
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _compose(*overrides):
-    from omegaconf import OmegaConf
-
-    import mtlpose.render.cli  # noqa: F401  (the app module, as mtlpose-render imports it)
-
-    return OmegaConf.to_container(compose_config("render", overrides), resolve=True)
-
-
 def test_default_is_paper_setup():
-    s = settings_from_config(_compose())
+    s = settings_from_config(render_config())
     assert s.num_images == 40000 and s.resolution.render == (1024, 1024) and s.resolution.write == (512, 512)
     assert s.splits == SplitsConf(0.7, 0.2, 0.1) and s.poses.range_m == [1.0, 25.0]
     assert s.camera.fov_deg == 35.0 and s.mode == "random"
@@ -30,18 +22,18 @@ def test_default_is_paper_setup():
 def test_schema_defaults_are_render_yaml():
     """Settings built in Python (tests, benchmarks) default to the values render.yaml gives without a
     preset."""
-    s = settings_from_config(_compose("~preset"))
+    s = settings_from_config(render_config("~preset"))
     assert s == RenderConfig(out_dir=s.out_dir, num_images=s.num_images, repo=s.repo, name=s.name)
 
 
 def test_presets():
-    s = settings_from_config(_compose("preset=quick"))
+    s = settings_from_config(render_config("preset=quick"))
     assert s.out_dir == Path(REPO) / "data" / "quick"
     assert s.num_images == 2400 and s.resolution.render == (256, 256) and s.resolution.write == (128, 128)
     assert s.poses.range_m == [3.0, 6.0] and s.poses.attitude_spread_deg == 60  # the learn distribution
     # the main job trains on the physically based look, the Earth in about half of the frames
     assert s.look == "realistic" and s.background.earth and s.background.earth_probability == 0.5
-    s = settings_from_config(_compose("preset=learn"))
+    s = settings_from_config(render_config("preset=learn"))
     assert s.out_dir == Path(REPO) / "data" / "learn" and s.num_images == 6000
     assert s.resolution.render == (256, 256) and s.resolution.write == (128, 128)
     assert s.poses.range_m == [3.0, 6.0] and s.poses.attitude_spread_deg == 60
@@ -51,7 +43,7 @@ def test_every_preset_composes():
     presets = sorted((REPO / "conf" / "render" / "preset").glob("*.yaml"))
     assert {"learn", "paper", "quick"} <= {p.stem for p in presets}  # the folder the configs use
     for p in presets:
-        settings_from_config(_compose(f"preset={p.stem}", "out_dir=/tmp/unused"))
+        settings_from_config(render_config(f"preset={p.stem}", "out_dir=/tmp/unused"))
 
 
 @pytest.mark.parametrize(
@@ -66,7 +58,7 @@ def test_every_preset_composes():
 )
 def test_bad_options_from_config(override, match):
     with pytest.raises(RenderConfigError, match=match):
-        settings_from_config(_compose(override))
+        settings_from_config(render_config(override))
 
 
 @pytest.mark.parametrize(
@@ -89,18 +81,20 @@ def test_bad_options_from_config(override, match):
 )
 def test_schema_rejects_unknown_keys_and_wrong_types(override, match):
     with pytest.raises(RenderConfigError, match=match):
-        settings_from_config(_compose(override))
+        settings_from_config(render_config(override))
 
 
 def test_schema_keeps_numbers_as_written():
     """An integer in the config stays an integer in the settings (the settings file records it so)."""
-    s = settings_from_config(_compose("preset=learn", "sun.max_phase_deg=100", "poses.center_margin=0.2"))
+    s = settings_from_config(
+        render_config("preset=learn", "sun.max_phase_deg=100", "poses.center_margin=0.2")
+    )
     assert type(s.sun.max_phase_deg) is int and type(s.poses.center_margin) is float
     assert s.poses.range_m == [3.0, 6.0] and s.fingerprint()["poses"]["sun_max_phase_deg"] == 100
     # A DictConfig is read the same as the plain dict it holds.
     from omegaconf import OmegaConf
 
-    cfg = _compose("preset=quick")
+    cfg = render_config("preset=quick")
     assert settings_from_config(OmegaConf.create(cfg)) == settings_from_config(cfg)
 
 

@@ -16,8 +16,7 @@ from mtlpose.render.config import (
 )
 from mtlpose.render.dataset import DatasetRenderer, assign_splits, render_dataset, shard_indices
 from mtlpose.render.writer import read_png
-
-from .conftest import small_settings
+from tests.helpers.render import small_settings
 
 pytestmark = pytest.mark.render
 

@@ -19,8 +19,7 @@ from mtlpose.render.dataset import DatasetRenderer, render_dataset
 from mtlpose.render.earth import EARTH_RADIUS_KM
 from mtlpose.render.look import SensorDraw, expose
 from mtlpose.render.poses import PoseSampler
-
-from .test_cli import _compose
+from tests.helpers.render import render_config
 
 pytestmark = pytest.mark.render
 
@@ -108,7 +107,7 @@ def test_simple_look_renders_as_the_old_renderer(tmp_path, preset):
 
     if not find_llvm():
         pytest.skip("the reference renders are llvm_ad_rgb renders")
-    cfg = _compose(
+    cfg = render_config(
         *PINNED_SETTINGS[preset], "num_images=4", f"out_dir={tmp_path}", "progress=false", "contact_sheet=0"
     )
     s = settings_from_config(cfg)
@@ -157,7 +156,7 @@ def test_the_reference_comparison_catches_a_real_change(tmp_path):
 
 def _realistic(out_dir, *overrides, num_images=6, seed=3):
     """The paper preset, small: 256 px rendered, 128 px written, 8 spp."""
-    cfg = _compose(
+    cfg = render_config(
         "preset=paper", f"out_dir={out_dir}", f"num_images={num_images}", f"seed={seed}",
         "resolution.render=256", "resolution.write=128", "spp=8", "progress=false", "contact_sheet=4",
         *overrides,
@@ -230,10 +229,10 @@ def test_simple_look_draws_the_same_earth_outside_the_mask(tmp_path, stars):
         "progress=false", "contact_sheet=0", "background.earth_probability=1.0",
     ]  # fmt: skip
     earth = DatasetRenderer(
-        settings_from_config(_compose(*common, "background.earth=true", f"out_dir={tmp_path}/e"))
+        settings_from_config(render_config(*common, "background.earth=true", f"out_dir={tmp_path}/e"))
     )
     black = DatasetRenderer(
-        settings_from_config(_compose(*common, "background.earth=false", f"out_dir={tmp_path}/b"))
+        settings_from_config(render_config(*common, "background.earth=false", f"out_dir={tmp_path}/b"))
     )
     for i in range(3):
         img, m1, _ = earth.render_image(i)
@@ -287,7 +286,7 @@ def test_earth_angular_radius_in_pixels(altitude_km, theta_deg):
 
 
 def test_earth_is_in_view_in_about_half_and_never_eclipses_the_sun():
-    paper = settings_from_config(_compose("preset=paper"))
+    paper = settings_from_config(render_config("preset=paper"))
     cam = Camera(512, 512, 35.0)
     s = PoseSampler(paper, cam, np.zeros(3))
     rho = math.asin(EARTH_RADIUS_KM / (EARTH_RADIUS_KM + paper.background.altitude_km))
@@ -346,13 +345,13 @@ def test_bloom_spreads_light_above_full_scale():
 
 
 def test_configs_choose_the_look():
-    quick = settings_from_config(_compose("preset=quick"))  # the main job's data: the paper's look
+    quick = settings_from_config(render_config("preset=quick"))  # the main job's data: the paper's look
     assert quick.look == "realistic" and quick.background.earth and quick.background.earth_probability == 0.5
-    assert settings_from_config(_compose("preset=learn")).look == "simple"
-    paper = settings_from_config(_compose("preset=paper"))
+    assert settings_from_config(render_config("preset=learn")).look == "simple"
+    paper = settings_from_config(render_config("preset=paper"))
     assert paper.look == "realistic" and paper.background.earth and paper.background.earth_probability == 0.5
-    assert settings_from_config(_compose()).fingerprint() == paper.fingerprint()
-    assert settings_from_config(_compose("preset=trajectory")).look == "realistic"
+    assert settings_from_config(render_config()).fingerprint() == paper.fingerprint()
+    assert settings_from_config(render_config("preset=trajectory")).look == "realistic"
 
 
 @pytest.mark.parametrize(
@@ -367,7 +366,7 @@ def test_configs_choose_the_look():
 )
 def test_bad_look_options(override, match):
     with pytest.raises(RenderConfigError, match=match):
-        settings_from_config(_compose(override))
+        settings_from_config(render_config(override))
 
 
 def test_detailed_tango_keeps_dimensions_and_keypoints():

@@ -82,3 +82,21 @@ def toy(tmp_path_factory):
         "masks": write_toy_dataset(base / "masks"),
         "nomasks": write_toy_dataset(base / "nomasks", masks=False),
     }
+
+
+@pytest.fixture(scope="session")
+def shared_server(tmp_path_factory):
+    """The shared tracking server of docs/clusters.md (basic authentication, run store and users on
+    a PostgreSQL this fixture starts): a :class:`tests.helpers.tracking_server.SharedServer`; the
+    server and the database are stopped after. Skipped, naming what is missing, without PostgreSQL."""
+    from tests.helpers import postgres, tracking_server
+
+    why = postgres.missing()
+    if why:
+        pytest.skip(why)
+    with postgres.Postgres() as pg:
+        server, proc = tracking_server.serve(tmp_path_factory.mktemp("shared_server"), pg)
+        try:
+            yield server
+        finally:
+            tracking_server.stop(proc)

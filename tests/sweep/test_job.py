@@ -10,7 +10,7 @@ import pytest
 from mtlpose.runs import SWEEP_ENV
 from mtlpose.sweep import job, tracking
 from mtlpose.sweep.console import CELLS_DIR
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
 from tests.stores import empty_store
 
 

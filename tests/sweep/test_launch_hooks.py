@@ -4,7 +4,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
 
 
 def _compose(*overrides):

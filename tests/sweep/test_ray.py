@@ -17,21 +17,10 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import ray_check, tracking
+from tests.helpers.processes import free_ports
 from tests.helpers.sweeps import launch, sweep_runs
-from tests.stores import empty_store
 
 RAY = str(Path(sys.executable).parent / "ray")
-
-
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket() for _ in range(n)]
-    try:
-        for s in socks:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +32,7 @@ def toy(tmp_path_factory):
 def ray_head():
     """``ray start --head`` on free ports with its own temp dir and token; its process group is stopped
     after. Yields (address, token). The temp dir is short: Ray's unix sockets live below it (~107 chars)."""
-    gcs, client, agent, dashboard = _free_ports(4)
+    gcs, client, agent, dashboard = free_ports(4)
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp" if os.path.isdir("/tmp") else None)
     token = secrets.token_hex(32)
     # Nothing of the sweep's environment: Ray workers must get the tracking store from the launcher.
@@ -85,13 +74,22 @@ def _stop_group(pgid: int, grace_s: float = 3.0) -> None:
 
 @pytest.mark.integration
 @pytest.mark.slow
-def test_a_grid_runs_on_a_ray_cluster(ray_head, toy, tmp_path, monkeypatch):
+def test_a_grid_runs_on_a_ray_cluster_with_the_shared_servers_credentials(
+    ray_head, shared_server, toy, tmp_path, monkeypatch
+):
+    """A two-cell grid through ``hydra/launcher=ray_cluster`` on a running head, logging to the
+    basic-auth server of docs/clusters.md: the node was started without any ``MLFLOW_`` variable, so
+    the workers write (and every cell FINISHES) only with the credentials the launch hands them from
+    its own environment; the password is in no file of the sweep folder (multirun.yaml, each job's
+    .hydra/) and not on its console."""
     address, token = ray_head
     monkeypatch.setenv("RAY_AUTH_TOKEN", token)
-    uri = empty_store(tmp_path / "mlflow.db")
+    for k, v in shared_server.env().items():  # the sweep's side (and this process reading back)
+        monkeypatch.setenv(k, v)
+    sweep = tmp_path / "s"
     log = launch(
-        tmp_path / "s",
-        uri,
+        sweep,
+        shared_server.uri,
         "tasks=h,ph",
         "weighting=ew",
         f"data.root={toy}",
@@ -99,24 +97,31 @@ def test_a_grid_runs_on_a_ray_cluster(ray_head, toy, tmp_path, monkeypatch):
         f"hydra.launcher.ray.init.address={address}",
     )
     assert "Connected to Ray cluster" in log
-    parent, kids = sweep_runs(tracking.client_for(uri), "s")
+    parent, kids = sweep_runs(tracking.client_for(shared_server.uri), "s")
     assert parent.info.status == "FINISHED" and sorted(kids) == ["h-ew", "ph-ew"]
     for name, r in kids.items():
         assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
         assert "test/H/speed_median" in r.data.metrics and "test/H/speed_iqr" in r.data.metrics
     assert "test/P/speed_median" in kids["ph-ew"].data.metrics
-    report = tmp_path / "s" / "report"
+    report = sweep / "report"
     cells = pd.read_csv(report / "cells.csv")
     assert sorted(cells.tasks + "-" + cells.weighting) == ["h-ew", "ph-ew"]
     h = kids["h-ew"].data.metrics["test/H/speed_median"]
     assert f"{h:.3f}" in (report / "report.md").read_text()
+    files = [p for p in sweep.rglob("*") if p.is_file()]
+    saved = {p.relative_to(sweep).as_posix() for p in files}
+    assert "multirun.yaml" in saved and len([p for p in saved if p.endswith(".hydra/config.yaml")]) == 2
+    secret = shared_server.password.encode()
+    assert not [p for p in files if secret in p.read_bytes()], "the password was written to the sweep"
+    assert shared_server.password not in log
 
 
 @pytest.mark.integration
 @pytest.mark.slow
-def test_a_ray_head_that_does_not_answer_fails_in_seconds(tmp_path, monkeypatch):
+def test_a_ray_head_that_does_not_answer_fails_in_seconds(shared_server, tmp_path, monkeypatch):
     """ray.init would retry for minutes; the sweep stops before its parent run, naming the setting."""
-    uri = empty_store(tmp_path / "mlflow.db")
+    for k, v in shared_server.env().items():
+        monkeypatch.setenv(k, v)
     monkeypatch.setenv("RAY_AUTH_TOKEN", secrets.token_hex(32))  # past the token check: to the address
     with socket.socket() as closed:  # bound, never listening: refused, and no one else gets the port
         closed.bind(("127.0.0.1", 0))
@@ -125,10 +130,11 @@ def test_a_ray_head_that_does_not_answer_fails_in_seconds(tmp_path, monkeypatch)
         with pytest.raises(AssertionError) as failed:
             launch(
                 tmp_path / "s",
-                uri,
+                shared_server.uri,
                 "tasks=h,ph",
                 "weighting=ew",
                 f"data.root={tmp_path}",  # never read: the check comes first
+                "tracking.experiment_name=ray-unanswered",
                 "hydra/launcher=ray_cluster",
                 f"hydra.launcher.ray.init.address={address}",
             )
@@ -137,8 +143,9 @@ def test_a_ray_head_that_does_not_answer_fails_in_seconds(tmp_path, monkeypatch)
     assert f"{ray_check.SETTING}={address}: no Ray cluster answers" in err
     assert "Traceback" not in err and err.count("no Ray cluster answers") == 1
     assert wall < 30, wall
-    exp = tracking.client_for(uri).get_experiment_by_name("it")
-    assert exp is None or not tracking.client_for(uri).search_runs([exp.experiment_id])
+    client = tracking.client_for(shared_server.uri)
+    exp = client.get_experiment_by_name("ray-unanswered")
+    assert exp is None or not client.search_runs([exp.experiment_id])
 
 
 def _launcher(address, temp_dir, target=ray_check.RAY_LAUNCHER):

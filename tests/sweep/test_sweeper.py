@@ -19,7 +19,7 @@ def test_extra_cells_copy_the_first_matching_job_and_replace_keys():
 
 
 def test_the_grids_use_the_sweeper_with_seed_replicates_and_two_early_checks():
-    from tests.conftest import compose_config
+    from tests.helpers.configs import compose_config
 
     for grid in ("quick", "paper"):
         cfg = compose_config("train", [f"sweep={grid}"])

@@ -1,6 +1,5 @@
 """Every task configuration of conf/tasks builds and trains one step; the strategy hooks are called."""
 
-import lightning as L
 import pytest
 import torch
 
@@ -8,7 +7,8 @@ from mtlpose.paths import CONF
 from mtlpose.training.module import MTLModule
 from mtlpose.training.train import build as train_build
 from mtlpose.weighting.base import Weighting
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
+from tests.helpers.trainers import bare_trainer
 from tests.overrides import TINY_MODEL
 
 TINY = TINY_MODEL
@@ -94,15 +94,8 @@ def test_strategy_hooks_and_param_group(toy_root, make_cfg, tmp_path):
     assert isinstance(strategy, Recorder)
     # A bare trainer, not the run's: this test is about the module's step and the strategy's hooks,
     # without the run's logger and callbacks.
-    trainer = L.Trainer(
-        max_epochs=2,
-        limit_train_batches=2,
-        limit_val_batches=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        num_sanity_val_steps=0,
-        default_root_dir=tmp_path,
+    trainer = bare_trainer(
+        max_epochs=2, limit_train_batches=2, limit_val_batches=1, default_root_dir=tmp_path
     )
     trainer.fit(module, datamodule=dm)
     kinds = [c[0] for c in strategy.calls]

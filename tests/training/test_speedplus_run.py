@@ -7,8 +7,8 @@ import mlflow
 import pytest
 
 from mtlpose.training.train import train
-from tests.conftest import speedplus_keypoints
 from tests.overrides import TINY_MODEL
+from tests.speedplus import speedplus_keypoints
 from tests.stores import empty_store
 
 

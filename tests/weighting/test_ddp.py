@@ -11,28 +11,21 @@ methods would see per-rank values and drift."""
 
 from __future__ import annotations
 
-import socket
-
 import pytest
 import torch
 import torch.multiprocessing as mp
 
-from mtlpose.weighting.base import all_mean, world_size
+from mtlpose.parallel import all_mean, world_size
+from tests.helpers.processes import free_ports
 from tests.weighting.toy import STRATEGIES, ddp_worker
 
 WORLD = 2
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def ranks(tmp_path_factory):
     out = tmp_path_factory.mktemp("ddp")
-    mp.spawn(ddp_worker, args=(WORLD, _free_port(), STRATEGIES, str(out)), nprocs=WORLD, join=True)
+    mp.spawn(ddp_worker, args=(WORLD, free_ports(1)[0], STRATEGIES, str(out)), nprocs=WORLD, join=True)
     return [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(WORLD)]
 
 

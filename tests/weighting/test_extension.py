@@ -12,7 +12,7 @@ import mlflow
 import pytest
 
 from mtlpose.training.train import train
-from tests.conftest import group_options
+from tests.helpers.configs import group_options
 
 STRATEGY = '''
 """GLS: geometric loss strategy (Chennupati et al., CVPR Workshops 2019), loss = (prod_k L_k)^(1/T)."""

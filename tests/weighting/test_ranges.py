@@ -6,7 +6,7 @@ import re
 import pytest
 from hydra.utils import instantiate
 
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
 
 CASES = [
     ("dwa", "temperature", -1.0, "> 0"),

@@ -14,8 +14,6 @@ each step from what the module logs (``weight/<code>``).
 from __future__ import annotations
 
 import contextlib
-import logging
-import os
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,7 +32,8 @@ from mtlpose.paths import CONF
 from mtlpose.tasks.base import Task
 from mtlpose.training.module import MTLModule
 from mtlpose.weighting.base import Weighting
-from tests.conftest import compose_config
+from tests.helpers.configs import compose_config
+from tests.helpers.processes import as_rank
 
 STRATEGIES = sorted(p.stem for p in (CONF / "weighting").glob("*.yaml"))
 CODES = "PHBS"
@@ -301,15 +300,7 @@ def ddp_worker(rank: int, world: int, port: int, names: Sequence[str], out: str)
     with Lightning's ``ddp`` strategy on gloo (the environment of an externally launched rank, so
     Lightning starts no processes itself); saves ``{name: {"weights", "state", "indices"}}`` to
     ``out/rank<rank>.pt``."""
-    os.environ.update(
-        MASTER_ADDR="127.0.0.1",
-        MASTER_PORT=str(port),
-        WORLD_SIZE=str(world),
-        NODE_RANK="0",
-        LOCAL_RANK=str(rank),
-    )
-    torch.set_num_threads(1)
-    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    as_rank(rank, world, port)
     results = {}
     for name in names:
         run = fit(compose_strategy(name), devices=world, ddp=True)

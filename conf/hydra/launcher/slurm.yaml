@@ -8,6 +8,9 @@
 # slower GPU or a busy file system.
 defaults:
   - submitit_slurm
+# submitit's SLURM launcher, whose launch survives a job that ends without a result (cancelled,
+# killed by its node, crashed at import): that job is reported FAILED and the others are collected.
+_target_: hydra_plugins.mtlpose_submitit_launcher.slurm_launcher.SlurmLauncher
 partition: gpu
 gpus_per_node: 1
 tasks_per_node: 1

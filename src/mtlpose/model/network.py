@@ -11,7 +11,7 @@ from mtlpose.model import depthwise
 from mtlpose.model.backbone import Backbone
 from mtlpose.model.bifpn import BiFPN
 
-__all__ = ["MultiTaskNet", "build_network", "count_params"]
+__all__ = ["MultiTaskNet", "build_network", "count_params", "sync_batchnorm"]
 
 
 def count_params(module: nn.Module) -> int:
@@ -57,6 +57,40 @@ class MultiTaskNet(nn.Module):
     def run_heads(self, feats: list[Tensor]) -> dict:
         """{task name: head output} of the shared maps :meth:`features` returns."""
         return {name: head(feats) for name, head in self.heads.items()}
+
+    def freeze_unreached(self) -> list[str]:
+        """Stop training the parameters that no head's output depends on; returns their names.
+
+        A head that reads only the finest level (the heatmaps) leaves the last BiFPN layer's
+        bottom-up path without a gradient: one process would never step those parameters (the
+        optimiser skips a parameter without a gradient, weight decay included), but DDP's reducer
+        waits for every parameter that requires grad and fails the step. Found by autograd, not by
+        reading the heads: one eval-mode forward of the smallest image every level exists for.
+        """
+        size = self.neck.strides[-1]
+        trainable = [(n, p) for n, p in self.named_parameters() if p.requires_grad]
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.enable_grad():
+                outs = [
+                    t
+                    for t in torch.utils._pytree.tree_leaves(self(torch.zeros(1, 3, size, size)))
+                    if isinstance(t, Tensor) and t.requires_grad
+                ]
+                grads = torch.autograd.grad(
+                    outs,
+                    [p for _, p in trainable],
+                    grad_outputs=[torch.ones_like(t) for t in outs],
+                    allow_unused=True,
+                )
+        finally:
+            self.train(was_training)
+        unreached = [n for (n, p), g in zip(trainable, grads, strict=True) if g is None]
+        for n, p in trainable:
+            if n in unreached:
+                p.requires_grad_(False)
+        return unreached
 
     def shared_params(self) -> list[nn.Parameter]:
         """Backbone + neck parameters (shared by every task) that require grad."""
@@ -126,4 +160,29 @@ def build_network(
                     layer.momentum = float(m)
     if fast_depthwise:
         depthwise.speed_up(net)
-    return net.to(memory_format=torch.channels_last) if channels_last else net
+    net = net.to(memory_format=torch.channels_last) if channels_last else net
+    net.freeze_unreached()
+    return net
+
+
+def sync_batchnorm(module: nn.Module) -> nn.Module:
+    """``module`` with every batch norm synchronised over the data-parallel ranks, activations kept.
+
+    timm's ``BatchNormAct2d`` is a norm and its activation in one module: torch's converter (what
+    Lightning's ``sync_batchnorm=True`` runs) rebuilds it as a plain ``SyncBatchNorm`` that never
+    applies the activation, and the backbone turns almost linear. timm's converter keeps it. A
+    module reachable by two paths (the backbone's frozen stages are also its body's) is converted
+    once and the one copy placed on both paths, so freezing still acts on the layer that runs.
+    """
+    from timm.layers import convert_sync_batchnorm
+
+    done: dict[int, nn.Module] = {}
+    for parent in list(module.modules()):
+        for name, child in list(parent.named_children()):
+            if isinstance(child, nn.modules.batchnorm._BatchNorm):
+                if id(child) not in done:
+                    done[id(child)] = convert_sync_batchnorm(child)
+                setattr(parent, name, done[id(child)])
+    if isinstance(module, nn.modules.batchnorm._BatchNorm):
+        return convert_sync_batchnorm(module)
+    return module

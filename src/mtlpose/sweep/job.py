@@ -73,6 +73,7 @@ class _Job:
     status: dict
     t0: float = field(default_factory=time.time)
     tasks: Ranks = field(default_factory=Ranks)  # the launcher's tasks of this job (rank 0: this one)
+    requeued: bool = False  # SLURM requeued the job (a time limit, a preemption): its next start goes on
 
     @classmethod
     def of(cls, cfg: DictConfig) -> _Job:
@@ -154,6 +155,9 @@ def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
     watch = lifecycle.watch_launcher() if job.multirun else None
     old = {signal.SIGINT: signal.getsignal(signal.SIGINT)}
     old.update({s: signal.signal(s, _sigterm_as_interrupt) for s in INTERRUPTS})
+    requeue = _requeue_signal()
+    if requeue is not None:
+        old[requeue] = signal.signal(requeue, _noting_requeue(signal.getsignal(requeue), job))
     if job.multirun:
         quiet_console()
     if watch is not None:
@@ -173,6 +177,39 @@ def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
         for s, handler in old.items():
             signal.signal(s, handler)
         _end(job, watch, interrupted)
+
+
+def _requeue_signal() -> int | None:
+    """The signal SLURM sends a submitit job before its time limit or a preemption (``USR2``), when
+    submitit handles it in this process (it requeues the job); else None."""
+    try:
+        from submitit import JobEnvironment
+    except ImportError:
+        return None
+    try:
+        signum = JobEnvironment._usr_sig()
+    except RuntimeError:
+        return None
+    return signum if callable(signal.getsignal(signum)) else None
+
+
+def _noting_requeue(handler, job: _Job):
+    """submitit's handler, noting on ``job`` that it requeued the job: it then exits (SystemExit),
+    and this start of the job is not the cell's end (:func:`_end` writes no status line: the
+    requeued start resumes the cell and writes it). SIGTERM, which SLURM sends a job it requeues, is
+    ignored from here on: it would cut the record of this start short."""
+
+    def on_signal(signum, frame):
+        for s in INTERRUPTS:
+            signal.signal(s, signal.SIG_IGN)
+        try:
+            handler(signum, frame)
+        except SystemExit:
+            job.requeued = True
+            log.warning("SLURM requeued this job: its next start resumes the cell")
+            raise
+
+    return on_signal
 
 
 def _train(job: _Job, record: tracking.CellRecord, train_fn: TrainFn) -> float | None:
@@ -198,7 +235,7 @@ def _train(job: _Job, record: tracking.CellRecord, train_fn: TrainFn) -> float |
 
 def _end(job: _Job, watch, interrupted: bool) -> None:
     """The job's status line; an orphaned job closes its sweep; a stopping worker ends its process."""
-    if job.multirun:
+    if job.multirun and not job.requeued:
         hc = HydraConfig.get()
         job.status["wall_s"] = round(time.time() - job.t0, 1)
         _write_status(status_file(hc.sweep.dir, job.parent_id, hc.job.num), job.status, job.cfg)

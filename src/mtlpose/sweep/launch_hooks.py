@@ -21,7 +21,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import console, lifecycle, ranks, ray_check, report, tracking, ui
+from mtlpose.sweep import console, lifecycle, ranks, ray_check, report, slurm, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,29 @@ def refuse_subprocess_ddp(trainer_cfg, launcher_cfg) -> None:
     ranks.check_devices(trainer_cfg, launcher_cfg)
 
 
+def refuse_file_store(uri: str, launcher_cfg) -> None:
+    """The SLURM and Ray launchers run their jobs on other machines: a sqlite or file store
+    (``sqlite:///...``, ``file:...``, a plain path) is a file on this one's disk, which they do not
+    see, or on a shared folder, where sqlite's locking fails under jobs writing at once. Submitit's
+    local executor (``hydra/launcher=submitit_local_test``) runs on this machine and keeps it."""
+    target = str(launcher_cfg.get("_target_", "")).lower()
+    if "submitit" in target and "slurm" in target:
+        launcher = "SLURM"
+    elif ray_check.is_ray(launcher_cfg):
+        launcher = "Ray"
+    else:
+        return
+    if "://" in uri and not uri.lower().startswith(("sqlite:", "file:")):
+        return  # a tracking server (http://, https://) or a database server (postgresql://, mysql://)
+    raise ValueError(
+        f"tracking.uri={uri} is a file on this machine's disk (sqlite or a file store), and the "
+        f"{launcher} launcher runs the jobs on other nodes. Use a tracking server: set "
+        "MLFLOW_TRACKING_URI (or tracking.uri) to http://HOST:PORT of an mlflow server that every "
+        "node reaches (docs/clusters.md, 'A shared tracking server'); hydra/launcher=local or "
+        "local_parallel keep the local store."
+    )
+
+
 class SweepCallback(Callback):
     """``on_multirun_start``: parent run (fails fast if the tracking store or a Ray head is unreachable);
     ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table."""
@@ -60,6 +83,7 @@ class SweepCallback(Callback):
         self.url = ""
         self._handlers: dict = {}  # the signal handlers this launch replaced
         self._stopping = False
+        self._scheduled: str | None = None  # SLURM's submitit folder: jobs a stop cancels by scancel
 
     def __getstate__(self) -> dict:
         # Launchers pickle the callbacks for their workers; the console belongs to this process.
@@ -80,9 +104,12 @@ class SweepCallback(Callback):
 
     def _start(self, config: DictConfig) -> None:
         refuse_subprocess_ddp(config.trainer, config.hydra.launcher)
-        ray_check.check_ray_address(config.hydra.launcher)
         uri = config.tracking.uri
+        refuse_file_store(uri, config.hydra.launcher)
+        ray_check.check_gpus(config.trainer, config.hydra.launcher)
+        ray_check.check_ray_address(config.hydra.launcher)
         tracking.check_reachable(uri, experiment=config.tracking.experiment_name)
+        ray_check.connect(config.hydra.launcher)  # the MLflow credentials reach the workers
         client = tracking.client_for(uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)
@@ -106,6 +133,8 @@ class SweepCallback(Callback):
         )
         self.parent_id = run.info.run_id
         self.t0 = time.time()
+        if slurm.is_slurm(config.hydra.launcher):
+            self._scheduled = str(config.hydra.launcher.submitit_folder)
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
         atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
         # Jobs write their status under this launch's parent and watch this process (lifecycle).
@@ -150,16 +179,30 @@ class SweepCallback(Callback):
         self._stopping = True
         name = signal.Signals(signum).name
         print(f"sweep stopping ({name}): ending its jobs", file=sys.stderr, flush=True)
+        self._cancel_scheduled()
         killed = lifecycle.stop_tree(grace_s=5.0)
         if killed:
             log.warning("killed %d processes that did not end on SIGTERM: %s", len(killed), killed)
         raise KeyboardInterrupt(name)
 
+    def _cancel_scheduled(self) -> None:
+        """SLURM's jobs run on other nodes and never see this process's signals or its end: cancel
+        them through the scheduler (``scancel``) and wait until it lists none; each records its cell
+        KILLED as it ends (:mod:`mtlpose.sweep.slurm`)."""
+        folder, self._scheduled = self._scheduled, None
+        if folder is None:
+            return
+        ids = slurm.job_ids(folder, self.t0)
+        if ids:
+            print(f"  cancelling SLURM jobs {', '.join(ids)} (scancel)", file=sys.stderr, flush=True)
+            slurm.cancel(folder, self.t0)
+
     def _close_interrupted(self, uri: str, exp_name: str) -> None:
         if self.parent_id is None:
             return
         if not self._stopping and threading.current_thread() is threading.main_thread():
-            lifecycle.stop_tree(grace_s=5.0)  # an exit on an error: no job outlives the launch
+            self._cancel_scheduled()  # an exit on an error: no job outlives the launch
+            lifecycle.stop_tree(grace_s=5.0)
         self._restore_signal_handlers()
         client = tracking.client_for(uri)
         # A cell in a worker process (joblib, submitit) may not see the signal the launcher got.

@@ -53,12 +53,15 @@ def expand(params: Mapping | None, cli_overrides: Sequence[str], extra=None) -> 
 
 
 def register() -> None:
-    """Register the sweeper with Hydra. Hydra scans the ``hydra_plugins`` namespace for plugins, and
-    an editable install's import hook is invisible to that scan, so the app registers it by hand,
-    after the scan (which re-executes Hydra's own plugin modules, the basic sweeper's among them)."""
+    """Register the sweeper (and the SLURM launcher, ``hydra/launcher=slurm``) with Hydra. Hydra scans
+    the ``hydra_plugins`` namespace for plugins, and an editable install's import hook is invisible to
+    that scan, so the app registers them by hand, after the scan (which re-executes Hydra's own plugin
+    modules, the basic sweeper's among them)."""
     from hydra.core.plugins import Plugins
 
     plugins = Plugins.instance()
     from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import GridSweeper
+    from hydra_plugins.mtlpose_submitit_launcher.slurm_launcher import SlurmLauncher
 
     plugins.register(GridSweeper)
+    plugins.register(SlurmLauncher)

@@ -24,6 +24,7 @@ from torch import Tensor, nn
 from torchvision.ops import box_iou, clip_boxes_to_image, complete_box_iou_loss, distance_box_iou_loss
 
 from mtlpose.model.layers import LevelConvs, SeparableConv
+from mtlpose.parallel import count_normaliser
 from mtlpose.tasks.anchors import AnchoredTask, flatten_anchors
 
 __all__ = ["BBoxTask", "BoxHead", "ciou_loss", "decode_boxes"]
@@ -122,7 +123,8 @@ class BBoxTask(AnchoredTask):
         anchors, state = self._state(pred, batch)
         idx_b, idx_n = torch.nonzero(state == 1, as_tuple=True)
         boxes = decode_boxes(pred[idx_b, idx_n].float(), anchors[idx_n])
-        return ciou_loss(boxes, batch["box"].float()[idx_b]).sum() / max(idx_b.numel(), 1)
+        count = count_normaliser(torch.tensor(idx_b.numel(), device=boxes.device))
+        return ciou_loss(boxes, batch["box"].float()[idx_b]).sum() / count
 
     def decode(self, pred, batch) -> dict[str, Tensor]:
         """``box`` (B, 4) xyxy input pixels: the mean box of the assigned anchors (module docstring)."""

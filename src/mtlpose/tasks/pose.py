@@ -35,6 +35,7 @@ from mtlpose.geometry import (
     speed_score,
 )
 from mtlpose.model.layers import LevelConvs, SeparableConv
+from mtlpose.parallel import count_normaliser
 from mtlpose.tasks.anchors import AnchoredTask, flatten_anchors
 from mtlpose.tasks.base import pose_metrics, summarize_pose
 
@@ -180,7 +181,7 @@ def focal_loss(logits: Tensor, state: Tensor, alpha: float = 0.25, gamma: float 
     """
     target = (state == 1).to(logits.dtype)
     loss = sigmoid_focal_loss(logits, target, alpha, gamma) * (state >= 0)
-    return loss.sum() / target.sum().clamp(min=1.0)
+    return loss.sum() / count_normaliser(target.sum())
 
 
 class PoseTask(AnchoredTask):
@@ -249,7 +250,7 @@ class PoseTask(AnchoredTask):
         R, t = self._pose_at(pred, idx_b, idx_n, batch, boxes, strides)
         R_true = quaternion_to_rotation_matrix(batch["q"].float())[idx_b]
         per_anchor = speed_loss(R, t, R_true, batch["t"].float()[idx_b])
-        pose = per_anchor.sum() / max(idx_b.numel(), 1)
+        pose = per_anchor.sum() / count_normaliser(torch.tensor(idx_b.numel(), device=per_anchor.device))
         return self.cls_weight * cls + self.pose_weight * pose
 
     def decode(self, pred, batch) -> dict[str, Tensor]:

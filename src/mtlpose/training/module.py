@@ -22,9 +22,10 @@ from torch import Tensor
 
 from mtlpose import runs
 from mtlpose.model.network import MultiTaskNet
+from mtlpose.parallel import global_batch, world_size
 from mtlpose.paths import task_config
 from mtlpose.tasks.base import Task
-from mtlpose.weighting.base import StepContext, Weighting, world_size
+from mtlpose.weighting.base import StepContext, Weighting
 
 # relative deviation from uniform weights above which a strategy counts as acting at a step
 ACTING_TOL = 0.01
@@ -142,6 +143,11 @@ class MTLModule(L.LightningModule):
         return float(scaler.get_scale()) if scaler is not None else 1.0
 
     def training_step(self, batch, batch_idx):
+        # every rank's losses (and FAMO's recomputed ones) normalised over the global batch
+        with global_batch():
+            self._step(batch)
+
+    def _step(self, batch) -> None:
         opt, tasks = self.optimizers(), self.tasks
         feats = self.net.features(batch["image"])
         terms = self.loss_terms(self.net.run_heads(feats), batch)

@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mtlpose import runs
 from mtlpose.data.datamodule import SpacecraftDataModule
+from mtlpose.model.network import sync_batchnorm
 from mtlpose.training import store
 from mtlpose.training.callbacks import RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
@@ -34,6 +35,7 @@ from mtlpose.training.module import MTLModule, build_tasks
 __all__ = [
     "UnsafeCheckpointError",
     "build",
+    "for_ranks",
     "load_run",
     "load_weights",
     "per_rank_batch",
@@ -145,6 +147,29 @@ def per_rank_batch(batch_size: int, world: int) -> int:
     return batch_size // world
 
 
+def for_ranks(module: MTLModule, dm: SpacecraftDataModule, trainer_args: dict) -> dict:
+    """Make a built run train on the trainer's processes what one process trains; returns what it
+    did (the run's ``world_size``, ``batch_per_rank``, ``sync_batchnorm`` params), {} for one process.
+
+    ``data.batch_size`` is the global batch (Table 1's), split among the processes; on GPUs the batch
+    norms are synchronised, so each normalises over the global batch as one device does, by timm's
+    converter (Lightning's ``sync_batchnorm`` runs torch's, which drops the activation of timm's
+    norm-and-activation layers: ``trainer_args["sync_batchnorm"]`` is turned off). torch has no CPU
+    ``SyncBatchNorm``: CPU ranks normalise over their own shard.
+    """
+    world = world_size_of(trainer_args)
+    if world == 1:
+        return {}
+    global_batch = dm.batch_size
+    dm.batch_size = per_rank_batch(global_batch, world)
+    sync = _on_gpu(trainer_args)
+    if sync:
+        module.net = sync_batchnorm(module.net)
+    trainer_args["sync_batchnorm"] = False
+    log.info("%d processes: %d images a rank, %d a step", world, dm.batch_size, global_batch)
+    return {"world_size": world, "batch_per_rank": dm.batch_size, "sync_batchnorm": sync}
+
+
 def _configure_torch(cfg: DictConfig) -> None:
     if cfg.get("torch_threads"):
         # torch's OpenMP threads spin at every op barrier: on a shared CPU, two threads can run far slower
@@ -166,19 +191,13 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     _configure_torch(cfg)
     module, dm = build(cfg)
     trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
-    world = world_size_of(trainer_args)
-    if world > 1:  # Table 1's batch is the global batch, whatever the number of processes
-        dm.batch_size = per_rank_batch(cfg.data.batch_size, world)
-        # one batch's statistics, as on one device; torch's SyncBatchNorm runs on GPUs only
-        trainer_args["sync_batchnorm"] = _on_gpu(trainer_args)
-        log.info("%d processes: %d images a rank, %d a step", world, dm.batch_size, cfg.data.batch_size)
+    spread = for_ranks(module, dm, trainer_args)
     last = Path(cfg.paths.output_dir) / runs.LAST_CHECKPOINT
     logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
     if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
         logger.records_failure = run_id is None
-    if world > 1:
-        sync = trainer_args["sync_batchnorm"]
-        logger.log_hyperparams({"world_size": world, "batch_per_rank": dm.batch_size, "sync_batchnorm": sync})
+    if spread:
+        logger.log_hyperparams(spread)
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
         trainer_args["max_epochs"] = max(1, round(float(cfg.stop_after) * cfg.trainer.max_epochs))

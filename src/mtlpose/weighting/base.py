@@ -43,8 +43,20 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import torch
-import torch.distributed as dist
 from torch import Tensor, nn
+
+from mtlpose.parallel import all_mean, world_size
+
+__all__ = [
+    "AdamLogits",
+    "GradientWeighting",
+    "StepContext",
+    "Weighting",
+    "check_range",
+    "flat_gradient",
+    "gram",
+    "mean_over_ranks",
+]
 
 
 def check_range(key: str, value, *, low=None, high=None, open_low=False, open_high=False) -> None:
@@ -63,22 +75,20 @@ def check_range(key: str, value, *, low=None, high=None, open_low=False, open_hi
     raise ValueError(f"weighting.{key} must be {span}, got {value}")
 
 
-def world_size() -> int:
-    """Number of data-parallel ranks (1 without an initialised process group)."""
-    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
-
-
-def all_mean(x: Tensor) -> Tensor:
-    """Mean of ``x`` over the data-parallel ranks (``x`` itself in one process), detached.
-
-    Every rank must call it at the same point: it is a collective.
-    """
-    n = world_size()
-    if n == 1:
-        return x.detach()
-    y = x.detach().clone()
-    dist.all_reduce(y, op=dist.ReduceOp.SUM)
-    return y / n
+def mean_over_ranks(rows: Tensor, params: Sequence[nn.Parameter]) -> Tensor:
+    """``rows`` (per-task gradients) averaged over the data-parallel ranks, and every ``.grad`` of
+    ``params`` (the heads' gradients of passes that bypassed DDP's reducer) replaced by its mean, in
+    one collective: flattened in logical order, reduced, written back in place (one collective a
+    parameter would be ~500 a step). ``rows`` itself, detached, in one process."""
+    if world_size() == 1:
+        return rows.detach()
+    grads = [p.grad for p in params if p.grad is not None]
+    flat = all_mean(torch.cat([rows.reshape(-1).float(), *(g.reshape(-1).float() for g in grads)]))
+    offset = rows.numel()
+    for g in grads:
+        g.copy_(flat[offset : offset + g.numel()].view(g.shape))
+        offset += g.numel()
+    return flat[: rows.numel()].view(rows.shape).to(rows.dtype)
 
 
 @dataclass
@@ -222,8 +232,14 @@ class Weighting(nn.Module, abc.ABC):
         offset = 0
         for p in params:
             n = p.numel()
-            g = direction[offset : offset + n].view_as(p).to(p.dtype) * grad_scale
-            p.grad = g.clone() if p.grad is None else p.grad.copy_(g)
+            g = direction[offset : offset + n].view(p.shape).to(p.dtype) * grad_scale
+            # A slice viewed as the parameter is NCHW-contiguous, a channels_last parameter is not:
+            # fused AdamW walks a gradient in its parameter's memory order, so the gradient is
+            # written in the parameter's own layout (empty_like keeps it; copy_ maps the indices).
+            if p.grad is None:
+                p.grad = torch.empty_like(p).copy_(g)
+            else:
+                p.grad.copy_(g)
             offset += n
 
     @staticmethod
@@ -254,11 +270,7 @@ class Weighting(nn.Module, abc.ABC):
                     row.append(p.grad.reshape(-1) if p.grad is not None else p.new_zeros(p.numel()))
                     p.grad = None
                 rows.append(torch.cat(row).float() / ctx.grad_scale)
-        if world_size() > 1:
-            for p in ctx.params:
-                if p.grad is not None:
-                    p.grad.copy_(all_mean(p.grad))
-        return all_mean(torch.stack(rows))
+        return mean_over_ranks(torch.stack(rows), ctx.params)
 
 
 class GradientWeighting(Weighting):

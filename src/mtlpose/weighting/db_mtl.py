@@ -15,7 +15,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import StepContext, Weighting, all_mean, check_range
+from mtlpose.parallel import all_mean
+from mtlpose.weighting.base import StepContext, Weighting, check_range
 
 
 class DBMTL(Weighting):

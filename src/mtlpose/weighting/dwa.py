@@ -15,7 +15,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import StepContext, Weighting, all_mean, check_range
+from mtlpose.parallel import all_mean
+from mtlpose.weighting.base import StepContext, Weighting, check_range
 
 log = logging.getLogger(__name__)
 

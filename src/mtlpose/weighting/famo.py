@@ -16,7 +16,8 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, all_mean, check_range
+from mtlpose.parallel import all_mean
+from mtlpose.weighting.base import AdamLogits, StepContext, Weighting, check_range
 
 _EPS = 1e-8
 

@@ -24,14 +24,14 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from mtlpose.parallel import all_mean
 from mtlpose.weighting.base import (
     AdamLogits,
     StepContext,
     Weighting,
-    all_mean,
     check_range,
     flat_gradient,
-    world_size,
+    mean_over_ranks,
 )
 
 _INITIAL_LOSS = ("first_step", "epoch_mean")
@@ -166,11 +166,7 @@ class GradNorm(Weighting):
             # The shared trunk, once, at sum_k w_k g_k, through ctx.backward: the AMP scaler scales it
             # (and so knows the step was scaled) and the step's backward hooks run; frees the graph.
             ctx.backward(sum((f.float() * acc).sum() for f, acc in zip(feats, at_feats, strict=True)))
-        if world_size() > 1:
-            for p in ctx.params:
-                if p.grad is not None:
-                    p.grad.copy_(all_mean(p.grad))
-        return (all_mean(torch.stack(rows)) / scale).norm(dim=1)
+        return (mean_over_ranks(torch.stack(rows), ctx.params) / scale).norm(dim=1)
 
     def _update(self, losses: Tensor, norms: Tensor) -> None:
         """One Adam step of the logits on ``L_grad``, given (T,) losses and (T,) gradient norms."""
