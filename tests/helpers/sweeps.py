@@ -20,7 +20,9 @@ TINY = [
 ]
 
 
-def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None):
+def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None, rc=0):
+    """``mtlpose-train -m`` of a grid into ``sweep_dir``, tracked in ``uri``; its console. Asserts its
+    exit status ``rc`` (1: a sweep with a FAILED cell)."""
     env = {**os.environ, "MLFLOW_TRACKING_URI": uri, **(env or {})}
     env.pop("MTLPOSE_SWEEP_ID", None)
     cmd = [
@@ -33,7 +35,7 @@ def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None):
         *overrides,
     ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-5000:]
+    assert out.returncode == rc, out.stdout[-3000:] + out.stderr[-5000:]
     return out.stdout + out.stderr
 
 

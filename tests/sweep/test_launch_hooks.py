@@ -1,9 +1,11 @@
-"""Launcher configs compose; subprocess DDP is refused inside a multirun; a stop records every cell."""
+"""Launcher configs compose; subprocess DDP, a file store under a cluster launcher and GPU cells that
+ask Ray for no GPU are refused; a stop records every cell."""
 
 import pytest
 from omegaconf import OmegaConf
 
-from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp
+from mtlpose.sweep.launch_hooks import refuse_file_store, refuse_subprocess_ddp
+from mtlpose.sweep.ray_check import check_gpus
 from tests.helpers.configs import compose_config
 
 
@@ -118,3 +120,33 @@ def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
     assert "2 cells, 2 failed (0 trained, 2 killed)" in capsys.readouterr().out  # as many as lines
     assert {client.get_run(r).info.status for r in cells.values()} == {"KILLED"}
     assert client.get_run(parent).info.status == "KILLED"
+
+
+@pytest.mark.parametrize("launcher", ["slurm", "ray_cluster"])
+def test_the_cluster_launchers_refuse_a_store_on_this_machines_disk(launcher):
+    hydra_cfg = _compose("sweep=paper", f"hydra/launcher={launcher}").hydra.launcher
+    name = {"slurm": "SLURM", "ray_cluster": "Ray"}[launcher]
+    for uri in ("sqlite:////shared/mlflow.db", "file:///shared/mlruns", "/shared/mlruns", "mlruns"):
+        with pytest.raises(ValueError, match=f"tracking.uri={uri} .* the {name} launcher") as e:
+            refuse_file_store(uri, hydra_cfg)
+        assert "MLFLOW_TRACKING_URI" in str(e.value)
+    for uri in ("http://head:5000", "https://mlflow.lab.org", "postgresql://u@db/mlflow"):
+        refuse_file_store(uri, hydra_cfg)
+    for local in ("local", "local_parallel", "submitit_local_test"):  # this machine's processes
+        refuse_file_store("sqlite:////tmp/mlflow.db", _compose(f"hydra/launcher={local}").hydra.launcher)
+
+
+def test_a_gpu_training_on_ray_must_ask_ray_for_its_gpus():
+    cfg = _compose("sweep=paper", "hydra/launcher=ray_cluster")
+    assert cfg.trainer.accelerator == "gpu" and cfg.hydra.launcher.ray.remote.num_gpus == 0
+    with pytest.raises(
+        ValueError, match=r"ray.remote.num_gpus=0: a Ray task that asks for no GPU sees every"
+    ):
+        check_gpus(cfg.trainer, cfg.hydra.launcher)
+    cfg.hydra.launcher.ray.remote.num_gpus = 1
+    check_gpus(cfg.trainer, cfg.hydra.launcher)
+    cfg.trainer.devices = 2
+    with pytest.raises(ValueError, match=r"num_gpus=1 but trainer.devices=2"):
+        check_gpus(cfg.trainer, cfg.hydra.launcher)
+    cpu = _compose("sweep=quick", "hydra/launcher=ray_cluster")  # CPU cells ask for no GPU
+    check_gpus(cpu.trainer, cpu.hydra.launcher)

@@ -118,6 +118,24 @@ def test_a_grid_runs_on_a_ray_cluster_with_the_shared_servers_credentials(
 
 @pytest.mark.integration
 @pytest.mark.slow
+def test_a_failed_cell_on_ray_makes_the_sweep_exit_non_zero(ray_head, shared_server, tmp_path, monkeypatch):
+    """S on a dataset without masks fails on its Ray worker: the launch reports it and exits 1."""
+    address, token = ray_head
+    monkeypatch.setenv("RAY_AUTH_TOKEN", token)
+    for k, v in shared_server.env().items():
+        monkeypatch.setenv(k, v)
+    nomasks = write_toy_dataset(tmp_path / "nomasks", masks=False)
+    log = launch(
+        tmp_path / "s", shared_server.uri, "tasks=hs,h", "weighting=ew", f"data.root={nomasks}",
+        "tracking.experiment_name=ray-failed", "hydra/launcher=ray_cluster",
+        f"hydra.launcher.ray.init.address={address}", rc=1,
+    )  # fmt: skip
+    assert "2 cells, 1 failed (1 trained, 1 failed)" in log, log[-3000:]
+    assert "1 FAILED cell: exit status 1" in log
+
+
+@pytest.mark.integration
+@pytest.mark.slow
 def test_a_ray_head_that_does_not_answer_fails_in_seconds(shared_server, tmp_path, monkeypatch):
     """ray.init would retry for minutes; the sweep stops before its parent run, naming the setting."""
     for k, v in shared_server.env().items():

@@ -61,7 +61,15 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     assert "Epoch 0" not in log and "reused" in log
 
     # a cell that fails (S on a dataset without masks) is recorded FAILED; the others finish
-    launch(tmp_path / "s3", mlflow_server, "tasks=h,ph,hb,hs", "weighting=ew", f"data.root={toy['nomasks']}")
+    log = launch(
+        tmp_path / "s3",
+        mlflow_server,
+        "tasks=h,ph,hb,hs",
+        "weighting=ew",
+        f"data.root={toy['nomasks']}",
+        rc=1,
+    )
+    assert "4 cells, 1 failed (3 trained, 1 failed)" in log and "1 FAILED cell: exit status 1" in log
     _, mixed = sweep_runs(client, "s3")
     assert {n: r.info.status for n, r in mixed.items()} == {
         "h-ew": "FINISHED",
@@ -188,6 +196,22 @@ def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
     }
     single = [r for n, r in kids.items() if n.startswith("h-")]
     assert len(single) == 1 and single[0].info.status == "FINISHED"
+
+
+@pytest.mark.parametrize("launcher", ["local", "local_parallel", "submitit_local_test"])
+def test_a_sweep_with_a_failed_cell_exits_non_zero(launcher, toy, tmp_path):
+    """S on a dataset without masks fails its cell (before training): the sweep still reports, and
+    its summary and exit status say it (SLURM's and Ray's launches: their own tests)."""
+    uri = empty_store(tmp_path / "mlflow.db")
+    log = launch(
+        tmp_path / "s", uri, "tasks=hs", "weighting=ew", f"data.root={toy['nomasks']}",
+        f"hydra/launcher={launcher}", rc=1,
+    )  # fmt: skip
+    assert "1 cells, 1 failed (0 trained, 1 failed)" in log and "1 FAILED cell: exit status 1" in log
+    assert "Traceback" not in log
+    _, kids = sweep_runs(tracking.client_for(uri), "s")
+    assert {n: r.info.status for n, r in kids.items()} == {"hs-ew": "FAILED"}
+    assert (tmp_path / "s" / "report" / "report.md").is_file()
 
 
 def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
@@ -328,3 +352,32 @@ def _check_in_a_browser(client, log, parent, kids, tmp_path):
     shown = html.split("Table 3")[1].split("Fig. 3")[0]
     for model in ("P", "H"):
         assert f"<td>{table3.loc[model, 'median']:.3f} [" in shown, model
+
+
+@pytest.mark.parametrize(
+    ("launcher", "uri", "extra", "says"),
+    [
+        ("slurm", "sqlite", [], "the SLURM launcher runs the jobs on other nodes"),
+        ("ray_cluster", "sqlite", [], "the Ray launcher runs the jobs on other nodes"),
+        ("ray_cluster", "http://127.0.0.1:9", ["trainer=gpu"], "a Ray task that asks for no GPU sees every"),
+    ],
+)
+def test_a_cluster_launch_that_cannot_work_is_refused_before_anything_starts(
+    launcher, uri, extra, says, toy, tmp_path
+):
+    """A store on this machine's disk under SLURM or Ray, or GPU cells whose Ray tasks ask for no
+    GPU: the launch stops with the reason and the setting to change, before it submits a job, starts
+    Ray or opens a run (the sqlite store stays empty)."""
+    if uri == "sqlite":
+        uri = empty_store(tmp_path / "mlflow.db")
+    out = launch(
+        tmp_path / "s", uri, "tasks=ph", "weighting=ew", f"data.root={toy['masks']}",
+        f"hydra/launcher={launcher}", *extra, rc=1,
+    )  # fmt: skip
+    assert "the sweep cannot start (no job was launched): " in out and says in out, out[-3000:]
+    assert ("MLFLOW_TRACKING_URI" in out) == (not extra)
+    assert "Traceback" not in out and "Ray" not in out.split("cannot start")[0]
+    assert not (tmp_path / "s" / ".submitit").exists() and not list((tmp_path / "s").glob("0-*"))
+    if uri.startswith("sqlite"):
+        client = tracking.client_for(uri)
+        assert not client.search_runs([e.experiment_id for e in client.search_experiments()])

@@ -16,7 +16,7 @@ import hydra
 from omegaconf import DictConfig
 
 from mtlpose.paths import CONF
-from mtlpose.sweep import sweeper
+from mtlpose.sweep import console, sweeper
 from mtlpose.sweep.job import run_cell
 from mtlpose.sweep.ranks import job_ranks
 
@@ -27,11 +27,17 @@ sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
 
 def main() -> None:
     """The command. A stopped sweep (Ctrl-C, SIGTERM, SIGHUP) has said so on the console and
-    recorded its cells KILLED: it exits with 130, without an interpreter traceback."""
+    recorded its cells KILLED: it exits with 130, without an interpreter traceback. A sweep with a
+    FAILED cell exits with 1 after its report, so that a script or a CI job launching a grid can
+    tell (a failed single run raises, and exits 1 too)."""
     try:
         _app()
     except KeyboardInterrupt:
         sys.exit(130)
+    failed = console.failed_cells()
+    if failed:
+        print(f"{failed} FAILED cell{'s' * (failed > 1)}: exit status 1", file=sys.stderr, flush=True)
+        sys.exit(1)
 
 
 @hydra.main(config_path=str(CONF), config_name="train", version_base="1.3")

@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from mtlpose import runs
 
-__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration", "status_file", "summary"]
+__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration", "failed_cells", "status_file", "summary"]
 
 CELLS_DIR = ".cells"  # <sweep dir>/.cells/<parent run>/<job number>.json: how each job of a launch ended
 
@@ -77,6 +77,18 @@ def _line(done: int, total: int, cell: dict, eta: str) -> str:
     if cell.get("retrained"):
         body += f"  (trained again: {cell['retrained']})"
     return f"{head} {body}" + (f"  — ETA {eta}" if eta else "")
+
+
+_failed = {"cells": 0}  # the FAILED cells of this process's last launch (its summary's count)
+
+
+def failed_cells(n: int | None = None) -> int:
+    """The FAILED cells of the last launch this process ran: set by the launch's summary (``n``),
+    read by the command, which exits non-zero on any (a Hydra callback cannot: Hydra turns its
+    exceptions into warnings)."""
+    if n is not None:
+        _failed["cells"] = n
+    return _failed["cells"]
 
 
 def summary(counts: dict[str, int]) -> tuple[int, int, str]:

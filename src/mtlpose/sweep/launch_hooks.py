@@ -257,6 +257,7 @@ class SweepCallback(Callback):
         cells, failed, what = console.summary(counts)
         n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
         differs = (len(rep.cells), n_bad) != (cells, failed)
+        console.failed_cells(max(counts.get("FAILED", 0), n_bad))
         print(
             f"sweep done in {console.duration(wall)}: {cells} cells, {failed} failed ({what})"
             + (
