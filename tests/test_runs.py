@@ -14,6 +14,7 @@ import mtlpose
 from mtlpose import runs
 from mtlpose.paths import compose
 from mtlpose.tasks.base import pose_metrics
+from tests.helpers.processes import fresh_modules
 
 SRC = Path(mtlpose.__file__).parent
 
@@ -46,6 +47,13 @@ def test_the_failure_value_is_what_the_tasks_score_a_failed_image():
     assert scores["failure"].tolist() == [1.0] * n
     assert np.allclose(scores["speed"], runs.failure_speed())
     assert math.isclose(runs.failure_speed(), math.pi + 1)  # the worst rotation, a zero translation
+
+
+def test_the_names_module_imports_no_task_code_torch_or_mlflow():
+    """Every call of the names module is made, in a fresh process, without task code or the heavy
+    stack (the report's command starts without them); failure_speed included."""
+    heavy = "m.split('.')[0] in ('torch', 'mlflow') or m.startswith(('mtlpose.tasks', 'mtlpose.model'))"
+    assert fresh_modules("from mtlpose import runs\nruns.failure_speed()", heavy) == []
 
 
 def test_all_lists_every_name_the_package_reads():

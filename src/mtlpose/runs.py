@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +39,7 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "ERROR",
     "ERROR_ARTIFACT",
     "EVAL_DIR",
+    "FAILURE_ROT_RAD",
     "FIGURES_DIR",
     "GIT_SHA",
     "GRID",
@@ -233,11 +235,14 @@ def reported(key: str) -> bool:
     )
 
 
-def failure_speed() -> float:
-    """The SPEED of a failed image: the worst rotation (:data:`mtlpose.tasks.base.FAILURE_ROT_RAD`)
-    and a zero translation, whose relative error is 1. A median equal to it: most images failed."""
-    from mtlpose.tasks.base import FAILURE_ROT_RAD  # imports torch: only when asked
+# A failed pose (too few keypoints for PnP) scores as the worst rotation and a zero translation; the
+# tasks score it with this value (mtlpose.tasks.base), the report recognises it through failure_speed.
+FAILURE_ROT_RAD = math.pi
 
+
+def failure_speed() -> float:
+    """The SPEED of a failed image: the worst rotation (:data:`FAILURE_ROT_RAD`) and a zero
+    translation, whose relative error is 1. A median equal to it: most images failed."""
     return FAILURE_ROT_RAD + 1.0
 
 

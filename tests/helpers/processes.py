@@ -1,9 +1,12 @@
 """Processes of the tests: those a test started (found through /proc), free loopback ports, and a
 process made a DDP rank."""
 
+import json
 import logging
 import os
 import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import torch
@@ -51,3 +54,13 @@ def as_rank(rank: int, world: int, port: int) -> None:
     )
     torch.set_num_threads(1)
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+
+
+def fresh_modules(code: str, loaded: str) -> list[str]:
+    """The modules a fresh interpreter holds after running ``code``, of those for which the Python
+    expression ``loaded`` (of the module name ``m``) is true: what an import drags in, measured where
+    no earlier test has imported anything."""
+    script = f"import json, sys\n{code}\nprint(json.dumps(sorted(m for m in sys.modules if {loaded})))"
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])

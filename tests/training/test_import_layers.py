@@ -1,11 +1,10 @@
 """The sweep drives training, never the other way: training imports nothing of the sweep."""
 
 import ast
-import subprocess
-import sys
 from pathlib import Path
 
 import mtlpose.training
+from tests.helpers.processes import fresh_modules
 
 TRAINING = Path(mtlpose.training.__file__).parent
 
@@ -24,10 +23,7 @@ def test_training_imports_nothing_of_the_sweep():
     for path in sorted(TRAINING.glob("*.py")):  # every import, those inside functions too
         assert not {n for n in _imports(path) if n.startswith("mtlpose.sweep")}, path.name
     code = (
-        "import importlib, pkgutil, sys, mtlpose.training as t\n"
-        "for m in pkgutil.iter_modules(t.__path__): importlib.import_module(f'mtlpose.training.{m.name}')\n"
-        "print(sorted(m for m in sys.modules if m.startswith('mtlpose.sweep')))"
+        "import importlib, pkgutil, mtlpose.training as t\n"
+        "for m in pkgutil.iter_modules(t.__path__): importlib.import_module(f'mtlpose.training.{m.name}')"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "[]"
+    assert fresh_modules(code, "m.startswith('mtlpose.sweep')") == []

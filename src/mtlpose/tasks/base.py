@@ -17,11 +17,9 @@ from torch import Tensor, nn
 
 from mtlpose.data.dataset import DataInfo, Labels
 from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score, thresholded_speed
+from mtlpose.runs import FAILURE_ROT_RAD
 
 __all__ = ["Task", "pose_metrics", "summarize_pose"]
-
-# A failed pose (too few keypoints for PnP) scores as the worst rotation and a zero translation.
-FAILURE_ROT_RAD = float(np.pi)
 
 
 class Task(abc.ABC):
