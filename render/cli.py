@@ -5,6 +5,7 @@ Examples::
     mtlpose-render out_dir=/data/tango num_images=1000 seed=3
     mtlpose-render preset=quick                     # 480 images at 256 px into data/quick
     mtlpose-render -m shard=0,1 num_shards=2 hydra/launcher=joblib    # two shards side by side
+    mtlpose-render -m shard=0,1 num_shards=2 hydra/launcher=slurm     # ... as SLURM jobs
 """
 
 from __future__ import annotations
@@ -14,12 +15,14 @@ import sys
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from hydra_plugins import mtlpose_submitit_launcher
 from mtlpose.paths import ROOT
 from mtlpose.render.config import RenderConfigError, settings_from_config
 from mtlpose.render.dataset import render_dataset
 from mtlpose.render.variant import VariantError
 
 REPO = ROOT  # the repository (mtlpose.paths); configs read it as ${mtlpose.root:}
+mtlpose_submitit_launcher.register()  # hydra/launcher=slurm
 
 
 def run(cfg: DictConfig) -> None:

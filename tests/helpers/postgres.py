@@ -11,11 +11,12 @@ import pwd
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+from tests.helpers.processes import free_ports
 
 # The ordinary user the server runs as when the tests run as root (created when missing).
 USER = "mtlpose-pg"
@@ -64,12 +65,6 @@ def _ordinary_user() -> pwd.struct_passwd | None:
         raise RuntimeError(f"could not create the user {USER}: {made.stderr.strip()}") from None
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 class Postgres:
     """``with Postgres() as pg:`` a running server; ``pg.create_database(db)`` creates database
     ``db`` and returns its SQLAlchemy URI, as the server's superuser ``mlflow`` with a password."""
@@ -80,7 +75,7 @@ class Postgres:
             raise RuntimeError(missing())
         self.user = _ordinary_user()
         self.role, self.password = "mlflow", secrets.token_hex(16)
-        self.port = free_port()
+        (self.port,) = free_ports(1)
         # Below /tmp, not pytest's tmp_path: root's pytest folders are closed to the server's user.
         self.folder = Path(tempfile.mkdtemp(prefix="mtlpose-pg-"))
         self.data = self.folder / "data"

@@ -19,6 +19,20 @@ TINY = [
     "hydra.sweeper.extra=[]",  # the grid alone; test_sweep.py's grid test runs them
 ]
 
+# The paper profile shrunk to a CPU: sizes and the device, nothing else of the profile changes
+# (tests/sweep/test_paper.py; docs/clusters.md's commands, tests/helpers/docs.py)
+PAPER_SHRUNK = [
+    "trainer.accelerator=cpu",
+    "model.backbone.name=test_efficientnet",
+    "model.neck.width=16",
+    "model.neck.depth=1",
+    "image_size=64",
+    "trainer.max_epochs=3",
+    "++trainer.limit_train_batches=2",
+    "data.batch_size=4",
+    "data.num_workers=0",
+]
+
 
 def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None, rc=0):
     """``mtlpose-train -m`` of a grid into ``sweep_dir``, tracked in ``uri``; its console. Asserts its

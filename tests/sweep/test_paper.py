@@ -13,23 +13,10 @@ from omegaconf import OmegaConf
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.paths import CONF
 from mtlpose.sweep import tracking
-from tests.helpers.sweeps import launch, runs_by_name
+from tests.helpers.sweeps import PAPER_SHRUNK, launch, runs_by_name
 from tests.stores import empty_store
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
-
-# Sizes and the device: nothing else of the profile changes.
-SHRUNK = [
-    "trainer.accelerator=cpu",
-    "model.backbone.name=test_efficientnet",
-    "model.neck.width=16",
-    "model.neck.depth=1",
-    "image_size=64",
-    "trainer.max_epochs=3",
-    "++trainer.limit_train_batches=2",
-    "data.batch_size=4",
-    "data.num_workers=0",
-]
 
 
 def stage_weights(arch: str, path) -> None:
@@ -56,7 +43,7 @@ def test_the_paper_profile_shrunk_trains_every_cell_with_its_outputs(tmp_path):
         f"data.root={data}",
         f"model.backbone.pretrained={weights}",
         grid="paper",
-        extra=SHRUNK,
+        extra=PAPER_SHRUNK,
     )
     assert "0 failed" in log, log[-3000:]
     client = tracking.client_for(uri)

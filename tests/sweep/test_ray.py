@@ -1,15 +1,8 @@
 """The Ray launcher: a tiny grid on a local Ray instance this module starts; a head that does not answer."""
 
-import os
 import secrets
-import shutil
-import signal
 import socket
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -17,59 +10,12 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.sweep import ray_check, tracking
-from tests.helpers.processes import free_ports
 from tests.helpers.sweeps import launch, sweep_runs
-
-RAY = str(Path(sys.executable).parent / "ray")
 
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
     return write_toy_dataset(tmp_path_factory.mktemp("raydata"))
-
-
-@pytest.fixture(scope="module")
-def ray_head():
-    """``ray start --head`` on free ports with its own temp dir and token; its process group is stopped
-    after. Yields (address, token). The temp dir is short: Ray's unix sockets live below it (~107 chars)."""
-    gcs, client, agent, dashboard = free_ports(4)
-    temp = tempfile.mkdtemp(prefix="ray", dir="/tmp" if os.path.isdir("/tmp") else None)
-    token = secrets.token_hex(32)
-    # Nothing of the sweep's environment: Ray workers must get the tracking store from the launcher.
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("MLFLOW_", "MTLPOSE_", "RAY_"))}
-    env["RAY_AUTH_TOKEN"] = token
-    cmd = [
-        RAY, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={gcs}",
-        f"--ray-client-server-port={client}", f"--dashboard-agent-listen-port={agent}",
-        f"--dashboard-port={dashboard}", "--include-dashboard=false", "--num-cpus=2",
-        "--object-store-memory=78643200", f"--temp-dir={temp}", "--disable-usage-stats",
-    ]  # fmt: skip
-    proc = subprocess.Popen(
-        cmd, env=env, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    try:
-        out, _ = proc.communicate(timeout=120)  # `ray start` returns once the node runs
-        assert proc.returncode == 0, out[-3000:]
-        yield f"127.0.0.1:{gcs}", token
-    finally:
-        _stop_group(proc.pid)
-        shutil.rmtree(temp, ignore_errors=True)
-
-
-def _stop_group(pgid: int, grace_s: float = 3.0) -> None:
-    """SIGTERM to the node's processes (they share `ray start`'s session), SIGKILL to what is left."""
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(pgid, sig)
-        except ProcessLookupError:
-            return
-        deadline = time.time() + grace_s
-        while time.time() < deadline:
-            try:
-                os.killpg(pgid, 0)
-            except ProcessLookupError:
-                return
-            time.sleep(0.2)
 
 
 @pytest.mark.integration

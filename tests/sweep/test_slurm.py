@@ -1,7 +1,8 @@
 """``hydra/launcher=slurm`` against a real single-node SLURM on loopback (munged, MariaDB, slurmdbd,
 slurmctld, slurmd: :mod:`tests.helpers.slurm`), shrunk to the CPU, the jobs logging to a real
-``mlflow server``: the documented launch, a cell on two tasks, a time limit that requeues a cell,
-a stop through the scheduler, and a job cancelled on its own."""
+``mlflow server``: a time limit that requeues a cell, a stop through the scheduler, and a job
+cancelled on its own (the documented launches, a cell on two tasks among them, run in
+tests/sweep/test_docs_clusters.py)."""
 
 import os
 import re
@@ -29,26 +30,6 @@ CPU_SLOTS = [
     "hydra.launcher.signal_delay_s=5",
 ]
 ENDLESS = ["trainer.max_epochs=100000", "trainer.log_every_n_steps=1"]  # trains until stopped
-
-
-@pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    """A real SLURM with accounting, SLURM_CONF exported while the module runs; every daemon stopped
-    by its pid after. Skipped, naming the packages, where they are not installed."""
-    lacking = slurm.missing()
-    if lacking:
-        pytest.skip(f"a real SLURM needs {', '.join(lacking)} (tests/services/install.sh installs them)")
-    c = slurm.start(tmp_path_factory.mktemp("slurm"))
-    old = os.environ.get("SLURM_CONF")
-    os.environ["SLURM_CONF"] = str(c.conf)
-    try:
-        yield c
-    finally:
-        c.stop()
-        if old is None:
-            os.environ.pop("SLURM_CONF", None)
-        else:
-            os.environ["SLURM_CONF"] = old
 
 
 def _start(tmp_path, cluster, server, exp, *overrides, grid="quick", extra=TINY):
@@ -109,46 +90,6 @@ def _wait_until(cond, timeout_s, what, proc):
         if proc.poll() is not None:
             raise AssertionError(f"the sweep ended (rc {proc.returncode}) before {what}")
         time.sleep(0.5)
-
-
-def test_the_documented_slurm_line_shrunk_finishes_every_cell(cluster, mlflow_server, toy_root, tmp_path):
-    """docs/clusters.md: ``mtlpose-train sweep=paper hydra/launcher=slurm
-    hydra.launcher.partition=gpu data.root=$SHARED/data/paper``, on the CPU and the toy data."""
-    proc = _start(
-        tmp_path, cluster, mlflow_server, "docs", *CPU_SLOTS, f"data.root={toy_root}",
-        "tasks=ph", "weighting=ew", "hydra.sweeper.extra=[]", grid="paper",
-        extra=["trainer.accelerator=cpu", "model.backbone.name=test_efficientnet",
-               "model.backbone.pretrained=false", "model.neck.width=16", "model.neck.depth=1",
-               "image_size=64", "trainer.max_epochs=1", "++trainer.limit_train_batches=2",
-               "data.batch_size=4", "data.num_workers=0", "tracking.log_model=false"],
-    )  # fmt: skip
-    rc, log = _finish(proc, tmp_path)
-    assert rc == 0, log[-3000:]
-    parent, cells, _ = _cells(mlflow_server, "docs")
-    assert parent.info.status == "FINISHED" and list(cells) == ["ph-ew-s0"], log[-3000:]
-    assert {r.info.status for r in cells.values()} == {"FINISHED"}
-    assert cells["ph-ew-s0"].data.params["precision"] == "bf16-mixed"  # the paper profile's
-    (line,) = _lines(log)
-    assert "ph-ew-s0" in line and "P " in line and "1 cells, 0 failed (1 trained)" in log, log
-    assert _states(cluster, tmp_path) == {_array_of(tmp_path): "COMPLETED"}
-
-
-def test_a_cell_on_two_slurm_tasks_trains_one_run(cluster, mlflow_server, toy_root, tmp_path):
-    """Two SLURM tasks (SLURM_PROCID 0 and 1) are two gloo DDP ranks of one cell: one MLflow run,
-    one console line."""
-    proc = _start(
-        tmp_path, cluster, mlflow_server, "ranks", *CPU_SLOTS, f"data.root={toy_root}", "tasks=ph",
-        "weighting=ew", "hydra.launcher.tasks_per_node=2", "trainer.devices=2", "trainer.accelerator=cpu",
-        "trainer.strategy=ddp",
-    )  # fmt: skip
-    rc, log = _finish(proc, tmp_path)
-    assert rc == 0, log[-3000:]
-    _, cells, n_runs = _cells(mlflow_server, "ranks")
-    assert n_runs == 2 and list(cells) == ["ph-ew-s0"]  # the parent and one cell: no rank's own run
-    cell = cells["ph-ew-s0"]
-    assert cell.info.status == "FINISHED", cell.data.tags.get(runs.ERROR)
-    assert cell.data.params["world_size"] == "2" and cell.data.params["batch_per_rank"] == "2"
-    assert len(_lines(log)) == 1 and "1 cells, 0 failed (1 trained)" in log, log
 
 
 def test_a_cell_past_its_time_limit_is_requeued_resumes_and_is_reported_once(

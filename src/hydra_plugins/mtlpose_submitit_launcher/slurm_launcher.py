@@ -14,7 +14,6 @@ from hydra_plugins.hydra_submitit_launcher import submitit_launcher
 from omegaconf import OmegaConf
 
 from mtlpose import runs
-from mtlpose.sweep import slurm
 
 log = logging.getLogger(__name__)
 
@@ -58,6 +57,8 @@ class SlurmLauncher(submitit_launcher.SlurmLauncher):
 
     def _result(self, job, num: int, overrides: list[str]) -> JobReturn:
         from submitit.core.utils import UncompletedJobError
+
+        from mtlpose.sweep import slurm  # here: the renderer launches through this class too
 
         try:
             return job.results()[0]

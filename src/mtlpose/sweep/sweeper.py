@@ -60,8 +60,8 @@ def register() -> None:
     from hydra.core.plugins import Plugins
 
     plugins = Plugins.instance()
+    from hydra_plugins import mtlpose_submitit_launcher
     from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import GridSweeper
-    from hydra_plugins.mtlpose_submitit_launcher.slurm_launcher import SlurmLauncher
 
     plugins.register(GridSweeper)
-    plugins.register(SlurmLauncher)
+    mtlpose_submitit_launcher.register()
