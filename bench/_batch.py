@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+from _quick import parse
 
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.data.toy import write_toy_dataset
@@ -59,9 +60,10 @@ def ew_step(net, tasks, batch, *, fused: bool = True) -> Callable[[], float]:
     return step
 
 
-def step_args(doc: str, rounds: int, extra=None) -> argparse.Namespace:
+def step_args(doc: str, rounds: int, extra=None, **quick) -> argparse.Namespace:
     """The step benchmarks' options (input size, batch, threads, rounds; ``extra(parser)`` adds a
-    script's own), parsed, with torch's thread count set."""
+    script's own), parsed, with torch's thread count set. ``--quick``: one round of a small batch at
+    64 px, and ``quick``'s values of the script's own options."""
     ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--batch", type=int, default=8)
@@ -69,6 +71,6 @@ def step_args(doc: str, rounds: int, extra=None) -> argparse.Namespace:
     ap.add_argument("--rounds", type=int, default=rounds)
     if extra is not None:
         extra(ap)
-    args = ap.parse_args()
+    args = parse(ap, size=64, batch=2, rounds=1, **quick)
     torch.set_num_threads(args.threads)
     return args

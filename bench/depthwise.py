@@ -1,6 +1,7 @@
 """The depthwise convolutions' weight-gradient route (mtlpose.model.depthwise) against oneDNN's.
 
     python bench/depthwise.py                # 96 px, batch 8, PHBS, 1 thread (about a minute)
+    python bench/depthwise.py --quick        # one round of a small batch: that it runs
 
 Prints, for the quick network's slow shapes, the median time of the weight gradient alone by oneDNN
 and by the route the network takes, then the whole training step (forward, the four losses,
@@ -41,7 +42,9 @@ def median_ms(fn, n: int = 40) -> float:
     return 1000 * statistics.median(times)
 
 
-def weight_grad_ms(batch: int, c: int, hw: int, k: int, s: int, p: int) -> tuple[float, float, str]:
+def weight_grad_ms(
+    batch: int, c: int, hw: int, k: int, s: int, p: int, repeats: int
+) -> tuple[float, float, str]:
     """(oneDNN's ms, the route's ms, the route's name) for one shape."""
     x = torch.randn(batch, c, hw, hw).contiguous(memory_format=torch.channels_last)
     w = torch.randn(c, 1, k, k)
@@ -54,13 +57,14 @@ def weight_grad_ms(batch: int, c: int, hw: int, k: int, s: int, p: int) -> tuple
         mask = (False, True, False)
         return torch.ops.aten.convolution_backward(g, x, w, None, *geo, False, (0, 0), c, mask)[1]
 
-    return median_ms(onednn), median_ms(lambda: route(x, g, (k, k), *geo)), route.__name__
+    ours = median_ms(lambda: route(x, g, (k, k), *geo), repeats)
+    return median_ms(onednn, repeats), ours, route.__name__
 
 
-def weight_grads(batch: int) -> None:
+def weight_grads(batch: int, repeats: int) -> None:
     print(f"weight gradient of one depthwise convolution, batch {batch}, NHWC (ms)")
     for c, hw, k, s, p in SHAPES:
-        ref, ours, name = weight_grad_ms(batch, c, hw, k, s, p)
+        ref, ours, name = weight_grad_ms(batch, c, hw, k, s, p, repeats)
         print(f"  {c:5d} ch {hw}x{hw} k{k} s{s}: oneDNN {ref:6.3f}  {name} {ours:6.3f}  {ours / ref:.2f}x")
 
 
@@ -84,9 +88,13 @@ def steps(size: int, batch: int, rounds: int) -> None:
     print(f"  fast_depthwise=false {off:.4f} s  fast_depthwise=true {on:.4f} s  {on / off:.3f}x")
 
 
+def _repeats(ap) -> None:
+    ap.add_argument("--repeats", type=int, default=40, help="timed calls per weight-gradient median")
+
+
 def main() -> None:
-    args = step_args(__doc__, rounds=12)
-    weight_grads(args.batch)
+    args = step_args(__doc__, rounds=12, extra=_repeats, repeats=3)
+    weight_grads(args.batch, args.repeats)
     steps(args.size, args.batch, args.rounds)
 
 

@@ -1,6 +1,7 @@
 """GradNorm's step against EW's, with and without the one-walk backward (each head walked once).
 
     python bench/gradnorm_step.py                 # the quick profile's PHBS step, 1 thread
+    python bench/gradnorm_step.py --quick         # one round of a small batch: that it runs
 
 Times one training step (forward, losses, the strategy's backward, AdamW) of the quick profile's
 network for EW; GradNorm in the two-pass order (T partial passes for the norms, then the full

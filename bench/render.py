@@ -1,6 +1,7 @@
 """Render benchmark: pipeline overhead, throughput per resolution and method, one process vs two shards.
 
     python bench/render.py [--n 60] [--realistic-only] [--rounds 3]
+    python bench/render.py --quick          # two images a row, one round: that it runs
 
 Poses are the dataset's own (seed 0, random mode, 1-25 m). The simple look is measured in black
 space at 16 spp; the realistic look as the paper preset has it (its spp), twice at 1024 -> 512:
@@ -20,6 +21,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _quick import parse
 
 from mtlpose.render.config import RenderConfig, ResolutionConf
 from mtlpose.render.dataset import DatasetRenderer
@@ -95,14 +98,14 @@ def _bare_loop(r: DatasetRenderer, indices, window: bool) -> float:
     return time.perf_counter() - t0
 
 
-def _interleaved(r: DatasetRenderer, indices, rounds: int) -> tuple[float, float]:
+def _interleaved(r: DatasetRenderer, indices, rounds: int, tries: int) -> tuple[float, float]:
     """Seconds for the pipeline and for the bare render of ``indices``: the two one after the
     other, the fastest of ``rounds`` runs each (runs during which other processes used the CPU are
     repeated, see :func:`_quiet`)."""
     pipe = bare = float("inf")
     for _ in range(rounds):
-        pipe = min(pipe, _quiet(lambda: _pipeline(r, indices)))
-        bare = min(bare, _quiet(lambda: _bare(r, indices, window=True)))
+        pipe = min(pipe, _quiet(lambda: _pipeline(r, indices), tries=tries))
+        bare = min(bare, _quiet(lambda: _bare(r, indices, window=True), tries=tries))
     return pipe, bare
 
 
@@ -125,7 +128,7 @@ def _quiet(run, max_other_cores: float = 0.1, tries: int = 5) -> float:
 
     tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     best = float("inf")
-    for _ in range(tries):
+    for left in range(tries - 1, -1, -1):
         c0 = _cpu_ticks()
         dt = run()
         c1 = _cpu_ticks()
@@ -133,9 +136,9 @@ def _quiet(run, max_other_cores: float = 0.1, tries: int = 5) -> float:
         if c0 is None or c1 is None:
             break
         other = ((c1[0] - c0[0]) - (c1[1] - c0[1])) / tick / dt
-        if other <= max_other_cores:
+        if other <= max_other_cores or not left:
             break
-        time.sleep(1.0)
+        time.sleep(1.0)  # a pause for the other load to pass before the next try
     return best
 
 
@@ -145,14 +148,43 @@ def _warm(r: DatasetRenderer) -> None:
     _bare(r, [9998], window=False)
 
 
-def shard_worker(out: str, shard: int, n: int, start_at: float) -> None:
-    """One of two side-by-side processes: warm up, wait for the common start, render its share."""
+def shard_worker(out: str, shard: int, n: int) -> None:
+    """One of two side-by-side processes: warm up, say so, read the common start time from stdin
+    (the parent sends it once both are warm), wait for it, render its share."""
     r = DatasetRenderer(_settings(Path(out), 512, 512, shard=shard, num_shards=2))
     _warm(r)
+    print("ready", flush=True)
+    start_at = float(sys.stdin.readline())
     while time.time() < start_at:
         time.sleep(0.01)
     _pipeline(r, [i for i in range(n) if i % 2 == shard])
     print(json.dumps({"end": time.time()}))
+
+
+def two_shards(out: Path, n: int) -> float:
+    """Seconds from a common start until the later of two shard processes has rendered its half of
+    ``n`` images (each warmed up before the start: no kernel compile counted)."""
+    procs = [
+        subprocess.Popen(
+            [sys.executable, __file__, "--worker", str(out), str(k), str(n)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for k in range(2)
+    ]
+    for p in procs:
+        line = p.stdout.readline()
+        if line.strip() != "ready":
+            raise RuntimeError(f"shard process {p.pid} stopped before rendering: {line!r} (exit {p.wait()})")
+    start_at = time.time() + 0.5
+    for p in procs:
+        p.stdin.write(f"{start_at}\n")
+        p.stdin.flush()
+    ends = [json.loads(p.communicate()[0].strip().splitlines()[-1])["end"] for p in procs]
+    if any(p.returncode for p in procs):
+        raise RuntimeError(f"a shard process failed: exit codes {[p.returncode for p in procs]}")
+    return max(ends) - start_at
 
 
 def main() -> None:
@@ -160,15 +192,16 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=60, help="images per 512 px measurement")
     ap.add_argument("--realistic-only", action="store_true", help="only the realistic look's two rows")
     ap.add_argument("--rounds", type=int, default=3, help="runs of each realistic row (fastest kept)")
+    ap.add_argument("--tries", type=int, default=5, help="runs of a realistic row while the CPU is shared")
     ap.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override of the realistic rows' config, e.g. png_compression=0 (repeatable)",
     )  # fmt: skip
-    ap.add_argument("--worker", nargs=4, help=argparse.SUPPRESS)
-    a = ap.parse_args()
+    ap.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
+    a = parse(ap, n=2, rounds=1, tries=1)
     if a.worker:
-        out, shard, n, start = a.worker
-        shard_worker(out, int(shard), int(n), float(start))
+        out, shard, n = a.worker
+        shard_worker(out, int(shard), int(n))
         return
     n, n_big = a.n, max(8, a.n // 3)
     rows = []
@@ -180,7 +213,7 @@ def main() -> None:
             _warm(r)
             # (A drawn Earth that would eclipse the sun moves out of view: skip those few.)
             idx = [i for i in range(3 * n) if r.sampler.shot(0, i).light.earth_in_view == earth][:n]
-            pipe_r, bare_r = _interleaved(r, idx, a.rounds)
+            pipe_r, bare_r = _interleaved(r, idx, a.rounds, a.tries)
             rows.append((f"1024 -> 512, realistic, {label}: pipeline", pipe_r, n))
             rows.append((f"1024 -> 512, realistic, {label}: bare render", bare_r, n))
             ratios[label] = pipe_r / bare_r
@@ -211,17 +244,7 @@ def main() -> None:
         rows.append(("1024 -> 512, window: pipeline", pipe_1k, n_big))
         rows.append(("1024 -> 512, window: bare render", bare_1k, n_big))
 
-        start_at = time.time() + 20.0
-        procs = [
-            subprocess.Popen(
-                [sys.executable, __file__, "--worker", str(tmp / "shards"), str(k), str(n), str(start_at)],
-                stdout=subprocess.PIPE,
-                text=True,
-            )
-            for k in range(2)
-        ]
-        ends = [json.loads(p.communicate()[0].strip().splitlines()[-1])["end"] for p in procs]
-        two = max(ends) - start_at
+        two = two_shards(tmp / "shards", n)
 
     rows.append(("512 -> 512, window: pipeline, 2 shards", two, n))
     _report(rows, variant, ratios)

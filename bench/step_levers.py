@@ -2,6 +2,7 @@
 
     python bench/step_levers.py                   # 96 px, batch 8, PHBS, 1 thread (about a minute)
     python bench/step_levers.py --size 128 --threads 2
+    python bench/step_levers.py --quick           # one round of a small batch: that it runs
 
 Times one training step (forward, the four task losses, backward, clipping, AdamW) of the quick
 profile's network (EfficientNet-Lite0 with ImageNet weights + BiFPN width 32) for every variant of

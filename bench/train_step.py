@@ -2,6 +2,7 @@
 
     python bench/train_step.py                       # CPU, 512 px, batch 4, PHBS (a couple of minutes)
     python bench/train_step.py --device cuda --batch 16 --amp --steps 30     # GPU, bf16
+    python bench/train_step.py --quick               # one round of one step at 64 px: that it runs
 
 Reports step times (medians over ``--rounds`` alternated blocks of ``--steps`` in-memory and loader
 steps, after warm-up), their ratio (goal <= 1.05: the loader keeps up), the share of the step spent
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import torch
+from _quick import parse
 from omegaconf import OmegaConf
 
 from mtlpose.data.datamodule import SpacecraftDataModule
@@ -54,7 +56,10 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--amp", action="store_true", help="bf16 autocast (GPU)")
     ap.add_argument("--json", default=None, help="also write the results here")
-    args = ap.parse_args()
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    args = parse(ap, size=64, steps=1, rounds=1, warmup=1, backbone="test_efficientnet", threads=1)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.workers is None:
         cores = os.cpu_count() or 1
         args.workers = 0 if cores <= 2 else min(8, cores - 2)

@@ -5,7 +5,8 @@ four heads of ``conf/task/`` (pose and box nets on P3-P7, 18 keypoint heatmaps a
 map on P2), built by ``build_network`` as a run builds it; each head is
 trained on a squared error to fixed random targets of its output's shape, so the step has the real
 forward/backward graph without a dataset. One step is what the training module does: zero grads,
-forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``.
+forward, ``strategy.backward``, clip to norm 1, AdamW step, ``on_after_optimizer_step``; the
+warm-up steps are an epoch, ended as the module ends one, and the timed steps come after it.
 Strategies are timed in interleaved rounds (each round runs every strategy for ``--steps`` steps)
 so that drifting machine load hits them alike, and every timed step is paired with an EW step
 just before it; the table gives the median wall time of a step and the median ratio to its paired
@@ -13,6 +14,10 @@ EW step, in wall time and in process CPU time (less sensitive to other processes
 machine). Prints a markdown table.
 
     python bench/weighting.py [--size 256] [--batch 4] [--steps 1] [--rounds 10] [--device cpu]
+    python bench/weighting.py --quick        # one round, 64 px, a tiny network: that it runs
+
+The family column is measured: the backward passes one step makes through the last shared layer
+(loss-level strategies make one; gradient-level ones one a task, GradNorm one more).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import sys
 import time
 
 import torch
+from _quick import parse
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch import Tensor
@@ -42,13 +48,13 @@ LOSS_LEVEL_GOAL = 1.05
 GOALS = {"gradnorm": 1.5}
 
 
-def build_net(size: int) -> MultiTaskNet:
+def build_net(size: int, backbone: str = "efficientnet_b0", width: int = 64) -> MultiTaskNet:
     """The paper's network for PHBS with 18 keypoints, built from the task yamls (as a run builds it)."""
     tasks = load_tasks(["pose", "heatmap", "bbox", "segmentation"])
     for t in tasks:
         t.setup(DataInfo(len(TOY_KEYPOINTS), TOY_KEYPOINTS, (size, size), ("mask",)))
     return build_network(
-        tasks, backbone={"name": "efficientnet_b0", "pretrained": False}, neck={"width": 64, "depth": 3}
+        tasks, backbone={"name": backbone, "pretrained": False}, neck={"width": width, "depth": 3}
     )
 
 
@@ -71,6 +77,7 @@ class Bench:
             groups.append({"params": own, "lr": self.strategy.param_lr or 1e-3, "weight_decay": 0.0})
         self.opt = torch.optim.AdamW(groups, lr=1e-3)
         self.image, self.targets = image, targets
+        self.epoch_losses: list[Tensor] = []
         self.ctx = StepContext(
             backward=lambda loss, **kw: loss.backward(**kw),
             shared_params=self.net.shared_params(),
@@ -91,9 +98,29 @@ class Bench:
         with torch.no_grad():
             return self.losses()
 
+    def passes(self) -> int:
+        """Backward passes one step makes through the last shared layer (each computes its gradient
+        once): 1 for a loss-level strategy, T or more for a gradient-level one."""
+        count = [0]
+        handle = self.net.last_shared_params()[0].register_hook(lambda g: count.__setitem__(0, count[0] + 1))
+        try:
+            self.step()
+        finally:
+            handle.remove()
+        return count[0]
+
+    def end_epoch(self) -> None:
+        """The end of an epoch as the module ends one: the epoch hook with the epoch's mean losses.
+        After the warm-up, the timed steps are those of a later epoch (GradNorm's ``epoch_mean``
+        L(0) is set at the end of epoch 0, and it weights nothing before)."""
+        self.strategy.on_train_epoch_end(self.ctx.epoch, torch.stack(self.epoch_losses).mean(0))
+        self.ctx.epoch += 1
+        self.epoch_losses = []
+
     def step(self) -> None:
         self.opt.zero_grad(set_to_none=True)
         losses = self.losses()
+        self.epoch_losses.append(losses.detach())
         self.strategy.backward(losses, self.ctx)
         torch.nn.utils.clip_grad_norm_([p for g in self.opt.param_groups for p in g["params"]], 1.0)
         self.opt.step()
@@ -113,22 +140,33 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=1, help="timed steps per strategy per round")
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--warmup", type=int, default=2, help="untimed steps per strategy: its first epoch")
+    ap.add_argument("--backbone", default="efficientnet_b0", help="timm backbone of the network")
+    ap.add_argument("--width", type=int, default=64, help="BiFPN width")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     ap.add_argument("--only", nargs="*", help="strategy names (default: every conf/weighting yaml)")
-    args = ap.parse_args(argv)
+    args = parse(
+        ap, argv, size=64, batch=2, rounds=1, warmup=1, backbone="test_efficientnet", width=16, threads=1
+    )
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     device = torch.device(args.device)
     names = args.only or sorted(p.stem for p in CONF.glob("*.yaml"))
     names = ["ew"] + [n for n in names if n != "ew"]
-    net = build_net(args.size).to(device).train()
+    net = build_net(args.size, args.backbone, args.width).to(device).train()
     image = torch.rand(args.batch, 3, args.size, args.size, device=device)
     with torch.no_grad():
         out = net(image)
     targets = {k: [torch.randn_like(t) for t in _leaves(v)] for k, v in out.items()}
     benches = {n: Bench(n, net, image, targets, seed=0) for n in names}
-    for b in benches.values():  # warm-up (allocator, cudnn autotune, first-step state)
-        b.step()
-        b.step()
+    passes = {}
+    for n, b in benches.items():  # warm-up (allocator, cudnn autotune, first-step state)
+        for _ in range(args.warmup):
+            b.step()
+        b.end_epoch()
+        passes[n] = b.passes()
     wall: dict[str, list[float]] = {n: [] for n in names}
     cpu: dict[str, list[float]] = {n: [] for n in names}
     ref_wall: dict[str, list[float]] = {n: [] for n in names}
@@ -166,14 +204,18 @@ def main(argv: list[str] | None = None) -> int:
         f"Step time per strategy, 4 tasks (P, H, B, S), batch {args.batch} x {args.size}^2, {dev}; "
         f"medians over {args.rounds * args.steps} paired steps.\n"
     )
-    print("| strategy | family | step (ms) | x EW | x EW (CPU time) | goal |")
-    print("|---|---|---:|---:|---:|---|")
+    print("| strategy | family | passes | step (ms) | x EW | x EW (CPU time) | goal |")
+    print("|---|---|---:|---:|---:|---:|---|")
     for n in names:
-        s = benches[n].strategy
-        family = "gradient" if s.requires_grads else "loss"
-        goal = None if n == "ew" else GOALS.get(n, None if s.requires_grads else LOSS_LEVEL_GOAL)
+        # the family as measured: one backward pass through the last shared layer is a loss-level step
+        gradient = passes[n] > 1
+        family = "gradient" if gradient else "loss"
+        goal = None if n == "ew" else GOALS.get(n, None if gradient else LOSS_LEVEL_GOAL)
         mark = "" if goal is None else (f"<= {goal} ok" if ratio[n] <= goal else f"<= {goal} MISSED")
-        print(f"| {n} | {family} | {1000 * med[n]:.1f} | {ratio[n]:.2f} | {ratio_cpu[n]:.2f} | {mark} |")
+        print(
+            f"| {n} | {family} | {passes[n]} | {1000 * med[n]:.1f} | {ratio[n]:.2f} | {ratio_cpu[n]:.2f} "
+            f"| {mark} |"
+        )
     return 0
 
 
