@@ -85,6 +85,15 @@ def _replay(name: str, rec: Recorder, logged: torch.Tensor):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", STRATEGIES)
 def test_strategy_matches_its_reference_through_training(name):
+    if name not in REFERENCES:
+        pytest.fail(
+            f"conf/weighting/{name}.yaml has no reference implementation to be checked against: add an "
+            f"independent one to REFERENCES in tests/weighting/reference.py under {name!r}, a Reference "
+            f"subclass whose step(forward, epoch) writes the gradients and returns the weights (a "
+            f"LibMTLReference naming LibMTL's method, as EWRef, or the paper's equations, as NashRef); "
+            f"docs/extending.md, 'Adding a weighting strategy', step 4",
+            pytrace=False,
+        )
     rec = Recorder()
     run = fit(compose_strategy(name), T, callbacks=[rec])
     factor = REFERENCES[name].factor
