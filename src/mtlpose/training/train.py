@@ -16,12 +16,14 @@ import logging
 import pickle
 import shutil
 import tempfile
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
 import lightning as L
 import torch
 from hydra.utils import instantiate
+from lightning.fabric.utilities.warnings import PossibleUserWarning
 from omegaconf import DictConfig, OmegaConf
 
 from mtlpose import runs
@@ -181,6 +183,19 @@ def _configure_torch(cfg: DictConfig) -> None:
     L.seed_everything(cfg.get("seed", 0), workers=True)
 
 
+# Lightning's SLURM detection warns, in every trainer it builds on a machine with SLURM installed,
+# that `srun` is on PATH but not used. The project's trainers never need it: a SLURM cell is started
+# by srun (the slurm launcher), and a run outside a SLURM job step trains where it was started.
+_SRUN_HINT = r"The `srun` command is available on your system but is not used"
+
+
+def make_trainer(**kwargs) -> L.Trainer:
+    """``lightning.Trainer(**kwargs)`` as the project builds its trainers: without the srun hint."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_SRUN_HINT, category=PossibleUserWarning)
+        return L.Trainer(**kwargs)
+
+
 def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``).
 
@@ -201,7 +216,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     if cfg.get("stop_after"):  # the first share of the same schedule (the module keeps max_epochs)
         trainer_args["max_epochs"] = max(1, round(float(cfg.stop_after) * cfg.trainer.max_epochs))
-    trainer = L.Trainer(
+    trainer = make_trainer(
         **trainer_args,
         logger=logger,
         callbacks=callbacks,
