@@ -100,3 +100,29 @@ def test_the_paper_step_benchmark_on_cuda(tmp_path):
     step = json.loads(res.read_text())
     assert step["images_per_s_memory"] > 0 and step["device"] == torch.cuda.get_device_name()
     _out("paper_step", step)
+
+
+def test_two_gpu_ranks_train_one_cell_with_synchronised_batch_norms(toy_root, tmp_path):
+    """One cell on two GPUs (``ddp_spawn``, one process per GPU): the run says two ranks with
+    synchronised batch norms (timm's converter, :func:`mtlpose.training.train.for_ranks`), and it
+    finishes with its scores."""
+    import mlflow
+    import torch
+
+    if torch.cuda.device_count() < 2:
+        pytest.skip(f"two GPU ranks need two GPUs; this machine has {torch.cuda.device_count()}")
+    db, out = tmp_path / "mlflow.db", tmp_path / "run"
+    cmd = [
+        str(Path(sys.executable).parent / "mtlpose-train"),
+        "experiment=paper", "tasks=ph", "weighting=ew", f"data.root={toy_root}", f"paths.output_dir={out}",
+        f"tracking.uri={empty_store(db)}", "tracking.log_model=false", *TINY_MODEL, "trainer.max_epochs=1",
+        "trainer.limit_train_batches=2", "data.batch_size=4", "data.num_workers=0", "trainer.devices=2",
+        "trainer.strategy=ddp_spawn",
+    ]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    run = mlflow.MlflowClient(f"sqlite:///{db}").get_run((out / "mlflow_run_id.txt").read_text())
+    assert run.info.status == "FINISHED"
+    p = run.data.params
+    assert (p["world_size"], p["batch_per_rank"], p["sync_batchnorm"]) == ("2", "2", "True")
+    assert np.isfinite(run.data.metrics["test/P/speed_median"])

@@ -116,7 +116,7 @@ def shared_server(tmp_path_factory):
             tracking_server.stop(proc)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def cluster(tmp_path_factory):
     """A real SLURM with accounting, SLURM_CONF exported while the module runs; every daemon stopped
     by its pid after. Skipped, naming the packages, where they are not installed."""
@@ -136,7 +136,7 @@ def cluster(tmp_path_factory):
             os.environ["SLURM_CONF"] = old
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def ray_head():
     """``ray start --head`` on free ports with its own temp dir and token; its process group is stopped
     after. Yields (address, token). The temp dir is short: Ray's unix sockets live below it (~107 chars)."""

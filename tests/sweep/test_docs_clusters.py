@@ -61,7 +61,8 @@ def _launch_shrink(i: int, command: str, shared, ray_address: str) -> docs.Shrin
         },
         added={
             "mtlpose-train": [
-                *PAPER_SHRUNK,
+                *(o for o in PAPER_SHRUNK if not o.startswith("trainer.max_epochs=")),
+                "trainer.max_epochs=1",
                 "tasks=ph",
                 "weighting=ew",
                 "hydra.sweeper.extra=[]",
@@ -118,11 +119,31 @@ def test_the_docs_commands_run_in_order_shrunk(cluster, ray_head, tmp_path, monk
             session.env.update(server.env())
             for k, v in server.env().items():  # this process reads the runs back as the same user
                 monkeypatch.setenv(k, v)
-            launches = docs.commands(SECTIONS[2])
-            for i, command in enumerate(launches):
-                _run_launch(session, cluster, server, _launch_shrink(i, command, shared, address)(command), i)
+            # the launches side by side (each its own sweep folder and experiment), as several users
+            # of one cluster would start them: most of a launch's time is waiting for its jobs. Each
+            # starts once the one before has passed its checks (2 cores: six at once starve the server)
+            started = []
+            for i, command in enumerate(docs.commands(SECTIONS[2])):
+                command = _launch_shrink(i, command, shared, address)(command)
+                log = tmp_path / f"launch-{i}.log"
+                started.append((i, command, log, session.start(command, log), time.time()))
+                _wait_for_header(started[-1][3], log, sbatch=command.startswith("sbatch"))
+            for i, command, log, launch, t0 in started:
+                rc = launch.wait(timeout=900)
+                assert rc == 0, f"`{command}` exited {rc}:\n{log.read_text()[-4000:]}"
+                _check_launch(session, cluster, server, command, log.read_text(), i)
+                print(f"docs launch {i} ({' '.join(command.split()[:3])}): {time.time() - t0:.0f} s")
         finally:
             tracking_server.stop(proc)
+
+
+def _wait_for_header(proc, log, sbatch: bool, timeout_s: float = 180) -> None:
+    """Until a launch prints its header (its checks passed, its jobs started), ends, or (sbatch)
+    submits its job."""
+    deadline = time.time() + timeout_s
+    mark = "Submitted batch job" if sbatch else " at a time"
+    while proc.poll() is None and mark not in log.read_text() and time.time() < deadline:
+        time.sleep(0.5)
 
 
 def _render_states(cluster, shared) -> list[str]:
@@ -136,12 +157,9 @@ def _render_states(cluster, shared) -> list[str]:
     return states
 
 
-def _run_launch(session, cluster, server, command: str, i: int) -> None:
-    """One launch line: it exits 0 (under sbatch: its job COMPLETED, its log the launch's console),
+def _check_launch(session, cluster, server, command: str, log: str, i: int) -> None:
+    """One launch line, ended with 0: under sbatch its job COMPLETED, its log the launch's console;
     its one cell FINISHED in MLflow, trained on the rendered data from the staged weights."""
-    t0 = time.time()
-    out = session.run(command)
-    log = out.stdout + out.stderr
     if command.startswith("sbatch"):
         job = re.search(r"Submitted batch job (\d+)", log).group(1)
         state = _wait_for_job(cluster, job)
@@ -160,6 +178,3 @@ def _run_launch(session, cluster, server, command: str, i: int) -> None:
     assert params["data/images"].startswith("24 at"), (command, params["data/images"])
     if "trainer.devices=2" in command:
         assert params["world_size"] == "2", command
-    print(
-        f"docs launch {i} ({command.split()[0]} {' '.join(command.split()[2:3])}): {time.time() - t0:.0f} s"
-    )

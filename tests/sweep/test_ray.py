@@ -15,7 +15,7 @@ from tests.helpers.sweeps import launch, sweep_runs
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):
-    return write_toy_dataset(tmp_path_factory.mktemp("raydata"))
+    return write_toy_dataset(tmp_path_factory.mktemp("raydata"), masks=False)  # S fails on it
 
 
 @pytest.mark.integration
@@ -23,11 +23,12 @@ def toy(tmp_path_factory):
 def test_a_grid_runs_on_a_ray_cluster_with_the_shared_servers_credentials(
     ray_head, shared_server, toy, tmp_path, monkeypatch
 ):
-    """A two-cell grid through ``hydra/launcher=ray_cluster`` on a running head, logging to the
+    """A three-cell grid through ``hydra/launcher=ray_cluster`` on a running head, logging to the
     basic-auth server of docs/clusters.md: the node was started without any ``MLFLOW_`` variable, so
-    the workers write (and every cell FINISHES) only with the credentials the launch hands them from
-    its own environment; the password is in no file of the sweep folder (multirun.yaml, each job's
-    .hydra/) and not on its console."""
+    the workers write (and H's and PH's cells FINISH) only with the credentials the launch hands them
+    from its own environment; the password is in no file of the sweep folder (multirun.yaml, each
+    job's .hydra/) and not on its console. HS fails on its worker (the dataset has no masks): the
+    launch reports it and exits 1."""
     address, token = ray_head
     monkeypatch.setenv("RAY_AUTH_TOKEN", token)
     for k, v in shared_server.env().items():  # the sweep's side (and this process reading back)
@@ -36,48 +37,35 @@ def test_a_grid_runs_on_a_ray_cluster_with_the_shared_servers_credentials(
     log = launch(
         sweep,
         shared_server.uri,
-        "tasks=h,ph",
+        "tasks=h,ph,hs",
         "weighting=ew",
         f"data.root={toy}",
         "hydra/launcher=ray_cluster",
         f"hydra.launcher.ray.init.address={address}",
+        rc=1,
     )
     assert "Connected to Ray cluster" in log
+    assert "3 cells, 1 failed (2 trained, 1 failed)" in log and "1 FAILED cell: exit status 1" in log, log[
+        -3000:
+    ]
     parent, kids = sweep_runs(tracking.client_for(shared_server.uri), "s")
-    assert parent.info.status == "FINISHED" and sorted(kids) == ["h-ew", "ph-ew"]
+    assert parent.info.status == "FINISHED" and sorted(kids) == ["h-ew", "hs-ew", "ph-ew"]
+    assert kids.pop("hs-ew").info.status == "FAILED"
     for name, r in kids.items():
         assert r.info.status == "FINISHED", (name, r.data.tags.get("error"))
         assert "test/H/speed_median" in r.data.metrics and "test/H/speed_iqr" in r.data.metrics
     assert "test/P/speed_median" in kids["ph-ew"].data.metrics
     report = sweep / "report"
     cells = pd.read_csv(report / "cells.csv")
-    assert sorted(cells.tasks + "-" + cells.weighting) == ["h-ew", "ph-ew"]
+    assert sorted(cells.tasks + "-" + cells.weighting) == ["h-ew", "hs-ew", "ph-ew"]
     h = kids["h-ew"].data.metrics["test/H/speed_median"]
     assert f"{h:.3f}" in (report / "report.md").read_text()
     files = [p for p in sweep.rglob("*") if p.is_file()]
     saved = {p.relative_to(sweep).as_posix() for p in files}
-    assert "multirun.yaml" in saved and len([p for p in saved if p.endswith(".hydra/config.yaml")]) == 2
+    assert "multirun.yaml" in saved and len([p for p in saved if p.endswith(".hydra/config.yaml")]) == 3
     secret = shared_server.password.encode()
     assert not [p for p in files if secret in p.read_bytes()], "the password was written to the sweep"
     assert shared_server.password not in log
-
-
-@pytest.mark.integration
-@pytest.mark.slow
-def test_a_failed_cell_on_ray_makes_the_sweep_exit_non_zero(ray_head, shared_server, tmp_path, monkeypatch):
-    """S on a dataset without masks fails on its Ray worker: the launch reports it and exits 1."""
-    address, token = ray_head
-    monkeypatch.setenv("RAY_AUTH_TOKEN", token)
-    for k, v in shared_server.env().items():
-        monkeypatch.setenv(k, v)
-    nomasks = write_toy_dataset(tmp_path / "nomasks", masks=False)
-    log = launch(
-        tmp_path / "s", shared_server.uri, "tasks=hs,h", "weighting=ew", f"data.root={nomasks}",
-        "tracking.experiment_name=ray-failed", "hydra/launcher=ray_cluster",
-        f"hydra.launcher.ray.init.address={address}", rc=1,
-    )  # fmt: skip
-    assert "2 cells, 1 failed (1 trained, 1 failed)" in log, log[-3000:]
-    assert "1 FAILED cell: exit status 1" in log
 
 
 @pytest.mark.integration

@@ -102,7 +102,7 @@ def _check_console_and_cells(client, log, sweep_dir, parent, kids):
         if "h" in name.split("-")[0]:
             assert f"H {kids[name].data.metrics['test/H/speed_median']:.3f} [" in line, line
     assert "/runs?viewStateShareKey=s1" in log and "mlflow ui" not in log  # a server: its own URL
-    for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches"):
+    for chatter in ("GPU available", "Tip:", "LeafSpec", "limit_val_batches", "A worker stopped", "srun"):
         assert chatter not in log, chatter
     job_log = next(sweep_dir.glob("*-ph-ew-s0/train.log")).read_text()
     assert "GPU available" in job_log  # kept in the cell's own log
@@ -198,10 +198,11 @@ def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
     assert len(single) == 1 and single[0].info.status == "FINISHED"
 
 
-@pytest.mark.parametrize("launcher", ["local", "local_parallel", "submitit_local_test"])
+@pytest.mark.parametrize("launcher", ["local", "submitit_local_test"])
 def test_a_sweep_with_a_failed_cell_exits_non_zero(launcher, toy, tmp_path):
     """S on a dataset without masks fails its cell (before training): the sweep still reports, and
-    its summary and exit status say it (SLURM's and Ray's launches: their own tests)."""
+    its summary and exit status say it (local_parallel: the grid test's third launch; SLURM's and
+    Ray's launches: their own tests)."""
     uri = empty_store(tmp_path / "mlflow.db")
     log = launch(
         tmp_path / "s", uri, "tasks=hs", "weighting=ew", f"data.root={toy['nomasks']}",

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+import warnings
 from pathlib import Path
 
 from hydra.experimental.callback import Callback
@@ -103,6 +104,12 @@ class SweepCallback(Callback):
             raise SystemExit(f"the sweep cannot start (no job was launched): {what}") from e
 
     def _start(self, config: DictConfig) -> None:
+        # joblib's loky replaces a worker whose memory grew by 300 MB since its first job (its leak
+        # check): a cell builds a network and its loaders, and the next cell starts in a fresh
+        # worker, as it should. joblib warns of it as of a leak; the sweep's console says nothing.
+        warnings.filterwarnings(
+            "ignore", message="A worker stopped while some jobs were given", category=UserWarning
+        )
         refuse_subprocess_ddp(config.trainer, config.hydra.launcher)
         uri = config.tracking.uri
         refuse_file_store(uri, config.hydra.launcher)
