@@ -4,9 +4,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mtlpose.sweep import report, stats, tracking
-from mtlpose.sweep.claims import EQUIVALENCE_PCT, RULES, detectable, verdict
-from mtlpose.sweep.stats import Interval
+from mtlpose.sweep import report, tracking
+from mtlpose.sweep.report import stats
+from mtlpose.sweep.report.claims import EQUIVALENCE_PCT, RULES, detectable, verdict
+from mtlpose.sweep.report.stats import Interval
 from tests.helpers.mlflow_runs import child_run as _child
 
 GRID = ("p", "h", "phbs", "pbs", "phs", "phb", "ph", "pb", "ps", "hb", "hs", "hsb")

@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mtlpose.sweep import stats
-from mtlpose.sweep.estimates import Estimates, aa_pairs
+from mtlpose.sweep.report import stats
+from mtlpose.sweep.report.estimates import Estimates, aa_pairs
 
 SIGMA = 0.05  # the seed spread (log median)
 N_IMAGES = 60

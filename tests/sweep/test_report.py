@@ -9,7 +9,7 @@ from scipy import stats
 
 from mtlpose import runs
 from mtlpose.sweep import report, tracking
-from mtlpose.sweep import stats as boot
+from mtlpose.sweep.report import stats as boot
 from tests.helpers.mlflow_runs import cell_tags, child_run, log_per_image
 from tests.stores import empty_store
 

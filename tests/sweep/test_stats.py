@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mtlpose.sweep import stats
+from mtlpose.sweep.report import stats
 
 
 def test_median_interval_covers_the_true_median_about_95_percent_of_the_time():

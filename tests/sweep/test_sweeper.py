@@ -1,6 +1,6 @@
 """The grid's sweeper: the product of the params, then the extra cells, as Hydra launches them."""
 
-from mtlpose.sweep.sweeper import expand, with_extra
+from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import expand, with_extra
 
 
 def test_extra_cells_copy_the_first_matching_job_and_replace_keys():

@@ -1,0 +1,13 @@
+"""``hydra/sweeper=grid`` (:mod:`.grid_sweeper`): the grids' sweeper and their logic."""
+
+
+def register() -> None:
+    """Register the grid sweeper with Hydra. Hydra scans the ``hydra_plugins`` namespace for plugins,
+    and an editable install's import hook is invisible to that scan, so the apps register their
+    plugins by hand, after the scan (which re-executes Hydra's own plugin modules, the basic
+    sweeper's among them)."""
+    from hydra.core.plugins import Plugins
+
+    from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import GridSweeper
+
+    Plugins.instance().register(GridSweeper)

@@ -4,7 +4,7 @@
 
 def register() -> None:
     """Register the SLURM launcher with Hydra: its scan of the ``hydra_plugins`` namespace does not
-    see an editable install (see :func:`mtlpose.sweep.sweeper.register`)."""
+    see an editable install (see :func:`hydra_plugins.mtlpose_grid_sweeper.register`)."""
     from hydra.core.plugins import Plugins
 
     from hydra_plugins.mtlpose_submitit_launcher.slurm_launcher import SlurmLauncher

@@ -15,14 +15,16 @@ import sys
 import hydra
 from omegaconf import DictConfig
 
+from hydra_plugins import mtlpose_grid_sweeper, mtlpose_submitit_launcher
 from mtlpose.paths import CONF
-from mtlpose.sweep import console, sweeper
+from mtlpose.sweep import console
 from mtlpose.sweep.job import run_cell
 from mtlpose.sweep.ranks import job_ranks
 
 __all__ = ["main"]
 
-sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
+mtlpose_grid_sweeper.register()  # the grids' sweeper (conf/hydra/sweeper/grid.yaml)
+mtlpose_submitit_launcher.register()  # hydra/launcher=slurm
 
 
 def main() -> None:

@@ -53,7 +53,7 @@ def duration(seconds: float) -> str:
 
 def count_jobs(sweeper: Mapping | None, cli_overrides: list[str]) -> int:
     """The number of jobs the grid's sweeper makes of its params, ``extra`` cells and the command line."""
-    from mtlpose.sweep.sweeper import expand
+    from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import expand
 
     sweeper = sweeper or {}
     return len(expand(sweeper.get("params"), cli_overrides, sweeper.get("extra"))) or 1

@@ -295,7 +295,7 @@ def quiet_console() -> None:
 def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> dict[str, list[float]]:
     """{head: [median, lo, hi]} of each pose output (``H`` or ``lightbox/H``): the median SPEED and
     its bootstrap interval."""
-    from mtlpose.sweep.stats import bootstrap_median
+    from mtlpose.sweep.report.stats import bootstrap_median
 
     rows = out / runs.PER_IMAGE
     scores = runs.read_rows(rows) if rows.is_file() else {}

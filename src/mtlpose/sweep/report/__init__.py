@@ -21,7 +21,7 @@ task's headline metric; the strategies keep the order of the sweep's grid (the p
 * The qualitative figure of the cell with the most tasks under the grid's first strategy (the
   paper's Fig. 5: PHBS-EW), logged by that run.
 * Every cell: each pose head's median, its failures, and every other task's headline metric.
-* Intervals (:mod:`mtlpose.sweep.estimates`, :mod:`mtlpose.sweep.stats`): on the log median, the
+* Intervals (:mod:`mtlpose.sweep.report.estimates`, :mod:`mtlpose.sweep.report.stats`): on the log median, the
   test-image variance (bootstrap of each run's per-image CSV, paired for the changes) plus the seed
   variance pooled over the configurations trained with several seeds, divided by a configuration's
   seeds; the t quantile of that pooled spread's degrees of freedom. A one-seed cell's interval holds
@@ -35,8 +35,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from mtlpose.sweep.estimates import Estimates, aa_pairs, power_checks
 from mtlpose.sweep.report import figures, page, query, tables
+from mtlpose.sweep.report.estimates import Estimates, aa_pairs, power_checks
 from mtlpose.sweep.report.page import write_html
 from mtlpose.sweep.report.tables import pose_heads
 

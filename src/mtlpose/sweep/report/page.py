@@ -11,9 +11,9 @@ import pandas as pd
 from tabulate import DataRow, TableFormat
 
 from mtlpose import runs
-from mtlpose.sweep.claims import RULES
-from mtlpose.sweep.estimates import Estimates, grid_cells
 from mtlpose.sweep.report import tables
+from mtlpose.sweep.report.claims import RULES
+from mtlpose.sweep.report.estimates import Estimates, grid_cells
 
 __all__ = ["cells_table", "md", "write_html"]
 

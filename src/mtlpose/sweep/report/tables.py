@@ -13,8 +13,8 @@ import numpy as np
 import pandas as pd
 
 from mtlpose import runs
-from mtlpose.sweep.claims import PAPER_TABLE3, claims_table
-from mtlpose.sweep.estimates import Estimates, grid_cells
+from mtlpose.sweep.report.claims import PAPER_TABLE3, claims_table
+from mtlpose.sweep.report.estimates import Estimates, grid_cells
 
 __all__ = [
     "bounds",

@@ -4,7 +4,7 @@ A *configuration* is a task set and a strategy (the strategy dropped for a singl
 the same under all of them); the grid trains most with one seed and a calibration subset with more.
 For each configuration: the mean over its seeds of the log median SPEED (``y``) and the test-image
 variance of that mean (``v_img``, bootstrap). With the pooled seed spread σ² of the head
-(:class:`mtlpose.sweep.stats.SeedSpread`) a configuration's interval is ``y ± q sqrt(σ²/n + v_img)``
+(:class:`mtlpose.sweep.report.stats.SeedSpread`) a configuration's interval is ``y ± q sqrt(σ²/n + v_img)``
 and a change ``log(baseline/cell) ± q sqrt(σ² (1/n_c + 1/n_b) + v_pair)``, v_pair from the paired
 bootstrap of the seeds both sides share; q is the t quantile of σ²'s degrees of freedom.
 
@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from mtlpose import runs
-from mtlpose.sweep import stats
+from mtlpose.sweep.report import stats
 
 __all__ = ["Estimates", "aa_pairs", "config_key", "config_name", "grid_cells", "power_checks"]
 

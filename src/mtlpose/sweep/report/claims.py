@@ -1,6 +1,6 @@
 """The paper's findings, each checked against the grid: the claims table of the report.
 
-Every claim is a contrast of log median SPEEDs (:class:`mtlpose.sweep.estimates.Estimates`), e.g.
+Every claim is a contrast of log median SPEEDs (:class:`mtlpose.sweep.report.estimates.Estimates`), e.g.
 "H helps P" = the mean over the strategies and over P, PB, PS, PBS of log(P median without H / with
 H). Its interval adds each configuration's variance (seeds and test images), taking configurations
 as independent: they share the test images, which makes differences less variable than that, so
@@ -8,7 +8,7 @@ the interval errs wide. Effects are % changes, positive = the configuration the 
 lower (better). Verdicts (:data:`RULES`, one per claim kind, so each follows from the row's ``lo``,
 ``hi`` and ``rule`` alone): ``reproduced``, ``contradicted`` or ``inconclusive``. ``detectable``: the
 smallest effect the contrast would declare with 80 % probability, from its own variance and quantile
-(:func:`mtlpose.sweep.stats.detectable`): what an inconclusive verdict could have seen.
+(:func:`mtlpose.sweep.report.stats.detectable`): what an inconclusive verdict could have seen.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from mtlpose.sweep import stats
-from mtlpose.sweep.estimates import Estimates, config_name
+from mtlpose.sweep.report import stats
+from mtlpose.sweep.report.estimates import Estimates, config_name
 
 __all__ = ["CLAIMS", "EQUIVALENCE_PCT", "PAPER_TABLE3", "RULES", "claims_table", "detectable", "verdict"]
 
