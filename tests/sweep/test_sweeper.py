@@ -34,3 +34,27 @@ def test_the_grids_use_the_sweeper_with_seed_replicates_and_two_early_checks():
         shares = sorted(o for j in early for o in j if o.startswith("stop_after="))
         assert shares == ["stop_after=0.34", "stop_after=0.67"], grid  # a large and a moderate known loss
         assert cfg.stop_after is None  # a grid cell trains the whole schedule
+
+
+def test_the_apps_register_plugins_that_hydra_can_instantiate():
+    """In a fresh interpreter, as ``mtlpose-train`` and ``mtlpose-render`` start: the registered grid
+    sweeper extends the BasicSweeper Hydra's scan left in place (a class imported before the scan
+    extends the replaced one, and its ``super()`` fails), and both plugins instantiate."""
+    import subprocess
+    import sys
+
+    code = (
+        "import mtlpose.sweep.app, mtlpose.render.cli\n"
+        "from hydra.core.plugins import Plugins\n"
+        "from hydra._internal.core_plugins import basic_sweeper\n"
+        "from omegaconf import OmegaConf\n"
+        "p = Plugins.instance()\n"
+        "grid = p.class_name_to_class['hydra_plugins.mtlpose_grid_sweeper.grid_sweeper.GridSweeper']\n"
+        "assert issubclass(grid, basic_sweeper.BasicSweeper)\n"
+        "grid(max_batch_size=None, params={'tasks': 'p,ph'}, extra=[])\n"
+        "name = 'hydra_plugins.mtlpose_submitit_launcher.slurm_launcher.SlurmLauncher'\n"
+        "assert name in p.class_name_to_class\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-3000:]

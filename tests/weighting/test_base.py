@@ -80,3 +80,33 @@ def test_value_adam_logits_matches_torch_adam():
         opt.step()
     torch.testing.assert_close(ours.value, ref.detach())
     assert ours.steps.item() == 20
+
+
+def test_per_task_gradients_and_head_gradients_are_averaged_in_one_collective(monkeypatch):
+    """Under DDP a gradient strategy's per-task rows and the heads' gradients (which bypassed DDP's
+    reducer) are averaged over the ranks in one collective a step, not one a parameter, and written
+    back in each gradient's own memory layout."""
+    from mtlpose.weighting import base
+
+    calls = []
+
+    def halve(t):  # stands for the mean over two ranks whose other rank holds zeros
+        calls.append(t.numel())
+        return t / 2
+
+    monkeypatch.setattr(base, "world_size", lambda: 2)
+    monkeypatch.setattr(base, "all_mean", halve)
+    rows = torch.randn(3, 10)
+    heads = [
+        nn.Parameter(torch.randn(4, 3, 3, 3).to(memory_format=torch.channels_last)),
+        nn.Parameter(torch.randn(5)),
+    ]
+    grads = [torch.randn_like(p) for p in heads]
+    for p, g in zip(heads, grads, strict=True):
+        p.grad = g.clone()
+    mean = base.mean_over_ranks(rows, heads)
+    assert calls == [30 + 108 + 5]
+    assert torch.allclose(mean, rows / 2)
+    for p, g in zip(heads, grads, strict=True):
+        assert torch.allclose(p.grad, g / 2)
+    assert heads[0].grad.is_contiguous(memory_format=torch.channels_last)

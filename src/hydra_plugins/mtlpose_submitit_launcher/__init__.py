@@ -7,6 +7,7 @@ def register() -> None:
     see an editable install (see :func:`hydra_plugins.mtlpose_grid_sweeper.register`)."""
     from hydra.core.plugins import Plugins
 
+    plugins = Plugins.instance()  # the scan first: it re-executes the submitit plugin's module
     from hydra_plugins.mtlpose_submitit_launcher.slurm_launcher import SlurmLauncher
 
-    Plugins.instance().register(SlurmLauncher)
+    plugins.register(SlurmLauncher)
