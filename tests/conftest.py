@@ -53,8 +53,49 @@ def make_cfg():
     GlobalHydra.instance().clear()
 
 
+# The modules whose tests take minutes (real launches against real services), longest first: the
+# suite starts them first, so that two processes end together instead of one running a long test
+# alone at the end (measured: 22 min in collection order, 2 cores). Keyed by module path.
+LONG_FIRST = (
+    "tests/sweep/test_docs_clusters.py",
+    "tests/sweep/test_sweep.py",
+    "tests/sweep/test_reuse.py",
+    "tests/sweep/test_slurm.py",
+    "tests/training/test_ranks_equal.py",
+    "tests/sweep/test_shared_server.py",
+    "tests/sweep/test_server.py",
+    "tests/sweep/test_interrupt.py",
+    "tests/sweep/test_ray.py",
+)
+
+
+def _run_long_first(items) -> None:
+    """Reorder in place so that each of pytest-xdist's processes starts with its share of the
+    :data:`LONG_FIRST` modules (dealt round-robin, longest first), then its share of the rest:
+    ``worksteal`` hands each process an equal contiguous run of the list first. A module's tests stay
+    together and in order (its module fixtures are set up once)."""
+    import os
+
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    modules: dict[str, list] = {}
+    for item in items:
+        modules.setdefault(item.nodeid.split("::", 1)[0], []).append(item)
+    long = [modules.pop(m) for m in LONG_FIRST if m in modules]
+    rest = [t for tests in modules.values() for t in tests]
+    share = -(-len(items) // workers)  # each process's first run of the list
+    runs: list[list] = [[] for _ in range(workers)]
+    for i, tests in enumerate(long):
+        runs[i % workers] += tests
+    for r in runs:  # filled up to its share with the other tests, in collection order
+        while rest and len(r) < share:
+            r.append(rest.pop(0))
+    items[:] = [t for r in runs for t in r] + rest
+
+
 def pytest_collection_modifyitems(config, items):
-    """The GPU tier (``-m gpu``) is skipped, with the reason, where torch sees no CUDA device."""
+    """Long modules first (:func:`_run_long_first`); the GPU tier (``-m gpu``) is skipped, with the
+    reason, where torch sees no CUDA device."""
+    _run_long_first(items)
     gpu = [item for item in items if item.get_closest_marker("gpu")]
     if not gpu:
         return

@@ -4,6 +4,7 @@ with accounting, a PostgreSQL-backed ``mlflow server`` with basic authentication
 head: the dataset rendered by SLURM jobs, the backbone staged to a file, the server, then every
 launch line, each training its cell on that dataset from that file."""
 
+import getpass
 import re
 import time
 
@@ -134,7 +135,25 @@ def test_the_docs_commands_run_in_order_shrunk(cluster, ray_head, tmp_path, monk
                 _check_launch(session, cluster, server, command, log.read_text(), i)
                 print(f"docs launch {i} ({' '.join(command.split()[:3])}): {time.time() - t0:.0f} s")
         finally:
+            _stop_launches(session, cluster)
             tracking_server.stop(proc)
+
+
+def _stop_launches(session, cluster) -> None:
+    """After a failure: no launch or SLURM job of this test goes on (the cluster serves the session's
+    other tests): each launch's process group SIGINT (a stop), SIGKILL after 30 s; every job cancelled."""
+    import os
+    import signal
+
+    for proc in session.background:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+    for proc in session.background:
+        try:
+            proc.wait(timeout=30)
+        except Exception:  # noqa: BLE001 - it did not stop: killed
+            os.killpg(proc.pid, signal.SIGKILL)
+    cluster.run("scancel", "--user", getpass.getuser(), check=False)
 
 
 def _wait_for_header(proc, log, sbatch: bool, timeout_s: float = 180) -> None:
