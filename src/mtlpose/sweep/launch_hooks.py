@@ -115,7 +115,9 @@ class SweepCallback(Callback):
         refuse_file_store(uri, config.hydra.launcher)
         ray_check.check_gpus(config.trainer, config.hydra.launcher)
         ray_check.check_ray_address(config.hydra.launcher)
-        tracking.check_reachable(uri, experiment=config.tracking.experiment_name)
+        # a refusal or an answer (403, 401) is at once; a shared server busy with other sweeps' cells
+        # may take seconds to answer, and is waited for before the launch calls it unreachable
+        tracking.check_reachable(uri, timeout_s=30.0, experiment=config.tracking.experiment_name)
         ray_check.connect(config.hydra.launcher)  # the MLflow credentials reach the workers
         client = tracking.client_for(uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
