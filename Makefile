@@ -11,7 +11,7 @@ ARGS ?=
 TEST_JOBS ?= 2
 
 .DEFAULT_GOAL := help
-.PHONY: help install services data sweep learn report ui test check lint bench goldens clean
+.PHONY: help install services data sweep front learn report ui test check lint bench goldens clean
 
 help: ## list the targets
 	@grep -hE '^[a-zA-Z_-]+:.*?## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*?## "}; {printf "  %-10s %s\n", $$1, $$2}'
@@ -34,6 +34,9 @@ data: $(STAMP) ## render the grid's dataset into data/$(DATA) (skips what is alr
 
 sweep: data ## the main job: the quick task x weighting grid, tracked in MLflow, then the report
 	$(VENV)/bin/mtlpose-train -m sweep=$(GRID) $(ARGS)
+
+front: data ## the fixed-weight front of the quick grid, after make sweep: PH weights, S's scale, held-fixed twins
+	$(VENV)/bin/mtlpose-train -m sweep=front $(ARGS)
 
 learn: $(STAMP) ## the evidence run: render data/learn, then one PH run (~11 CPU minutes) vs untrained + prior
 	$(VENV)/bin/mtlpose-render preset=learn

@@ -17,7 +17,8 @@ defaults:
   - optional local: default
 
 seed: 0
-run_name: ${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}-s${seed}${mtlpose.early:${stop_after}}   # the MLflow run name
+# the MLflow run name: ph-ew-s0, ph-ew-s0-stop34 (a check cell), ph-static-s0-H0.25 (a fixed weight)
+run_name: ${hydra:runtime.choices.tasks}-${hydra:runtime.choices.weighting}-s${seed}${mtlpose.early:${stop_after}}${mtlpose.fixed:${oc.select:weighting.weights,null},${oc.select:weighting.of,null}}
 torch_threads: null      # CPU threads of torch (null: all cores); 1 when jobs share the CPU
 profile_note: null       # what the profile cannot show (the report's header), set by the profiles
 eval_untrained: false    # also test the untrained network first (untrained/...); the label prior is always scored

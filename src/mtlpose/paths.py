@@ -32,6 +32,17 @@ OmegaConf.register_new_resolver(
 )
 
 
+def _fixed_suffix(weights, of) -> str:
+    """The run-name suffix of a fixed-weight cell (weighting=static): the weights other than 1
+    (``-H0.25``), or a held-fixed twin's strategy (``-of-rlw``); "" for every other strategy."""
+    if of is not None:
+        return f"-of-{of}"
+    return "".join(f"-{code}{float(w):g}" for code, w in (weights or {}).items() if float(w) != 1.0)
+
+
+OmegaConf.register_new_resolver("mtlpose.fixed", _fixed_suffix, replace=True)
+
+
 @contextlib.contextmanager
 def hydra_on_conf() -> Iterator[GlobalHydra]:
     """Hydra's global state for the compose API: the running app's (its config search path, e.g.

@@ -33,6 +33,7 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "CODE_HASH",
     "CONFIG_ARTIFACT",
     "CONFIG_HASH",
+    "Cell",
     "DATA_CHANGED",
     "DATA_HASH",
     "EPOCHS_FILE",
@@ -41,8 +42,14 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "EVAL_DIR",
     "FAILURE_ROT_RAD",
     "FIGURES_DIR",
+    "FIXED_WEIGHTS",
+    "FRONT_ENV",
+    "FRONT_KIND",
+    "FRONT_OF",
     "GIT_SHA",
     "GRID",
+    "HELD_FROM",
+    "HELD_OF",
     "KIND",
     "LAST_CHECKPOINT",
     "LAUNCHER_ENV",
@@ -76,10 +83,10 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "UNTRAINED",
     "WEIGHTING",
     "WEIGHTS",
-    "Cell",
     "bound_keys",
     "domain_prefix",
     "failure_speed",
+    "format_weights",
     "grid_tag",
     "is_test_key",
     "is_test_split",
@@ -91,6 +98,7 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "prior_key",
     "read_rows",
     "read_task_meta",
+    "read_weights",
     "reference_key",
     "reported",
     "split_domain",
@@ -296,8 +304,9 @@ def read_rows(path: str | Path):
 
 # -- tags ------------------------------------------------------------------------------------
 
-KIND = "kind"  # a sweep's parent run: kind=sweep
+KIND = "kind"  # a sweep's parent run: kind=sweep (a front launch's: kind=front)
 SWEEP_KIND = "sweep"
+FRONT_KIND = "front"  # a launch that adds the fixed-weight front to a grid sweep (FRONT_OF)
 SWEEP_ID = "sweep_id"
 PARENT = "mlflow.parentRunId"
 RUN_NAME = "mlflow.runName"
@@ -309,6 +318,9 @@ TASK_META = "task_meta"
 TEST_DOMAINS = "test_domains"
 PROFILE_NOTE = "profile_note"
 STOP_AFTER = "stop_after"
+FIXED_WEIGHTS = "fixed_weights"  # a fixed-weight cell's weights (weighting=static): "P=1,H=0.25"
+HELD_OF = "held_of"  # a held-fixed twin: the strategy whose cell's mean weights it trains with
+HELD_FROM = "held_from"  # ... and that cell's run (the one that trained)
 REUSED_FROM = "reused_from"
 RESUMED_FROM_EPOCH = "resumed_from_epoch"
 ERROR = "error"
@@ -317,6 +329,17 @@ GIT_SHA = "git_sha"
 GRID = "grid"  # the sweep= choice
 SWEEP_DIR = "sweep_dir"
 DATA_CHANGED = "data_changed"  # the dataset changed under the running sweep
+FRONT_OF = "front_of"  # a front launch's: the grid sweep's parent run its cells are reported with
+
+
+def format_weights(weights: Mapping[str, float]) -> str:
+    """A fixed-weight cell's weights as its tag spells them: ``P=1,H=0.25`` (in task order)."""
+    return ",".join(f"{code}={float(w):g}" for code, w in weights.items())
+
+
+def read_weights(tag: str) -> dict[str, float]:
+    """The weights of a :func:`format_weights` tag."""
+    return {k: float(v) for k, v in (item.split("=", 1) for item in tag.split(",") if item)}
 
 
 def grid_tag(key: str) -> str:
@@ -361,6 +384,9 @@ class Cell:
     stop_after: str = ""  # a check cell: the share of the schedule it trains (cfg.stop_after)
     code_hash: str = ""  # the training code's sources (mtlpose.training.cell.code_hash)
     data_hash: str = ""  # the dataset's labels and settings (mtlpose.data.format.fingerprint)
+    fixed_weights: str = ""  # a fixed-weight cell's weights, "P=1,H=0.25" (format_weights)
+    held_of: str = ""  # a held-fixed twin's strategy
+    held_from: str = ""  # ... and the run whose mean weights it holds
 
     def tags(self) -> dict[str, str]:
         tags = {
@@ -383,6 +409,13 @@ class Cell:
             tags[CODE_HASH] = self.code_hash
         if self.data_hash:
             tags[DATA_HASH] = self.data_hash
+        for key, value in (
+            (FIXED_WEIGHTS, self.fixed_weights),
+            (HELD_OF, self.held_of),
+            (HELD_FROM, self.held_from),
+        ):
+            if value:
+                tags[key] = value
         return tags
 
     @property
@@ -398,3 +431,4 @@ class Cell:
 SWEEP_ENV = "MTLPOSE_SWEEP_ID"  # the sweep's id: jobs find their parent run by it
 PARENT_ENV = "MTLPOSE_SWEEP_PARENT"  # the parent run of this launch
 LAUNCHER_ENV = "MTLPOSE_SWEEP_PID"  # "<host>:<pid>:<start time>" of the launching process
+FRONT_ENV = "MTLPOSE_FRONT_OF"  # a front launch's grid sweep (parent run): where twins find their cells

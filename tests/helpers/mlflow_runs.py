@@ -44,10 +44,14 @@ def log_per_image(client, run_id, scores: dict[str, dict[str, np.ndarray]]) -> N
         client.log_artifact(run_id, str(path), runs.EVAL_DIR)
 
 
-def child_run(client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None):
-    """A child run of ``parent`` as a sweep job leaves it: the cell's tags, ``metrics``, optionally
-    per-image test scores ``per_image`` {column: values}, ended with ``status``. Returns its run id."""
-    run_id = client.create_run(exp_id, tags=cell_tags(parent, tasks, weighting, seed)).info.run_id
+def child_run(
+    client, exp_id, parent, tasks, weighting, seed, metrics, status="FINISHED", per_image=None, tags=None
+):
+    """A child run of ``parent`` as a sweep job leaves it: the cell's tags (and ``tags``), ``metrics``,
+    optionally per-image test scores ``per_image`` {column: values}, ended with ``status``. Returns
+    its run id."""
+    tags = {**cell_tags(parent, tasks, weighting, seed), **(tags or {})}
+    run_id = client.create_run(exp_id, tags=tags).info.run_id
     for k, v in metrics.items():
         client.log_metric(run_id, k, v)
     if per_image is not None:  # {column: values}

@@ -138,12 +138,15 @@ def test_each_rule_has_one_outcome_per_interval(kind):
         "worse": lambda lo, hi: hi < 0,
         "none": lambda lo, hi: -e < lo and hi < e,
         "not_better": lambda lo, hi: hi < e,
+        "worse_every": lambda lo, hi: hi < 0,
     }[kind]
     outside = {
         "better": lambda lo, hi: hi < 0,
         "worse": lambda lo, hi: lo > 0,
         "none": lambda lo, hi: lo > e or hi < -e,
         "not_better": lambda lo, hi: lo > e,
+        # helps, or equivalent to P alone (an interval that holds 0 within the margin)
+        "worse_every": lambda lo, hi: lo > 0 or (hi >= 0 and -e < lo and hi < e),
     }[kind]
     bounds = np.linspace(-25, 25, 51)
     for lo in bounds:
@@ -164,7 +167,7 @@ def test_detectable_effect_is_declared_four_times_in_five(kind, df):
     rng = np.random.default_rng(0)
     var, n = 0.003, 20000
     x = detectable(kind, var, df)
-    sign = -1 if kind in ("worse", "none") else 1  # the side the detectable effect is on
+    sign = -1 if kind in ("worse", "worse_every", "none") else 1  # the side the detectable effect is on
     d = -np.log(1 - sign * x / 100)  # its log ratio
     draws = rng.normal(d, np.sqrt(var), n)
     est = var * rng.chisquare(df, n) / df if df else np.full(n, var)

@@ -115,6 +115,25 @@ class EWRef(LibMTLReference):
     name = "EW"
 
 
+class StaticRef(Reference):
+    """Fixed weights (the yaml's, every code 1 by default): ``sum_k w_k L_k``, one backward pass;
+    the weights read from ``conf/weighting/static.yaml`` itself, not from the strategy."""
+
+    def __init__(self, net: nn.Module, num_tasks: int) -> None:
+        super().__init__(net, num_tasks)
+        from omegaconf import OmegaConf
+
+        from mtlpose.paths import CONF
+
+        given = OmegaConf.load(CONF / "weighting" / "static.yaml").weights
+        self.w = torch.tensor([float(given.get(c, 1.0)) for c in "PHBS"[:num_tasks]], dtype=torch.float64)
+
+    def step(self, forward, epoch):
+        losses = torch.stack(list(forward()))
+        (self.w.to(losses) * losses).sum().backward()
+        return self.w
+
+
 class DWARef(LibMTLReference):
     name, kwargs = "DWA", {"T": 2.0}
 
@@ -320,6 +339,7 @@ class FAMORef(Reference):
 
 REFERENCES = {
     "ew": EWRef,
+    "static": StaticRef,
     "dwa": DWARef,
     "rlw": RLWRef,
     "uw": UWRef,

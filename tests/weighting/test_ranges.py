@@ -22,6 +22,8 @@ CASES = [
     ("uw", "param_lr", 0.0, "> 0"),
     ("cagrad", "c", -0.5, ">= 0"),
     ("nash_mtl", "eps", -1.0, ">= 0"),
+    ("static", "weights.H", 0.0, "in (0.0, inf)"),
+    ("static", "weights.S", -1.0, "in (0.0, inf)"),
 ]
 
 

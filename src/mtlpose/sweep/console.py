@@ -18,7 +18,16 @@ from tqdm import tqdm
 
 from mtlpose import runs
 
-__all__ = ["CELLS_DIR", "Progress", "count_jobs", "duration", "failed_cells", "status_file", "summary"]
+__all__ = [
+    "CELLS_DIR",
+    "Progress",
+    "count_jobs",
+    "duration",
+    "failed_cells",
+    "grid_jobs",
+    "status_file",
+    "summary",
+]
 
 CELLS_DIR = ".cells"  # <sweep dir>/.cells/<parent run>/<job number>.json: how each job of a launch ended
 
@@ -51,12 +60,18 @@ def duration(seconds: float) -> str:
     return f"{m} min {s:02d} s" if m < 60 else f"{m // 60} h {m % 60:02d} min"
 
 
-def count_jobs(sweeper: Mapping | None, cli_overrides: list[str]) -> int:
-    """The number of jobs the grid's sweeper makes of its params, ``extra`` cells and the command line."""
+def grid_jobs(sweeper: Mapping | None, cli_overrides: list[str]) -> list[list[str]]:
+    """The jobs the grid's sweeper makes of its params, ``also`` products, ``extra`` cells and the
+    command line (each a list of overrides)."""
     from hydra_plugins.mtlpose_grid_sweeper.grid_sweeper import expand
 
     sweeper = sweeper or {}
-    return len(expand(sweeper.get("params"), cli_overrides, sweeper.get("extra"))) or 1
+    return expand(sweeper.get("params"), cli_overrides, sweeper.get("extra"), sweeper.get("also"))
+
+
+def count_jobs(sweeper: Mapping | None, cli_overrides: list[str]) -> int:
+    """The number of jobs of :func:`grid_jobs` (1: a plain multirun of one job)."""
+    return len(grid_jobs(sweeper, cli_overrides)) or 1
 
 
 def _line(done: int, total: int, cell: dict, eta: str) -> str:

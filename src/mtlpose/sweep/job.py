@@ -18,7 +18,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import gpus, lifecycle, tracking
+from mtlpose.sweep import front, gpus, lifecycle, tracking
 from mtlpose.sweep.console import status_file
 from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.ranks import Ranks, job_ranks
@@ -122,6 +122,8 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks | None = None) -> 
     None); rank 0 runs the cell, the others train under its run (:func:`_follow`).
     """
     tasks = tasks or job_ranks()
+    if cfg.get("weighting") is not None and cfg.weighting.get("of"):  # a held-fixed twin: its weights
+        front.hold(cfg, dict(HydraConfig.get().runtime.choices).get("tasks", "custom"))
     if not tasks.lead:
         return _follow(cfg, tasks, train_fn)
     try:

@@ -22,7 +22,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import console, lifecycle, ranks, ray_check, report, slurm, tracking, ui
+from mtlpose.sweep import console, front, lifecycle, ranks, ray_check, report, slurm, tracking, ui
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +75,18 @@ def refuse_file_store(uri: str, launcher_cfg) -> None:
 
 class SweepCallback(Callback):
     """``on_multirun_start``: parent run (fails fast if the tracking store or a Ray head is unreachable);
-    ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table."""
+    ``on_multirun_end``: report from MLflow, logged to the parent, and a timing table.
 
-    def __init__(self) -> None:
+    Args:
+        front: this launch adds the fixed-weight front to the experiment's latest grid sweep
+            (``sweeps/front.yaml``): its parent run is of kind ``front`` (so that the grid stays the
+            experiment's latest sweep), every held-fixed twin's grid cell must be FINISHED before any
+            job starts, and its report is the grid sweep's, which then includes the front.
+    """
+
+    def __init__(self, front: bool = False) -> None:
+        self.front = front
+        self.report_of: str | None = None  # the parent run whose report this launch rebuilds
         self.parent_id: str | None = None
         self.t0 = 0.0
         self.progress: console.Progress | None = None
@@ -122,6 +131,8 @@ class SweepCallback(Callback):
         client = tracking.client_for(uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)
+        jobs = console.grid_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
+        front_of = self._front_of(client, exp_id, config, jobs) if self.front else None
         # Jobs find their parent by this id; launchers that start workers later inherit it.
         os.environ[runs.SWEEP_ENV] = sweep_id
         grid = config.hydra.runtime.choices.get("sweep") or "custom"
@@ -129,7 +140,8 @@ class SweepCallback(Callback):
         run = client.create_run(
             exp_id,
             tags={
-                runs.KIND: runs.SWEEP_KIND,
+                runs.KIND: runs.FRONT_KIND if front_of else runs.SWEEP_KIND,
+                **({runs.FRONT_OF: front_of} if front_of else {}),
                 runs.SWEEP_ID: sweep_id,
                 runs.GRID: grid,
                 runs.RUN_NAME: f"sweep-{grid}-{sweep_id}",
@@ -141,6 +153,7 @@ class SweepCallback(Callback):
             },
         )
         self.parent_id = run.info.run_id
+        self.report_of = front_of or self.parent_id
         self.t0 = time.time()
         if slurm.is_slurm(config.hydra.launcher):
             self._scheduled = str(config.hydra.launcher.submitit_folder)
@@ -150,7 +163,7 @@ class SweepCallback(Callback):
         os.environ[runs.PARENT_ENV] = self.parent_id
         os.environ[runs.LAUNCHER_ENV] = lifecycle.process_token()
         self._install_signal_handlers()
-        jobs = console.count_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
+        jobs = len(jobs) or 1
         parallel = int(config.hydra.launcher.get("n_jobs") or 1)
         folders = ui.config_folders(config.hydra.runtime.config_sources)
         key = ui.share_view(client, exp_id, sweep_id, ui.known_heads(domains, folders))
@@ -165,6 +178,22 @@ class SweepCallback(Callback):
         self.progress = console.Progress(
             config.hydra.sweep.dir, jobs, parallel, launch=self.parent_id
         ).start()
+
+    @staticmethod
+    def _front_of(client, exp_id: str, config: DictConfig, jobs) -> str:
+        """The grid sweep a front launch adds to, once every cell its twins copy is there."""
+        name = config.tracking.experiment_name
+        parent = front.grid_parent(client, exp_id, name)
+        lacking = front.missing(client, exp_id, parent, front.twin_jobs(jobs, int(config.get("seed", 0))))
+        if lacking:
+            raise ValueError(
+                f"the fixed-weight front holds the weights of grid cells that the latest sweep of "
+                f"experiment {name!r} (parent run {parent}) has not FINISHED: {', '.join(lacking)}; "
+                "train them first (make sweep, or mtlpose-train -m sweep=quick with those tasks and "
+                "strategies)"
+            )
+        os.environ[runs.FRONT_ENV] = parent  # the twins' jobs read their cells' weights there
+        return parent
 
     def _install_signal_handlers(self) -> None:
         """SIGINT, SIGTERM and SIGHUP to this process stop the whole sweep (:meth:`_on_signal`)."""
@@ -254,8 +283,9 @@ class SweepCallback(Callback):
         client = tracking.client_for(config.tracking.uri)
         exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
         out = Path(config.hydra.sweep.dir) / runs.REPORT_DIR
-        rep = report.build(client, exp_id, self.parent_id, out)
-        data_note = _data_changed(tracking.children(client, exp_id, self.parent_id))
+        report.build(client, exp_id, self.report_of or self.parent_id, out)
+        own = tracking.children(client, exp_id, self.parent_id)
+        data_note = _data_changed(own)
         if data_note:
             client.set_tag(self.parent_id, runs.DATA_CHANGED, data_note)
         wall = time.time() - self.t0
@@ -264,19 +294,15 @@ class SweepCallback(Callback):
         parent, self.parent_id = self.parent_id, None
         # the counts of the lines printed; MLflow's when they disagree (a job that wrote no status)
         cells, failed, what = console.summary(counts)
-        n_bad = int((rep.cells.status != "FINISHED").sum()) if not rep.cells.empty else 0
-        differs = (len(rep.cells), n_bad) != (cells, failed)
+        n_bad = sum(r.info.status != "FINISHED" for r in own)
+        differs = (len(own), n_bad) != (cells, failed)
         console.failed_cells(max(counts.get("FAILED", 0), n_bad))
         print(
             f"sweep done in {console.duration(wall)}: {cells} cells, {failed} failed ({what})"
-            + (
-                f"; MLflow holds {len(rep.cells)} cells of this launch, {n_bad} not FINISHED"
-                if differs
-                else ""
-            )
+            + (f"; MLflow holds {len(own)} cells of this launch, {n_bad} not FINISHED" if differs else "")
             + (f"\n  {data_note}" if data_note else "")
-            + f"\n  report    {out / 'report.md'}  (also on the parent run {parent}, folder report/)"
-            + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
+            + f"\n  report    {out / 'report.md'}  (also on the parent run {self.report_of or parent}, "
+            "folder report/)" + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,
         )
 

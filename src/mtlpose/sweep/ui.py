@@ -36,8 +36,9 @@ def known_heads(domains: Sequence[str] = (), folders: Sequence[str | Path] | Non
     """The pose outputs of every ``task`` config in ``folders`` (config folders: inside a Hydra app
     the sources of its search path, ``hydra.runtime.config_sources``; by default ``conf/``), the
     first folder's config of a name kept: their codes in order, or ``<domain>/<code>`` for each test
-    domain. Codes come from the task classes (the configs' ``_target_``)."""
-    from hydra.utils import get_class
+    domain. Codes come from the task classes (the configs' ``_target_``), read from their source
+    where the class spells ``code`` and ``produces_pose`` itself (:func:`_class_literals`): the
+    launching process of a sweep never trains, and importing a task would import torch into it."""
     from omegaconf import OmegaConf
 
     from mtlpose.paths import CONF
@@ -46,8 +47,46 @@ def known_heads(domains: Sequence[str] = (), folders: Sequence[str | Path] | Non
     for folder in folders or [CONF]:
         for path in sorted(Path(folder, "task").glob("*.yaml")):
             configs.setdefault(path.stem, path)
-    classes = [get_class(OmegaConf.load(configs[name])._target_) for name in sorted(configs)]
-    return runs.outputs(sorted(c.code for c in classes if c.produces_pose), list(domains))
+    codes = [_pose_code(OmegaConf.load(configs[name])._target_) for name in sorted(configs)]
+    return runs.outputs(sorted(c for c in codes if c), list(domains))
+
+
+def _pose_code(target: str) -> str | None:
+    """The code of the task class ``target`` if it produces a pose, else None."""
+    found = _class_literals(target)
+    if found is None or not {"code", "produces_pose"} <= set(found):
+        from hydra.utils import get_class
+
+        cls = get_class(target)  # inherited or computed: the class itself says
+        found = {"code": cls.code, "produces_pose": cls.produces_pose}
+    return found["code"] if found["produces_pose"] else None
+
+
+def _class_literals(target: str) -> dict | None:
+    """The constant class attributes of class ``target`` (``module.Class``) as its source assigns
+    them, without importing its module; None when the source is not found."""
+    import ast
+    import importlib.util
+
+    module, _, name = target.rpartition(".")
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError):
+        return None
+    if spec is None or not spec.origin or not spec.origin.endswith(".py"):
+        return None
+    tree = ast.parse(Path(spec.origin).read_text())
+    cls = next((n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == name), None)
+    if cls is None:
+        return None
+    out = {}
+    for node in cls.body:
+        value = getattr(node, "value", None)
+        targets = node.targets if isinstance(node, ast.Assign) else [getattr(node, "target", None)]
+        for t in targets:
+            if isinstance(t, ast.Name) and isinstance(value, ast.Constant):
+                out[t.id] = value.value
+    return out
 
 
 def config_folders(sources) -> list[str]:

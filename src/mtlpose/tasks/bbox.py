@@ -105,6 +105,7 @@ class BBoxTask(AnchoredTask):
     """
 
     code = "B"
+    produces_pose = False  # said here: a sweep's launch reads it from the source (mtlpose.sweep.ui)
     headline = "iou_median"
     higher_is_better = True
 

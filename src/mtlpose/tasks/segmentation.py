@@ -53,6 +53,7 @@ class SegmentationTask(Task):
     """
 
     code = "S"
+    produces_pose = False  # said here: a sweep's launch reads it from the source (mtlpose.sweep.ui)
     labels = ("mask",)
     target_keys = ("mask",)
     headline = "iou_median"

@@ -94,6 +94,9 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> runs.Cell
     from mtlpose.training.module import build_tasks
 
     choices = hydra_choices() if choices is None else choices
+    tasks = build_tasks(cfg.get("tasks") or {})
+    weighting = cfg.get("weighting") or {}
+    fixed = weighting.get("weights") if len(tasks) > 1 else None  # a fixed-weight strategy's (static)
     return runs.Cell(
         name=str(cfg.get("run_name") or "run"),
         tasks=choices.get("tasks", "custom"),
@@ -102,10 +105,13 @@ def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> runs.Cell
         profile=choices.get("experiment", "custom"),
         single_task=len(cfg.tasks) == 1,
         config_hash=config_hash(cfg),
-        task_meta=runs.task_meta(build_tasks(cfg.get("tasks") or {})),
+        task_meta=runs.task_meta(tasks),
         note=str(cfg.get("profile_note") or ""),
         test_domains=",".join(data_domains(cfg.get("data"))),
         stop_after=str(cfg.get("stop_after") or ""),
         code_hash=code_hash(),
         data_hash=data_hash(cfg.get("data")),
+        fixed_weights=runs.format_weights({t.code: fixed.get(t.code, 1.0) for t in tasks}) if fixed else "",
+        held_of=str(weighting.get("of") or ""),
+        held_from=str(weighting.get("source") or ""),
     )

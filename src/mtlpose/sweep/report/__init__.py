@@ -35,7 +35,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from mtlpose.sweep.report import figures, page, query, tables
+from mtlpose import runs
+from mtlpose.sweep.report import figures, front, page, query, tables
 from mtlpose.sweep.report.estimates import Estimates, aa_pairs, power_checks
 from mtlpose.sweep.report.page import write_html
 from mtlpose.sweep.report.tables import pose_heads
@@ -86,8 +87,42 @@ def _qualitative(client, cells: pd.DataFrame, out: Path, order, files: list[Path
     return page.qualitative_section(png)
 
 
+# the record's columns of the cells that cells.csv leaves out (the front's are in front.csv)
+_RECORD_ONLY = (
+    "start_time",
+    runs.CONFIG_HASH,
+    runs.DATA_HASH,
+    runs.FIXED_WEIGHTS,
+    runs.HELD_OF,
+    runs.HELD_FROM,
+)
+
+
+def _front(
+    client, exp_id, cells, images, heads, out: Path, files: list[Path]
+) -> tuple[list[dict], list[str]]:
+    """The fixed-weight front, when the experiment has front cells on the grid's data: front.csv,
+    its figure and its section; its claims' rows."""
+    cells_f = query.front_cells(client, exp_id, cells)
+    if cells_f.empty:
+        return [], []
+    images.update(query.per_image_scores(client, cells_f))
+    fr = front.of(cells, cells_f, images, heads)
+    if fr.empty:
+        return [], []
+    table = front.front_table(fr)
+    _csv(out, files, front=table)
+    png = None
+    if "P" in fr.est and "H" in fr.est and fr.ph:
+        png = out / "fig_front.png"
+        figures.plot_front(fr, png)
+        files.append(png)
+    return front.front_claims(fr), page.front_section(table, png.name if png else None)
+
+
 def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: bool = True) -> Report:
-    """Build every table and figure of one sweep into ``out_dir`` (and onto the parent run)."""
+    """Build every table and figure of one sweep into ``out_dir`` (and onto the parent run), with
+    the experiment's fixed-weight front when it has one on the sweep's data."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     cells = query.cells(client, exp_id, parent_id)
@@ -101,12 +136,16 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     checks = {"aa": aa_pairs(cells, images, heads), "power": power_checks(cells, images, heads)}
     claims = tables.claims(est, tables.domains_of(cells))
     files: list[Path] = []
-    _csv(out, files, cells=cells, table3=t3, aa=checks["aa"], power=checks["power"], claims=claims)
+    front_rows, front_parts = _front(client, exp_id, cells, images, heads, out, files)
+    if front_rows:
+        claims = pd.concat([claims, pd.DataFrame(front_rows)], ignore_index=True)
+    table = cells.drop(columns=[c for c in _RECORD_ONLY if c in cells])
+    _csv(out, files, cells=table, table3=t3, aa=checks["aa"], power=checks["power"], claims=claims)
     parts = page.header(parent_id, cells, profile) + page.claims_section(claims) + page.floor_section(cells)
     parts += page.caveats(tables.failure_medians(cells))
     parts += page.intervals_section(est, checks, max((len(v) for v in images.values()), default=0))
     parts += page.table3_section(t3) + _figures(out, ch, t3, order, files)
-    parts += page.strategies_section(cells, order)
+    parts += front_parts + page.strategies_section(cells, order)
     if not cells.empty:
         parts += ["\n## All cells (test median SPEED [95 % CI])\n", page.md(page.cells_table(cells, est))]
     parts += _qualitative(client, cells, out, order, files) + page.status_section(cells)

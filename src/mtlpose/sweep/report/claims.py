@@ -22,7 +22,17 @@ import pandas as pd
 from mtlpose.sweep.report import stats
 from mtlpose.sweep.report.estimates import Estimates, config_name
 
-__all__ = ["CLAIMS", "EQUIVALENCE_PCT", "PAPER_TABLE3", "RULES", "claims_table", "detectable", "verdict"]
+__all__ = [
+    "CLAIMS",
+    "EQUIVALENCE_PCT",
+    "PAPER_TABLE3",
+    "RULES",
+    "Contrast",
+    "claims_table",
+    "detectable",
+    "row",
+    "verdict",
+]
 
 # The paper's Table 3: single-task median SPEED and IQR
 PAPER_TABLE3 = {"P": (0.052, 0.046), "H": (0.042, 0.035)}
@@ -37,6 +47,9 @@ RULES = {
     f"contradicted if it lies wholly outside ±{EQUIVALENCE_PCT:.0f} %",
     "not_better": f"reproduced if the interval lies below +{EQUIVALENCE_PCT:.0f} %, "
     f"contradicted if it lies wholly above +{EQUIVALENCE_PCT:.0f} %",
+    # "at every weight": the row is the weight nearest to failing, or one that fails
+    "worse_every": "reproduced if the interval lies below 0, contradicted if it lies above 0, or "
+    f"holds 0 within ±{EQUIVALENCE_PCT:.0f} %",
 }
 
 
@@ -51,6 +64,7 @@ def verdict(kind: str, ci: stats.Interval | None) -> str:
         "worse": (hi < 0, lo > 0),
         "none": (-e < lo and hi < e, lo > e or hi < -e),
         "not_better": (hi < e, lo > e),
+        "worse_every": (hi < 0, lo > 0 or (hi >= 0 and -e < lo and hi < e)),
     }[kind]
     return "reproduced" if outcome[0] else "contradicted" if outcome[1] else "inconclusive"
 
@@ -63,18 +77,19 @@ def _log(pct: float) -> float:
     return -math.log(1.0 - pct / 100.0)
 
 
-def detectable(kind: str, var: float, df: int) -> float:
+def detectable(kind: str, var: float, df: int, level: float = stats.LEVEL) -> float:
     """The smallest effect (%, its magnitude) that a contrast of variance ``var`` on ``df`` degrees of
     freedom declares with 80 % probability under the rule of ``kind``: a directional claim's interval
-    beyond 0, a margin claim's beyond the margin (on the wider, negative side for ``none``)."""
+    beyond 0, a margin claim's beyond the margin (on the wider, negative side for ``none``);
+    ``level``: the interval's (simultaneous ones are wider)."""
     e = EQUIVALENCE_PCT
     if kind == "better":
-        return _pct(stats.detectable(var, df))
-    if kind == "worse":
-        return -_pct(-stats.detectable(var, df))
+        return _pct(stats.detectable(var, df, level=level))
+    if kind in ("worse", "worse_every"):
+        return -_pct(-stats.detectable(var, df, level=level))
     if kind == "not_better":
-        return _pct(stats.detectable(var, df, margin=_log(e)))
-    return -_pct(-stats.detectable(var, df, margin=-_log(-e)))
+        return _pct(stats.detectable(var, df, margin=_log(e), level=level))
+    return -_pct(-stats.detectable(var, df, margin=-_log(-e), level=level))
 
 
 @dataclass(frozen=True)
@@ -100,11 +115,13 @@ CLAIMS = (
 
 @dataclass(frozen=True)
 class Contrast:
-    """A claim's effect: its interval, and the variance and degrees of freedom it came from."""
+    """A claim's effect: its interval, the variance and degrees of freedom it came from, and the
+    interval's level (below 95 % per interval where it is simultaneous over several)."""
 
     ci: stats.Interval
     var: float
     df: int
+    level: float = stats.LEVEL
 
 
 def _contrast(terms: Sequence[tuple[Estimates, tuple, float]]) -> Contrast | None:
@@ -165,10 +182,10 @@ def _add_task_row(g: _Grid, c: AddTask) -> dict:
     cells = sorted({f"{a[0].upper()} vs {b[0].upper()}" for a, b in pairs})
     over = ", ".join(w.upper() for w in g.strategies)
     evidence = f"{c.head}; {', '.join(cells)}; {len(pairs)} pairs over {over}"
-    return _row(c.claim, evidence, _add_task_contrast(g, c, g.strategies), c.kind)
+    return row(c.claim, evidence, _add_task_contrast(g, c, g.strategies), c.kind)
 
 
-def _row(claim: str, evidence: str, c: Contrast | None, kind: str, paper: str = "") -> dict:
+def row(claim: str, evidence: str, c: Contrast | None, kind: str, paper: str = "") -> dict:
     nan = float("nan")
     return {
         "claim": claim,
@@ -178,7 +195,7 @@ def _row(claim: str, evidence: str, c: Contrast | None, kind: str, paper: str = 
         "hi": c.ci.hi if c else nan,
         "verdict": verdict(kind, c.ci if c else None),
         "rule": kind,
-        "detectable": detectable(kind, c.var, c.df) if c else nan,
+        "detectable": detectable(kind, c.var, c.df, c.level) if c else nan,
         "paper": paper,
     }
 
@@ -205,12 +222,12 @@ def _across_strategies(g: _Grid) -> dict:
     per = {w: c for w, c in per.items() if c is not None}
     claim = "The trends hold across strategies (H helps P under each)"
     if not per:
-        return _row(claim, "no strategy has the pairs", None, "better")
+        return row(claim, "no strategy has the pairs", None, "better")
     which = _deciding(per, "better")
     each = ", ".join(
         f"{w.upper()} {c.ci.estimate:+.1f} % ({verdict('better', c.ci)})" for w, c in per.items()
     )
-    return _row(claim, f"P; {each}; effect: {which.upper()}, the one that decides", per[which], "better")
+    return row(claim, f"P; {each}; effect: {which.upper()}, the one that decides", per[which], "better")
 
 
 def _strategies(g: _Grid, claim: str, named: Sequence[str], others: Sequence[str], kind: str) -> dict:
@@ -226,7 +243,7 @@ def _strategies(g: _Grid, claim: str, named: Sequence[str], others: Sequence[str
                 terms += [(est, keys[w], -1.0 / len(named)) for w in named]
     terms = [(e, k, w / n) for e, k, w in terms] if n else []
     evidence = f"{n} configuration x head pairs; {'/'.join(named).upper()} vs {'/'.join(others).upper()}"
-    return _row(claim, evidence, _contrast(terms), kind)
+    return row(claim, evidence, _contrast(terms), kind)
 
 
 PH_DWA, SINGLE_P = ("ph", "dwa"), ("p", "")
@@ -239,15 +256,15 @@ def _ph_dwa(g: _Grid) -> list[dict]:
     beats, best = "PH with DWA is better than single-task P", "No P model beats PH with DWA by over 10 %"
     est, no = g.est.get("P"), "needs P and PH-DWA"
     if est is None or PH_DWA not in est.configs.index or SINGLE_P not in est.configs.index:
-        return [_row(beats, no, None, "better", BEATS_P), _row(best, no, None, "not_better", LOWEST)]
-    rows = [_row(beats, "P; PH-DWA vs P", _change(est, PH_DWA, SINGLE_P), "better", BEATS_P)]
+        return [row(beats, no, None, "better", BEATS_P), row(best, no, None, "not_better", LOWEST)]
+    rows = [row(beats, "P; PH-DWA vs P", _change(est, PH_DWA, SINGLE_P), "better", BEATS_P)]
     others = {k: _change(est, k, PH_DWA) for k in est.configs.index if k != PH_DWA}
     which = _deciding(others, "not_better")
     n = sum(verdict("not_better", c.ci) == "contradicted" for c in others.values())
     evidence = (
         f"P; {len(others)} configurations vs PH-DWA, {n} beyond the margin; effect: {config_name(which)}"
     )
-    rows.append(_row(best, evidence, others[which], "not_better", LOWEST))
+    rows.append(row(best, evidence, others[which], "not_better", LOWEST))
     return rows
 
 
@@ -255,9 +272,9 @@ def _h_below_p(g: _Grid) -> dict:
     claim = "Single-task H scores below single-task P"
     p, h = g.est.get("P"), g.est.get("H")
     if p is None or h is None or SINGLE_P not in p.configs.index or ("h", "") not in h.configs.index:
-        return _row(claim, "needs P and H", None, "better", "H 0.042 vs P 0.052")
+        return row(claim, "needs P and H", None, "better", "H 0.042 vs P 0.052")
     c = _contrast([(p, SINGLE_P, 1.0), (h, ("h", ""), -1.0)])
-    return _row(claim, "single-task H vs single-task P", c, "better", "H 0.042 vs P 0.052")
+    return row(claim, "single-task H vs single-task P", c, "better", "H 0.042 vs P 0.052")
 
 
 def claims_table(estimates: dict[str, Estimates]) -> pd.DataFrame:

@@ -9,7 +9,8 @@ and a change ``log(baseline/cell) ± q sqrt(σ² (1/n_c + 1/n_b) + v_pair)``, v_
 bootstrap of the seeds both sides share; q is the t quantile of σ²'s degrees of freedom.
 
 Grid cells are the FINISHED runs without ``stop_after`` (check cells, e.g. the early-stopped network
-of the power check, have it). Everything here takes DataFrames and never touches MLflow.
+of the power check, have it) and without fixed weights (the front's cells, scored beside them by
+:mod:`mtlpose.sweep.report.front`). Everything here takes DataFrames and never touches MLflow.
 """
 
 from __future__ import annotations
@@ -32,11 +33,13 @@ def config_key(row) -> tuple[str, str]:
 
 
 def grid_cells(cells: pd.DataFrame) -> pd.DataFrame:
-    """The FINISHED cells of the grid (not its check cells)."""
+    """The FINISHED cells of the grid (not its check cells, nor fixed-weight cells: the front's,
+    :mod:`mtlpose.sweep.report.front`)."""
     if cells.empty:
         return cells
     check = cells[runs.STOP_AFTER].fillna("").astype(str) != "" if runs.STOP_AFTER in cells else False
-    return cells[(cells.status == "FINISHED") & ~check]
+    fixed = cells[runs.FIXED_WEIGHTS].fillna("") != "" if runs.FIXED_WEIGHTS in cells else False
+    return cells[(cells.status == "FINISHED") & ~check & ~fixed]
 
 
 def _alone(cells: pd.DataFrame, code: str) -> bool:

@@ -10,7 +10,7 @@ import pandas as pd
 
 from mtlpose import runs
 
-__all__ = ["plot_changes"]
+__all__ = ["plot_changes", "plot_front"]
 
 
 def _bars(ax, ax2, df: pd.DataFrame, configs: list[str], strategies: list[str]) -> None:
@@ -60,6 +60,65 @@ def plot_changes(df: pd.DataFrame, head: str, path: Path, base: float, prior: fl
     ax2.set_ylabel(f"{head} SPEED median")
     ax2.legend(fontsize=8, loc="lower right")
     ax2.set_xticks(np.arange(len(configs)), [c.upper() for c in configs])
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _ratio_label(r: float) -> str:
+    return f"{r:g}" if r >= 1 else f"1/{1 / r:g}"
+
+
+def plot_front(fr, path: Path) -> None:
+    """P's median SPEED against H's, each with its 95 % interval: the PH front as a line through its
+    cells (labelled w_H/w_P; EW's cell, ratio 1, starred), each dynamic strategy's PH cell and its
+    held-fixed twin (hollow), joined by a dashed line. Lower left is better on both heads; a
+    strategy's point below and left of the line beats every fixed weighting."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p, h = fr.est["P"], fr.est["H"]
+
+    def at(key):
+        if key not in p.configs.index or key not in h.configs.index:
+            return None
+        return p.interval(key), h.interval(key)
+
+    def draw(ax, key, **kw):
+        got = at(key)
+        if got is None:
+            return None
+        (xp, xl, xh), (yp, yl, yh) = got
+        ax.errorbar([xp], [yp], xerr=[[xp - xl], [xh - xp]], yerr=[[yp - yl], [yh - yp]], capsize=2, **kw)
+        return xp, yp
+
+    fig, ax = plt.subplots(figsize=(6.4, 5.2))
+    line = [(r, at(k)) for r, k in fr.ph]
+    line = [(r, got) for r, got in line if got is not None]
+    if line:
+        xs, ys = [g[0].estimate for _, g in line], [g[1].estimate for _, g in line]
+        ax.plot(xs, ys, "-", color="0.4", lw=1.2, zorder=1, label="fixed weights (PH front)")
+        for (r, _), x, y in zip(line, xs, ys, strict=True):
+            ax.annotate(_ratio_label(r), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    for _, k in fr.ph:
+        draw(ax, k, fmt="o", ms=4, color="0.4", elinewidth=0.6)
+    draw(ax, ("ph", "ew"), fmt="*", ms=12, color="k", label="EW (w_H/w_P = 1)")
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (_, strategy, twin, mine, _) in enumerate(t for t in fr.twins if t[0] == "ph"):
+        c = colors[i % len(colors)]
+        a = draw(ax, mine, fmt="s", ms=6, color=c, label=f"PH-{strategy.upper()}")
+        b = draw(ax, twin, fmt="s", ms=6, mfc="none", color=c, label="its weights held fixed")
+        if a and b:
+            ax.plot([a[0], b[0]], [a[1], b[1]], "--", color=c, lw=0.8)
+    ax.set_xlabel("P median SPEED (lower is better)")
+    ax.set_ylabel("H median SPEED (lower is better)")
+    ax.set_title(
+        "The fixed-weight front of PH (95 % intervals)\n"
+        "labels: w_H / w_P; hollow: a strategy's mean weights held fixed"
+    )
+    ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

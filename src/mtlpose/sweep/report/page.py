@@ -68,7 +68,7 @@ def claims_section(claims: pd.DataFrame) -> list[str]:
     )
     view = view.drop(columns=["lo", "hi", "detectable"])
     counts = claims.verdict.value_counts()
-    rules = "; ".join(f"**{k}**: {v}" for k, v in RULES.items())
+    rules = "; ".join(f"**{k}**: {v}" for k, v in RULES.items() if k in set(claims.rule))
     return [
         "## The paper's claims: what this grid says\n",
         f"{counts.get('reproduced', 0)} reproduced, {counts.get('contradicted', 0)} contradicted, "
@@ -81,7 +81,7 @@ def claims_section(claims: pd.DataFrame) -> list[str]:
     ]
 
 
-_SIDE = {"better": "+", "worse": "-", "none": "±", "not_better": "+"}
+_SIDE = {"better": "+", "worse": "-", "none": "±", "not_better": "+", "worse_every": "-"}
 
 
 def _verdict(r) -> str:
@@ -216,6 +216,26 @@ def figure_section(fig_no: int, head: str, df: pd.DataFrame, order, png: str | N
         md(change_table(df, order), ".1f"),
     ]
     return parts + ([f"\n![Fig. {fig_no}]({png})\n"] if png else [])
+
+
+def front_section(table: pd.DataFrame, png: str | None) -> list[str]:
+    """The fixed-weight front: its cells beside EW's, the held-fixed twins, its figure."""
+    view = table[["part", "config", "weights", "copies"]].copy()
+    for h in ("P", "H"):
+        if f"{h}_median" in table:
+            cols = zip(table[f"{h}_median"], table[f"{h}_lo"], table[f"{h}_hi"], strict=True)
+            view[f"{h} median [95 % CI]"] = [with_interval(m, lo, hi) for m, lo, hi in cols]
+    parts = [
+        "\n## The fixed-weight front: does a strategy buy anything beyond its weights?\n",
+        "Cells trained with fixed weights (`weighting=static`, `front.csv`): PH with w_H/w_P from 1/16 "
+        "to 16, PS with w_S/w_P up to 1 (ratio 1 is EW's cell of the grid), and each dynamic strategy's "
+        "cell trained again with its own mean weights held fixed (`copies`). A strategy whose point lies "
+        "below and left of the front's line beats every fixed weighting on both heads; one equal to its "
+        "twin gains nothing from moving its weights. One seed per cell: the intervals include the grid's "
+        "seed spread, and a claim that picks the front's best cell pays for the pick (see *claims*).\n",
+        md(view),
+    ]
+    return parts + ([f"\n![The fixed-weight front]({png})\n"] if png else [])
 
 
 def strategies_section(cells: pd.DataFrame, order) -> list[str]:

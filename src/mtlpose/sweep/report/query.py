@@ -14,7 +14,16 @@ import pandas as pd
 from mtlpose import runs
 from mtlpose.sweep import tracking
 
-__all__ = ["cells", "fetch_figure", "grid_order", "log_bounds", "log_files", "per_image_scores", "profile_of"]
+__all__ = [
+    "cells",
+    "fetch_figure",
+    "front_cells",
+    "grid_order",
+    "log_bounds",
+    "log_files",
+    "per_image_scores",
+    "profile_of",
+]
 
 log = logging.getLogger(__name__)
 
@@ -42,9 +51,32 @@ def _tag(found: pd.DataFrame, key: str, default: str = "") -> pd.Series:
 def cells(client, exp_id: str, parent_id: str) -> pd.DataFrame:
     """One row per child run: its tags, status and duration, then the metrics the report reads
     (:func:`mtlpose.runs.reported`: test scores, references, epoch weights, steps), by name."""
+    return _frame(_search(client, exp_id, tracking.children_filter(parent_id)))
+
+
+def front_cells(client, exp_id: str, grid: pd.DataFrame) -> pd.DataFrame:
+    """The experiment's FINISHED fixed-weight cells (``weighting=static``, any launch: the front's)
+    trained on the data of the ``grid``'s cells, one run per configuration (the newest; a reused
+    one reads where it trained), as :func:`cells` gives them."""
+    if grid.empty:
+        return pd.DataFrame()
+    found = _frame(
+        _search(client, exp_id, f"tags.{runs.WEIGHTING} = 'static' and attributes.status = 'FINISHED'")
+    )
+    if found.empty:
+        return found
+    hashes = set(grid[runs.DATA_HASH]) - {""}
+    found = found[found[runs.DATA_HASH].isin(hashes)] if hashes else found
+    found = found.sort_values("start_time", ascending=False).drop_duplicates(runs.CONFIG_HASH)
+    return found.sort_values([runs.TASKS, runs.WEIGHTING, runs.SEED]).reset_index(drop=True)
+
+
+def _search(client, exp_id: str, filter_string: str) -> pd.DataFrame:
     with _uri(client) as mlflow:
-        children = tracking.children_filter(parent_id)
-        found = mlflow.search_runs([exp_id], children, max_results=5000, output_format="pandas")
+        return mlflow.search_runs([exp_id], filter_string, max_results=5000, output_format="pandas")
+
+
+def _frame(found: pd.DataFrame) -> pd.DataFrame:
     if found.empty:
         return pd.DataFrame()
     reused = _tag(found, runs.REUSED_FROM)
@@ -62,6 +94,12 @@ def cells(client, exp_id: str, parent_id: str) -> pd.DataFrame:
             runs.TASK_META: _tag(found, runs.TASK_META, "{}"),
             runs.TEST_DOMAINS: _tag(found, runs.TEST_DOMAINS),
             runs.STOP_AFTER: _tag(found, runs.STOP_AFTER),
+            runs.CONFIG_HASH: _tag(found, runs.CONFIG_HASH),
+            runs.DATA_HASH: _tag(found, runs.DATA_HASH),
+            runs.FIXED_WEIGHTS: _tag(found, runs.FIXED_WEIGHTS),
+            runs.HELD_OF: _tag(found, runs.HELD_OF),
+            runs.HELD_FROM: _tag(found, runs.HELD_FROM),
+            "start_time": found.start_time,
             "wall_s": seconds.where(reused == "", 0.0),
         }
     )
