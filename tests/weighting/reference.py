@@ -1,4 +1,4 @@
-"""Independent implementations of the twelve strategies, for the reference test.
+"""Independent implementations of the strategies, for the reference test.
 
 Each reference replays a recorded toy fit (:mod:`tests.weighting.toy`): given the network's
 parameters before a step and the step's batch, it computes the gradients the method writes (shared
@@ -14,6 +14,11 @@ trunk and heads) and its weights, keeping its own state from step to step and ep
 * Nash-MTL, DB-MTL, FAMO, Aligned-MTL (not in LibMTL 1.1.5): the authors' equations in float64,
   on a float64 copy of the network, written from the papers and the official code, not from the
   project's strategies.
+* UPGrad, DualProj, MGDA (the project's strategies are TorchJD's): the papers' equations in
+  float64, solved with scipy and numpy, not with TorchJD. The two projections solve the dual
+  problem of the Jacobian-descent paper (Proposition 1) on the Gramian TorchJD's solver sees (divided
+  by its trace, plus 1e-4 I: its ``QuadprogProjector`` as the yamls set it, part of the method);
+  MGDA is Sener & Koltun's Frank-Wolfe (their Algorithms 1 and 2) with TorchJD's stopping values.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from scipy.optimize import fsolve
+from scipy.optimize import fsolve, lsq_linear
 from torch import Tensor, nn
 
 
@@ -318,6 +323,73 @@ class FAMORef(Reference):
         self.opt.step()
 
 
+def dual_cone_weights(G: np.ndarray, u: np.ndarray, norm_eps: float = 0.0, reg_eps: float = 1e-4):
+    """The weights ``w`` of the projection of ``J^T u`` onto the dual cone of the rows of ``J``: the
+    solution of ``min_v v^T G v`` subject to ``v >= u`` (Quinton & Rey 2024, Proposition 1), on
+    ``G / tr(G) + reg_eps I`` (zero when the trace is below ``norm_eps``), as a bounded least-squares
+    problem in ``z = v - u >= 0`` on the Cholesky factor (scipy's BVLS)."""
+    trace = np.trace(G)
+    G = (G / trace if trace >= norm_eps else np.zeros_like(G)) + reg_eps * np.eye(len(G))
+    L = np.linalg.cholesky(G)
+    z = lsq_linear(L.T, -L.T @ u, bounds=(0.0, np.inf), method="bvls", tol=1e-15).x
+    return u + z
+
+
+class ProjectionRef(Reference):
+    """Heads unweighted; the shared update ``alpha J`` with ``alpha`` of the mean-scaled method."""
+
+    factor = 3.0  # T: EW's sum scale
+
+    def alpha(self, G: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def step(self, forward, epoch):
+        J, heads = per_task_grads(self.net, forward(), self.shared())
+        alpha = torch.as_tensor(self.alpha((J @ J.T).numpy()))
+        write(self.shared(), alpha @ J)
+        write_heads(heads, [1.0] * len(heads))
+        return alpha
+
+
+class UPGradRef(ProjectionRef):
+    """UPGrad (Quinton & Rey 2024): the mean of the projections of every g_i onto the dual cone."""
+
+    def alpha(self, G):
+        T = len(G)
+        return sum(dual_cone_weights(G, np.eye(T)[i] / T) for i in range(T))
+
+
+class DualProjRef(ProjectionRef):
+    """DualProj: the mean gradient projected onto the dual cone (GEM's projection)."""
+
+    def alpha(self, G):
+        return dual_cone_weights(G, np.full(len(G), 1.0 / len(G)))
+
+
+class MGDARef(ProjectionRef):
+    """MGDA (Sener & Koltun 2018, Algorithm 2): Frank-Wolfe over the simplex for the min-norm point
+    of the gradients' convex hull from alpha = 1/T; each step moves towards the vertex
+    ``t = argmin_r (G alpha)_r`` by the exact line search of their Algorithm 1 between the current
+    point and ``g_t``; stops once the step is below ``eps`` (0.001) or after 100 steps."""
+
+    def alpha(self, G, eps: float = 1e-3, iters: int = 100):
+        T = len(G)
+        alpha = np.full(T, 1.0 / T)
+        for _ in range(iters):
+            t = int(np.argmin(G @ alpha))
+            cur, cross, vert = alpha @ G @ alpha, alpha @ G[:, t], G[t, t]
+            if cross >= vert:  # Algorithm 1's cases, theta = g_t, theta_bar = the current point
+                gamma = 1.0
+            elif cross >= cur:
+                gamma = 0.0
+            else:
+                gamma = (cur - cross) / (cur + vert - 2 * cross)
+            alpha = (1 - gamma) * alpha + gamma * np.eye(T)[t]
+            if gamma < eps:
+                break
+        return alpha
+
+
 REFERENCES = {
     "ew": EWRef,
     "dwa": DWARef,
@@ -331,5 +403,8 @@ REFERENCES = {
     "db_mtl": DBMTLRef,
     "aligned_mtl": AlignedRef,
     "famo": FAMORef,
+    "upgrad": UPGradRef,
+    "dualproj": DualProjRef,
+    "mgda": MGDARef,
 }
-FLOAT64 = {"nash_mtl", "db_mtl", "aligned_mtl", "famo"}
+FLOAT64 = {"nash_mtl", "db_mtl", "aligned_mtl", "famo", "upgrad", "dualproj", "mgda"}

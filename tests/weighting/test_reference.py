@@ -18,6 +18,9 @@ from tests.weighting.reference import FLOAT64, REFERENCES, UWRef
 from tests.weighting.toy import STRATEGIES, ToyNet, compose_strategy, fit, toy_tasks
 
 T = 3
+# EW never acts; DualProj changes the mean gradient only where it conflicts with a task's, which on
+# the toy it never does (its action on conflicting gradients: tests/weighting/test_torchjd.py)
+IDLE_ON_THE_TOY = {"ew", "dualproj"}
 
 
 class Recorder(L.Callback):
@@ -119,5 +122,5 @@ def test_strategy_matches_its_reference_through_training(name):
             )  # fmt: skip
         compared += 1
     assert compared == 16
-    if name != "ew":  # the strategy acted: its weights were not all equal at some step
+    if name not in IDLE_ON_THE_TOY:  # the strategy acted: its weights were not all equal at some step
         assert (run.weights.std(dim=1) > 1e-4).any()
