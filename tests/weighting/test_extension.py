@@ -26,7 +26,7 @@ DOCS = ROOT / "docs" / "extending.md"
 def docs_example() -> tuple[str, str]:
     """(the class, the yaml) of docs/extending.md's "Adding a weighting strategy", as written there."""
     text = DOCS.read_text()
-    section = text[text.index("## Adding a weighting strategy") : text.index("### The strategies and what")]
+    section = text[text.index("## Adding a weighting strategy") : text.index("### A TorchJD weighting")]
     (code,) = re.findall(r"```python\n(.*?)```", section, re.S)
     (yaml,) = re.findall(r"```yaml\n(.*?)```", section, re.S)
     return textwrap.dedent(code), textwrap.dedent(yaml)
