@@ -53,25 +53,30 @@ def make_cfg():
     GlobalHydra.instance().clear()
 
 
-# The modules whose tests take minutes (real launches against real services), longest first: the
-# suite starts them first, so that two processes end together instead of one running a long test
-# alone at the end (measured: 22 min in collection order, 2 cores). Keyed by module path.
+# The modules whose tests take minutes (real launches against real services): the suite starts them
+# first, so that two processes end together instead of one running a long test alone at the end
+# (measured: 22 min in collection order, 2 cores). Keyed by module path, dealt round-robin: the
+# first, third, ... to the first process. The modules of the SLURM cluster, the Ray head and the
+# shared server (session fixtures: one set a process) share the first process, and the two shares
+# take about as long.
 LONG_FIRST = (
     "tests/sweep/test_docs_clusters.py",
-    "tests/sweep/test_sweep.py",
-    "tests/sweep/test_reuse.py",
-    "tests/sweep/test_slurm.py",
-    "tests/training/test_ranks_equal.py",
-    "tests/sweep/test_shared_server.py",
-    "tests/sweep/test_server.py",
     "tests/sweep/test_interrupt.py",
+    "tests/sweep/test_slurm.py",
+    "tests/sweep/test_sweep.py",
     "tests/sweep/test_ray.py",
+    "tests/sweep/test_server.py",
+    "tests/sweep/test_shared_server.py",
+    "tests/sweep/test_reuse.py",
+    "tests/training/test_ranks_equal.py",
+    "tests/sweep/test_paper.py",
+    "tests/sweep/test_front.py",
 )
 
 
 def _run_long_first(items) -> None:
     """Reorder in place so that each of pytest-xdist's processes starts with its share of the
-    :data:`LONG_FIRST` modules (dealt round-robin, longest first), then its share of the rest:
+    :data:`LONG_FIRST` modules (dealt round-robin, in that order), then its share of the rest:
     ``worksteal`` hands each process an equal contiguous run of the list first. A module's tests stay
     together and in order (its module fixtures are set up once)."""
     import os

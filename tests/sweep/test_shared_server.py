@@ -10,24 +10,25 @@ from mtlpose.data.format import read_split
 from mtlpose.sweep import tracking
 from tests.helpers.sweeps import TINY, launch
 
-CELLS = 8
+CELLS = 4
 
 
 @pytest.mark.integration
 @pytest.mark.slow
-def test_eight_cells_side_by_side_log_every_step_through_the_shared_server(shared_server, toy_root, tmp_path):
-    """Eight jobs at once (``local_parallel``, eight processes), each logging its losses and weights
-    at every step as a user of the server (``MLFLOW_TRACKING_USERNAME`` / ``_PASSWORD``): every cell
-    FINISHED, and every step of every per-step metric of every cell is in its history, once."""
+def test_cells_side_by_side_log_every_step_through_the_shared_server(shared_server, toy_root, tmp_path):
+    """Four jobs at once (``local_parallel``, four processes: twice the test machine's cores), each
+    logging its losses and weights at every step as a user of the server
+    (``MLFLOW_TRACKING_USERNAME`` / ``_PASSWORD``): every cell FINISHED, and every step of every
+    per-step metric of every cell is in its history, once."""
     steps = len(read_split(toy_root, "train")) // 4  # an epoch of the whole train split, batch 4
     t0 = time.time()
     out = launch(
-        tmp_path / "eight",
+        tmp_path / "four",
         shared_server.uri,
-        "tasks=pb,ps,pbs,ph",
+        "tasks=pbs,ph",
         "weighting=ew,rlw",
         f"data.root={toy_root}",
-        "tracking.experiment_name=shared-eight",
+        "tracking.experiment_name=shared-four",
         "hydra/launcher=local_parallel",
         f"hydra.launcher.n_jobs={CELLS}",
         extra=[
@@ -40,12 +41,12 @@ def test_eight_cells_side_by_side_log_every_step_through_the_shared_server(share
     wall = time.time() - t0
     assert f"{CELLS} jobs, {CELLS} at a time" in out and f"{CELLS} cells, 0 failed" in out, out[-3000:]
     client = tracking.client_for(shared_server.uri)  # as the same user (the test's environment: below)
-    exp_id = tracking.experiment_id(client, "shared-eight")
-    parent = tracking.find_parent(client, exp_id, "eight")
+    exp_id = tracking.experiment_id(client, "shared-four")
+    parent = tracking.find_parent(client, exp_id, "four")
     cells = tracking.children(client, exp_id, parent)
     assert client.get_run(parent).info.status == "FINISHED"
     assert sorted(r.info.run_name for r in cells) == sorted(
-        f"{t}-{w}-s0" for t in ("pb", "ps", "pbs", "ph") for w in ("ew", "rlw")
+        f"{t}-{w}-s0" for t in ("pbs", "ph") for w in ("ew", "rlw")
     )
     points = 0
     for r in cells:
@@ -58,8 +59,8 @@ def test_eight_cells_side_by_side_log_every_step_through_the_shared_server(share
             history = client.get_metric_history(r.info.run_id, key)
             assert sorted(m.step for m in history) == list(range(steps)), (r.info.run_name, key)
             points += len(history)
-    # pb, ps, ph: 5 per-step metrics each (the loss, each task's loss and weight); pbs: 7; two strategies
-    assert points == 2 * (3 * 5 + 7) * steps, points
+    # ph: 5 per-step metrics (the loss, each task's loss and weight); pbs: 7; two strategies
+    assert points == 2 * (5 + 7) * steps, points
     print(f"{CELLS} cells side by side: {points} step metrics through the server, sweep {wall:.0f} s")
 
 
