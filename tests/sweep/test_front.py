@@ -260,8 +260,8 @@ hydra:
 def test_a_front_launch_adds_to_the_grid_and_its_report(toy, tmp_path):
     """The real launches: a grid (PH-EW, PH-RLW), then a front of one fixed weight and RLW's twin,
     whose weights are RLW's logged mean; the grid stays the experiment's latest sweep and its report
-    gains the front; a relaunch reuses both cells; a front whose twin's cell is missing stops before
-    any job, naming it."""
+    gains the front; a relaunch reuses both cells (a front without its grid's cells is refused before
+    any job: the tests above)."""
     from tests.helpers.sweeps import launch
     from tests.stores import empty_store
 
@@ -300,7 +300,3 @@ def test_a_front_launch_adds_to_the_grid_and_its_report(toy, tmp_path):
 
     log = launch(tmp_path / "again", uri, data, search, grid="front_tiny")
     assert "Epoch 0" not in log and log.count("reused") >= 2, log[-3000:]
-
-    empty = empty_store(tmp_path / "empty.db")  # no grid sweep in it
-    log = launch(tmp_path / "none", empty, data, search, grid="front_tiny", rc=1)
-    assert "has none: run the grid first" in log and "ph-static-s0" not in log

@@ -48,10 +48,9 @@ def test_reuse_option_is_checked_at_composition(make_cfg):
 @pytest.mark.integration
 @pytest.mark.slow
 def test_a_relaunch_trains_again_what_other_code_or_data_trained(tmp_path):
-    """One cell, launched five times into one store: unchanged (reused); after the code that trained
-    it changed (its run's code hash, as another commit writes it) and after a re-render (trained
-    again, the reason on the console); under reuse=config (reused though the data changed) and
-    reuse=never (trained)."""
+    """One cell, launched five times into one store: after the code that trained it changed (its
+    run's code hash, as another commit writes it) and after a re-render (trained again, the reason
+    on the console); under reuse=config (reused though the data changed) and reuse=never (trained)."""
     data = write_toy_dataset(tmp_path / "data")
     uri = empty_store(tmp_path / "mlflow.db")
     client = tracking.client_for(uri)
@@ -64,13 +63,11 @@ def test_a_relaunch_trains_again_what_other_code_or_data_trained(tmp_path):
 
     _, first = run("a")
     assert first.data.tags["code_hash"] == code_hash() and first.data.tags["data_hash"] == fingerprint(data)
-    log, again = run("b")
-    assert again.data.tags["reused_from"] == first.info.run_id and "reused" in log
-    for r in (first, again):  # the runs as another version of the code recorded them
-        client.set_tag(r.info.run_id, "code_hash", "0123456789abcdef")
+    # (a relaunch of unchanged code on unchanged data reuses: tests/sweep/test_sweep.py's grid)
+    client.set_tag(first.info.run_id, "code_hash", "0123456789abcdef")  # as another version recorded it
     log, other_code = run("c")
     assert "reused_from" not in other_code.data.tags and other_code.info.status == "FINISHED"
-    assert f"trained again: code changed since run {again.info.run_id}" in log, log[-2000:]
+    assert f"trained again: code changed since run {first.info.run_id}" in log, log[-2000:]
     write_toy_dataset(data, seed=1)  # re-rendered in place
     log, other_data = run("d")
     assert "reused_from" not in other_data.data.tags

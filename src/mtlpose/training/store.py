@@ -8,6 +8,7 @@ Writes in a training's hot path run :func:`uninterrupted`, so an interrupt lands
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import time
@@ -211,7 +212,26 @@ def _create_store(db: Path) -> None:
         private.unlink(missing_ok=True)
 
 
+@functools.cache
 def _schema_head() -> str | None:
+    """MLflow's latest schema revision: the one revision of its migration scripts that no other
+    script names as its ``down_revision``, read from their text. Alembic's own answer imports all
+    of them (1.5 s, in every process that opens a store: a sweep's launch and each of its jobs);
+    where the text does not give one head, it is asked."""
+    import re
+
+    import mlflow.store.db_migrations as migrations
+
+    ids: dict[str, str | None] = {}
+    for script in Path(migrations.__path__[0], "versions").glob("*.py"):
+        text = script.read_text()
+        rev = re.search(r'^revision\s*=\s*["\']([0-9a-f]+)["\']', text, re.M)
+        down = re.search(r'^down_revision\s*=\s*(?:["\']([0-9a-f]+)["\']|None)', text, re.M)
+        if rev and down:
+            ids[rev.group(1)] = down.group(1)
+    heads = set(ids) - set(ids.values())
+    if len(heads) == 1:
+        return heads.pop()
     try:
         from mlflow.store.db.utils import _get_latest_schema_revision
 
