@@ -28,6 +28,16 @@ def toy_root(tmp_path_factory):
     return write_toy_dataset(tmp_path_factory.mktemp("toy") / "ds")
 
 
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """A real MLflow tracking store (sqlite) shared by a test module; migrations run once."""
+    from mtlpose.record.store import client_for
+    from tests.stores import empty_store
+
+    uri = empty_store(tmp_path_factory.mktemp("mlflow") / "mlflow.db")
+    return uri, client_for(uri)
+
+
 @pytest.fixture(scope="session")
 def speedplus_root(tmp_path_factory):
     """A SPEED+-layout copy of 40 of our renders (192 x 120, SPEED+'s lens, grayscale JPEG), see

@@ -19,7 +19,7 @@ def empty_store(db: str | Path) -> str:
     """The URI of an empty, migrated sqlite store at ``db`` (a database file path; kept if it exists)."""
     global _template
     if _template is None:
-        from mtlpose.training import store
+        from mtlpose.record import store
 
         folder = Path(tempfile.mkdtemp(prefix="mtlpose-store-"))
         atexit.register(shutil.rmtree, folder, ignore_errors=True)

@@ -100,3 +100,34 @@ def test_no_two_modules_import_each_other_even_in_functions():
         if a < b and a in graph.get(b, ()) and not b.startswith(a + ".") and not a.startswith(b + ".")
     )
     assert not pairs, pairs
+
+
+def test_the_record_imports_neither_training_nor_the_sweep():
+    """One package for a run's record (the store, a config's identity, the cells' runs), which
+    training and the sweep both import: it imports neither, even inside functions."""
+    modules = _modules()
+    for name, path in modules.items():
+        if not name.startswith("mtlpose.record"):
+            continue
+        tree = ast.parse(path.read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        above = {i for i in imported if i.startswith(("mtlpose.training", "mtlpose.sweep"))}
+        assert not above, (name, above)
+    assert {"mtlpose.record.store", "mtlpose.record.identity", "mtlpose.record.tracking"} <= set(modules)
+
+
+def test_no_test_module_imports_another_or_a_conftest():
+    """What tests share lives in tests/helpers/ (or a package's own non-test module): a test module
+    imported by another would run its tests twice and hide the dependency."""
+    tests = ROOT / "tests"
+    for path in tests.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        bad = {
+            n
+            for n in names
+            if n.startswith("tests") and n.rsplit(".", 1)[-1].startswith(("test_", "conftest"))
+        }
+        assert not bad, (str(path.relative_to(ROOT)), bad)

@@ -75,3 +75,56 @@ def test_the_callbacks_config_writes_where_the_run_reads():
     assert ckpt["dirpath"] == f"${{paths.output_dir}}/{runs.LAST_CHECKPOINT.parent}"
     assert ckpt["save_last"] and runs.LAST_CHECKPOINT.parent == Path(runs.CHECKPOINTS_DIR)
     assert ModelCheckpoint.CHECKPOINT_NAME_LAST + ModelCheckpoint.FILE_EXTENSION == runs.LAST_CHECKPOINT.name
+
+
+def test_the_params_config_writes_every_param_the_report_reads(tmp_path):
+    """conf/callbacks' params spell the config's params the report's header reads (runs'), and the
+    dataset's description writes runs' names for a render's settings."""
+    import json
+
+    from mtlpose.data.format import RENDER_SETTINGS, describe
+
+    params = OmegaConf.to_container(compose("train").callbacks, resolve=False)["params"]["params"]
+    assert set(runs.CONFIG_PARAMS) <= set(params), set(runs.CONFIG_PARAMS) - set(params)
+    settings = {"poses": {"mode": "random", "range_m": [3, 6]}, "num_images": 7, "write_resolution": 96}
+    (tmp_path / RENDER_SETTINGS).write_text(json.dumps(settings))
+    described = describe(tmp_path)
+    assert described[runs.PARAM_POSES].startswith("random poses, 3-6 m")
+    assert described[runs.PARAM_IMAGES] == "7 at 96 px"
+
+
+def test_the_status_line_is_written_and_read_with_runs_keys():
+    """Every key a job's status line is written with (the job, a lost SLURM job's launcher) and read
+    by (the console, the launch) is one of :class:`mtlpose.runs.StatusLine`'s."""
+    import ast
+
+    keys = set(runs.StatusLine.__annotations__)
+    sweep = SRC / "sweep"
+    written, read = set(), set()
+    for name in ("job.py", "slurm.py"):
+        for node in ast.walk(ast.parse((sweep / name).read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "update":
+                if getattr(node.func.value, "attr", getattr(node.func.value, "id", "")) == "status":
+                    written |= {k.arg for k in node.keywords}
+            if (
+                isinstance(node, ast.Subscript)
+                and getattr(node.value, "attr", getattr(node.value, "id", "")) == "status"
+            ):
+                if isinstance(node.slice, ast.Constant):
+                    written.add(node.slice.value)
+            if isinstance(node, ast.AnnAssign) and isinstance(node.value, ast.Dict):
+                written |= {k.value for k in node.value.keys if isinstance(k, ast.Constant)}
+    for node in ast.walk(ast.parse((sweep / "console.py").read_text())):
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "get":
+            if (
+                getattr(node.func.value, "id", "") in ("cell", "c")
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+            ):
+                read.add(node.args[0].value)
+    assert {"status", "run_id", "wall_s", "heads"} <= written and {"status", "heads", "name"} <= read, (
+        written,
+        read,
+    )
+    assert written - keys == set() and read - keys == set(), (written - keys, read - keys)
+    assert runs.RESUMED_FROM_EPOCH in keys

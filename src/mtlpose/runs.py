@@ -25,6 +25,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypedDict
 
 __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "ACTING_SHARE",
@@ -33,6 +34,7 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "CODE_HASH",
     "CONFIG_ARTIFACT",
     "CONFIG_HASH",
+    "CONFIG_PARAMS",
     "Cell",
     "DATA_CHANGED",
     "DATA_HASH",
@@ -54,6 +56,9 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "LAST_CHECKPOINT",
     "LAUNCHER_ENV",
     "METRICS_FILE",
+    "PARAM_BACKBONE_WEIGHTS",
+    "PARAM_IMAGES",
+    "PARAM_POSES",
     "PARENT",
     "PARENT_ENV",
     "PER_IMAGE",
@@ -63,6 +68,8 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "PROFILE_NOTE",
     "QUALITATIVE",
     "REPORT_DIR",
+    "REPORT_HTML",
+    "REPORT_MD",
     "RESUMED_FROM_EPOCH",
     "REUSED_FROM",
     "RUN_ID_FILE",
@@ -77,6 +84,7 @@ __all__ = [  # every name another module reads (tests/test_runs.py checks)
     "SWEEP_ID",
     "SWEEP_KIND",
     "SWEEP_WALL",
+    "StatusLine",
     "TASKS",
     "TASK_META",
     "TEST_DOMAINS",
@@ -135,6 +143,15 @@ RUN_ID_FILE = "mlflow_run_id.txt"  # in the run's output folder, beside checkpoi
 CONFIG_ARTIFACT = "config/config.yaml"  # the run's resolved config
 ERROR_ARTIFACT = "error.txt"  # a FAILED run's traceback
 REPORT_DIR = "report"  # the report's folder: in the sweep's output folder and on the parent run
+REPORT_MD, REPORT_HTML = "report.md", "report.html"  # the report's page, in REPORT_DIR
+
+# -- the run's params the report reads (its header: what a sweep trained) --------------------------
+# conf/callbacks/default.yaml writes the config's (tests/test_runs.py holds them equal), and
+# mtlpose.data.format.describe the dataset's; mtlpose.training.callbacks adds the backbone's weights.
+
+PARAM_POSES, PARAM_IMAGES = "data/poses", "data/images"  # the dataset's (its render settings)
+PARAM_BACKBONE_WEIGHTS = "backbone_weights"  # where the backbone's weights came from
+CONFIG_PARAMS = ("data_root", "image_size", "backbone", "freeze", "epochs", "batch_size", "lr")
 
 
 # -- test sets and outputs ---------------------------------------------------------------------
@@ -382,7 +399,7 @@ class Cell:
     note: str = ""
     test_domains: str = ""  # comma-separated, when the test has named domains (SPEED+)
     stop_after: str = ""  # a check cell: the share of the schedule it trains (cfg.stop_after)
-    code_hash: str = ""  # the training code's sources (mtlpose.training.cell.code_hash)
+    code_hash: str = ""  # the training code's sources (mtlpose.record.identity.code_hash)
     data_hash: str = ""  # the dataset's labels and settings (mtlpose.data.format.fingerprint)
     fixed_weights: str = ""  # a fixed-weight cell's weights, "P=1,H=0.25" (format_weights)
     held_of: str = ""  # a held-fixed twin's strategy
@@ -422,6 +439,25 @@ class Cell:
     def pose_outputs(self) -> list[str]:
         """The cell's pose outputs (``P``, ``lightbox/H``), from its tags' values."""
         return pose_outputs(read_task_meta(self.task_meta), split_domains(self.test_domains))
+
+
+# -- a job's status line in the sweep folder --------------------------------------------------
+
+
+class StatusLine(TypedDict, total=False):
+    """A job's status line (``<sweep folder>/.cells/<parent run>/<job>.json``): the job writes it as
+    it ends (for a SLURM job lost before it could, the launcher does), the sweep's console reads it
+    (tests/test_runs.py holds the writers and the reader to these keys)."""
+
+    job: int  # the job's number in the launch
+    status: str  # FINISHED, FAILED, KILLED, REUSED or SKIPPED
+    name: str  # the cell's run name
+    run_id: str
+    note: str  # why it failed, was killed or was not trained
+    heads: dict  # pose output -> (median, lo, hi)
+    wall_s: float
+    retrained: str  # why a cell that could have been reused trained again
+    resumed_from_epoch: int
 
 
 # -- the sweep's environment variables --------------------------------------------------------

@@ -5,7 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import experiment_id
 from tests.overrides import TINY_MODEL
 
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
@@ -54,7 +55,7 @@ def launch(sweep_dir, uri, *overrides, grid="quick", extra=TINY, env=None, rc=0)
 
 
 def sweep_runs(client, sweep_id):
-    exp_id = tracking.experiment_id(client, "it")
+    exp_id = experiment_id(client, "it")
     parent = tracking.find_parent(client, exp_id, sweep_id)
     assert parent, f"no parent run for {sweep_id}"
     return client.get_run(parent), {
@@ -68,7 +69,7 @@ def runs_by_name(client, sweep_id):
     ``ph-ew-s0-stop34``) less the strategy of a single-task cell (``h-s0``), which is named after
     whichever strategy listing it started first."""
     parent, _ = sweep_runs(client, sweep_id)
-    kids = tracking.children(client, tracking.experiment_id(client, "it"), parent.info.run_id)
+    kids = tracking.children(client, experiment_id(client, "it"), parent.info.run_id)
 
     def name(r):
         if r.data.tags["single_task"] != "true":

@@ -12,18 +12,8 @@ import pytest
 
 from tests.helpers import slurm
 from tests.helpers.processes import free_ports
-from tests.stores import empty_store
 
 RAY = str(Path(sys.executable).parent / "ray")
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    """A real MLflow tracking store (sqlite) shared by a test module; migrations run once."""
-    from mtlpose.sweep import tracking
-
-    uri = empty_store(tmp_path_factory.mktemp("mlflow") / "mlflow.db")
-    return uri, tracking.client_for(uri)
 
 
 @pytest.fixture(scope="session")

@@ -4,7 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mtlpose.sweep import report, tracking
+from mtlpose import runs
+from mtlpose.record.store import experiment_id
+from mtlpose.sweep import report
 from mtlpose.sweep.report import stats
 from mtlpose.sweep.report.claims import EQUIVALENCE_PCT, RULES, detectable, verdict
 from mtlpose.sweep.report.stats import Interval
@@ -37,8 +39,8 @@ def _record(client, name: str, s_on_p: float) -> tuple[str, str]:
     seed shift of 1 % and per-image noise of 2 % (so every effect above is far outside the noise)."""
     rng = np.random.default_rng(0)
     difficulty = rng.lognormal(-1.5, 0.5, 80)
-    exp_id = tracking.experiment_id(client, name)
-    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": name, "grid/weighting": ",".join(STRATEGIES)}
+    exp_id = experiment_id(client, name)
+    tags = {"kind": runs.SWEEP_KIND, "sweep_id": name, "grid/weighting": ",".join(STRATEGIES)}
     parent = client.create_run(exp_id, tags=tags).info.run_id
     for tasks in GRID:
         for w, fw in STRATEGIES.items():

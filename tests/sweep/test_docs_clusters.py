@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
 from tests.helpers import docs, slurm, tracking_server
 from tests.helpers.postgres import Postgres, missing
 from tests.helpers.sweeps import PAPER_SHRUNK
@@ -185,8 +186,8 @@ def _check_launch(session, cluster, server, command: str, log: str, i: int) -> N
         log = next(session.cwd.glob(f"shared/grid-{job}.log")).read_text()
         assert state == "COMPLETED", log[-3000:]
     assert "1 cells, 0 failed (1 trained)" in log, f"{command}\n{log[-3000:]}"
-    client = tracking.client_for(server.uri)
-    exp_id = tracking.experiment_id(client, f"docs-{i}")
+    client = client_for(server.uri)
+    exp_id = experiment_id(client, f"docs-{i}")
     parent = tracking.latest_parent(client, exp_id)
     (cell,) = tracking.children(client, exp_id, parent)
     assert len(client.search_runs([exp_id])) == 2, command  # the parent and the cell: no rank's own run

@@ -6,7 +6,9 @@ import pandas as pd
 import pytest
 
 from mtlpose import runs
-from mtlpose.sweep import console, front, report, tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
+from mtlpose.sweep import console, front, report
 from mtlpose.sweep.report.claims import verdict
 from mtlpose.sweep.report.stats import Interval
 from tests.helpers.configs import compose_config
@@ -139,7 +141,7 @@ def _report(client, exp_id, parent, out):
 
 def test_the_front_in_the_report_says_which_strategy_buys_what(store, tmp_path):
     _, client = store
-    exp_id = tracking.experiment_id(client, "front-known")
+    exp_id = experiment_id(client, "front-known")
     scores = _Scores()
     grid = _grid(client, exp_id, scores)
     before = _report(client, exp_id, grid, tmp_path / "before")
@@ -180,7 +182,7 @@ def test_the_front_in_the_report_says_which_strategy_buys_what(store, tmp_path):
 
 def test_one_weight_of_s_that_leaves_p_alone_contradicts_s_hurts_p_at_every_weight(store, tmp_path):
     _, client = store
-    exp_id = tracking.experiment_id(client, "front-light-s")
+    exp_id = experiment_id(client, "front-light-s")
     scores = _Scores()
     grid = _grid(client, exp_id, scores)
     _front(client, exp_id, scores, grid, ps_factor=lambda r: 1.0 if r < 0.02 else 1.3)
@@ -191,7 +193,7 @@ def test_one_weight_of_s_that_leaves_p_alone_contradicts_s_hurts_p_at_every_weig
 
 def test_a_front_launch_stops_naming_the_grid_cells_it_lacks(store):
     _, client = store
-    exp_id = tracking.experiment_id(client, "front-missing")
+    exp_id = experiment_id(client, "front-missing")
     cfg = compose_config("train", ["sweep=front", "tracking.experiment_name=front-missing"])
     from hydra.core.hydra_config import HydraConfig
 
@@ -216,7 +218,7 @@ def test_a_front_launch_stops_naming_the_grid_cells_it_lacks(store):
 
 def test_a_twin_holds_the_mean_weights_of_the_cell_that_trained(store, monkeypatch):
     uri, client = store
-    exp_id = tracking.experiment_id(client, "front-twin")
+    exp_id = experiment_id(client, "front-twin")
     tags = {runs.KIND: runs.SWEEP_KIND, runs.SWEEP_ID: "old"}
     first = client.create_run(exp_id, tags=tags).info.run_id
     trained = child_run(client, exp_id, first, "ph", "rlw", 0, {})
@@ -266,10 +268,10 @@ def test_a_front_launch_adds_to_the_grid_and_its_report(toy, tmp_path):
     from tests.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
+    client = client_for(uri)
     data = f"data.root={toy['masks']}"
     launch(tmp_path / "grid", uri, "tasks=ph", "weighting=ew,rlw", data)
-    exp_id = tracking.experiment_id(client, "it")
+    exp_id = experiment_id(client, "it")
     grid = tracking.latest_parent(client, exp_id)
     rlw = next(r for r in tracking.children(client, exp_id, grid) if r.data.tags[runs.WEIGHTING] == "rlw")
     conf = tmp_path / "conf" / "sweep"

@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
 from tests.helpers.processes import session_processes
 from tests.helpers.sweeps import TINY, TRAIN, sweep_runs
 from tests.stores import empty_store
@@ -57,7 +58,7 @@ def _wait_until(cond, timeout_s, what, proc=None):
 
 def _training(client, n=1):
     """Whether ``n`` cells of the latest launch have logged a training step."""
-    exp_id = tracking.experiment_id(client, "it")
+    exp_id = experiment_id(client, "it")
     parent = tracking.latest_parent(client, exp_id)
     kids = tracking.children(client, exp_id, parent) if parent else []
     return sum(1 for k in kids if any(m.startswith("train/") for m in k.data.metrics)) >= n
@@ -93,8 +94,8 @@ CASES = {
 def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):
     launcher, signum, group = CASES[case]
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
-    tracking.experiment_id(client, "it")
+    client = client_for(uri)
+    experiment_id(client, "it")
     parallel = launcher != "local"
     proc = _start(
         tmp_path, uri, *ENDLESS, "tasks=ph,hb,pb", "weighting=ew", f"data.root={toy['masks']}",
@@ -122,8 +123,8 @@ def test_a_signal_stops_the_whole_sweep(case, toy, tmp_path):
 def test_workers_of_a_killed_launcher_stop_themselves(toy, tmp_path):
     """SIGKILL: the launcher cleans nothing up; its workers notice and end, their runs KILLED."""
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
-    tracking.experiment_id(client, "it")
+    client = client_for(uri)
+    experiment_id(client, "it")
     proc = _start(tmp_path, uri, *ENDLESS, "tasks=ph,hb,pb", "weighting=ew", f"data.root={toy['masks']}")
     _wait_until(lambda: _training(client, 2), 150, "cells training", proc)
     _stop(proc, lambda: proc.send_signal(signal.SIGKILL), within_s=30)
@@ -137,8 +138,8 @@ def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):
     the same folder: H reused with the original's numbers and interval, PH resumed and finished,
     the console shows this launch's two jobs and a summary that agrees with them."""
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
-    exp_id = tracking.experiment_id(client, "it")
+    client = client_for(uri)
+    exp_id = experiment_id(client, "it")
     args = [
         "trainer.max_epochs=100000",
         "++trainer.max_time=00:00:00:08",  # each cell trains 8 s
@@ -195,13 +196,13 @@ def test_relaunch_shows_its_own_jobs_resumes_and_reuses(toy, tmp_path):
 def _open_store(uri, barrier, errors):
     try:
         barrier.wait(timeout=60)
-        tracking.client_for(uri).search_experiments()  # a job's first call: opens the store
+        client_for(uri).search_experiments()  # a job's first call: opens the store
     except Exception as e:  # noqa: BLE001
         errors.put(f"{type(e).__name__}: {e}")
 
 
 def test_four_jobs_open_a_new_store_at_once(tmp_path):
-    """The code path every job takes on a new sqlite store (tracking.client_for: create and migrate),
+    """The code path every job takes on a new sqlite store (client_for: create and migrate),
     from 4 processes released together, 10 times: no failure."""
     ctx = mp.get_context("fork")
     for i in range(10):
@@ -217,7 +218,7 @@ def test_four_jobs_open_a_new_store_at_once(tmp_path):
         while not errors.empty():
             found.append(errors.get())
         assert not found, (i, found)
-        assert tracking.client_for(uri).search_experiments()
+        assert client_for(uri).search_experiments()
 
 
 def _outside_client(uri, barrier, errors):
@@ -235,8 +236,8 @@ def _sweep_setup(uri, barrier, errors):
     """What a sweep's start does to the store: open it, its experiment, the parent run."""
     try:
         barrier.wait(timeout=60)
-        client = tracking.client_for(uri)
-        client.create_run(tracking.experiment_id(client, "it"))
+        client = client_for(uri)
+        client.create_run(experiment_id(client, "it"))
     except Exception as e:  # noqa: BLE001
         errors.put(f"sweep: {type(e).__name__}: {e}")
 
@@ -257,9 +258,4 @@ def test_an_outside_client_opening_a_new_store_as_the_sweep_starts_breaks_neithe
         while not errors.empty():
             found.append(errors.get())
         assert not found and [p.exitcode for p in procs] == [0, 0], (i, found)
-        assert (
-            len(
-                tracking.client_for(uri).search_runs([tracking.experiment_id(tracking.client_for(uri), "it")])
-            )
-            == 1
-        )
+        assert len(client_for(uri).search_runs([experiment_id(client_for(uri), "it")])) == 1

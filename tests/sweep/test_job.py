@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from mtlpose.record.store import RUN_ID_FILE, client_for, experiment_id
 from mtlpose.runs import SWEEP_ENV
-from mtlpose.sweep import job, tracking
+from mtlpose.sweep import job
 from mtlpose.sweep.console import CELLS_DIR
 from tests.helpers.configs import compose_config
 from tests.stores import empty_store
@@ -45,11 +46,11 @@ def stores(tmp_path):
 
 def _interrupted_cell(out: Path, uri: str) -> str:
     """A cell folder as an interrupted training leaves it: a checkpoint and the id of its run in ``uri``."""
-    client = tracking.client_for(uri)
-    run_id = client.create_run(tracking.experiment_id(client, "jobs")).info.run_id
+    client = client_for(uri)
+    run_id = client.create_run(experiment_id(client, "jobs")).info.run_id
     (out / "checkpoints").mkdir(parents=True)
     (out / "checkpoints" / "last.ckpt").write_bytes(b"")
-    (out / tracking.RUN_ID_FILE).write_text(run_id)
+    (out / RUN_ID_FILE).write_text(run_id)
     return run_id
 
 
@@ -61,16 +62,16 @@ def test_relaunch_into_another_store_trains_in_a_new_run(job_cfg, stores, tmp_pa
     seen = []
 
     def fake_train(cfg, run_id):
-        seen.append((run_id, (out / tracking.RUN_ID_FILE).read_text()))
+        seen.append((run_id, (out / RUN_ID_FILE).read_text()))
         return {"test/P/speed_median": 0.5}
 
     with caplog.at_level(logging.WARNING):
         assert job.run_cell(cfg, fake_train) == 0.5
     ((run_id, in_file),) = seen
     assert run_id != stale and in_file == run_id  # training resumes into the new run
-    assert tracking.client_for(stores[1]).get_run(run_id).info.status == "FINISHED"
+    assert client_for(stores[1]).get_run(run_id).info.status == "FINISHED"
     warning = next(r.getMessage() for r in caplog.records if stale in r.getMessage())
-    assert str(out / tracking.RUN_ID_FILE) in warning and stores[1] in warning
+    assert str(out / RUN_ID_FILE) in warning and stores[1] in warning
     if multirun:
         status = json.loads((tmp_path / "sweep" / CELLS_DIR / "0.json").read_text())
         assert status["status"] == "FINISHED" and status["run_id"] == run_id
@@ -78,7 +79,7 @@ def test_relaunch_into_another_store_trains_in_a_new_run(job_cfg, stores, tmp_pa
 
 def _failing_train(uri):
     def train(cfg, run_id):
-        tracking.client_for(uri).delete_run(run_id)  # the store loses the run: recording FAILED fails
+        client_for(uri).delete_run(run_id)  # the store loses the run: recording FAILED fails
         raise FloatingPointError("loss is NaN")
 
     return train
@@ -109,14 +110,14 @@ def test_a_finished_cell_started_again_in_its_folder_is_reused_not_retrained(
     out = tmp_path / "cell"
     cfg = job_cfg(stores[0], multirun=multirun)
     assert job.run_cell(cfg, lambda cfg, run_id: {"test/P/speed_median": 0.5}) == 0.5
-    assert (out / tracking.RUN_ID_FILE).is_file() and not (out / "checkpoints").exists()
+    assert (out / RUN_ID_FILE).is_file() and not (out / "checkpoints").exists()
 
     def must_not_train(cfg, run_id):
         raise AssertionError("a finished cell was trained again")
 
     job.run_cell(job_cfg(stores[0], multirun=multirun), must_not_train)
-    client = tracking.client_for(stores[0])
-    runs = client.search_runs([tracking.experiment_id(client, "jobs")])
+    client = client_for(stores[0])
+    runs = client.search_runs([experiment_id(client, "jobs")])
     assert sorted(r.info.status for r in runs) == ["FINISHED", "FINISHED"]
     assert sum("reused_from" in r.data.tags for r in runs) == 1
 
@@ -128,8 +129,8 @@ def test_an_interrupt_during_a_store_write_is_raised_when_the_write_is_done(tmp_
     import os
     import signal
 
+    from mtlpose.record.store import uninterrupted
     from mtlpose.training.callbacks import RunLogger
-    from mtlpose.training.store import uninterrupted
 
     old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
     try:
@@ -159,7 +160,7 @@ def test_an_interrupt_during_a_store_write_is_raised_when_the_write_is_done(tmp_
         with pytest.raises(KeyboardInterrupt):
             logger.log_metrics({"train/loss": 1.0}, step=0)
         assert done[-1] == "logged"
-        history = tracking.client_for(uri).get_metric_history(logger.run_id, "train/loss")
+        history = client_for(uri).get_metric_history(logger.run_id, "train/loss")
         assert [m.value for m in history] == [1.0]
     finally:
         for s, h in old.items():

@@ -94,13 +94,14 @@ def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
     import time
 
     from mtlpose import runs
-    from mtlpose.sweep import console, tracking
+    from mtlpose.record.store import client_for, experiment_id
+    from mtlpose.sweep import console
     from mtlpose.sweep.launch_hooks import SweepCallback
     from tests.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
-    exp_id = tracking.experiment_id(client, "it")
+    client = client_for(uri)
+    exp_id = experiment_id(client, "it")
     parent = client.create_run(exp_id).info.run_id
     cells = {
         name: client.create_run(exp_id, tags={runs.PARENT: parent, runs.RUN_NAME: name}).info.run_id

@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.paths import CONF
-from mtlpose.sweep import tracking
+from mtlpose.record.store import client_for
 from tests.helpers.sweeps import PAPER_SHRUNK, launch, runs_by_name
 from tests.stores import empty_store
 
@@ -46,7 +46,7 @@ def test_the_paper_profile_shrunk_trains_every_cell_with_its_outputs(tmp_path):
         extra=PAPER_SHRUNK,
     )
     assert "0 failed" in log, log[-3000:]
-    client = tracking.client_for(uri)
+    client = client_for(uri)
     parent, kids = runs_by_name(client, "s")
     assert sorted(kids) == ["p-s0", "p-s1", "ph-ew-s0", "ph-ew-s0-stop34", "ph-ew-s0-stop67", "ph-ew-s1"]
     for name, r in kids.items():

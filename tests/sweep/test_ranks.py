@@ -7,7 +7,7 @@ import threading
 import pytest
 
 from mtlpose.data.format import read_split
-from mtlpose.sweep import tracking
+from mtlpose.record.store import client_for, experiment_id
 from mtlpose.sweep.ranks import Ranks
 from tests.helpers.sweeps import launch, sweep_runs
 from tests.stores import empty_store
@@ -45,9 +45,9 @@ def test_two_launcher_tasks_train_one_cell_with_one_run(toy_root, tmp_path):
         "trainer.accelerator=cpu",
         "++trainer.limit_train_batches=1.0",
     )
-    client = tracking.client_for(uri)
+    client = client_for(uri)
     _, kids = sweep_runs(client, "s")
-    exp = tracking.experiment_id(client, "it")
+    exp = experiment_id(client, "it")
     assert len(client.search_runs([exp], max_results=50)) == 2  # the parent and one cell: no rank's own
     (cell,) = kids.values()
     assert cell.info.status == "FINISHED", cell.data.tags.get("error")

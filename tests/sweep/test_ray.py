@@ -9,7 +9,8 @@ import pytest
 from omegaconf import OmegaConf
 
 from mtlpose.data.toy import write_toy_dataset
-from mtlpose.sweep import ray_check, tracking
+from mtlpose.record.store import client_for
+from mtlpose.sweep import ray_check
 from tests.helpers.sweeps import launch, sweep_runs
 
 
@@ -48,7 +49,7 @@ def test_a_grid_runs_on_a_ray_cluster_with_the_shared_servers_credentials(
     assert "3 cells, 1 failed (2 trained, 1 failed)" in log and "1 FAILED cell: exit status 1" in log, log[
         -3000:
     ]
-    parent, kids = sweep_runs(tracking.client_for(shared_server.uri), "s")
+    parent, kids = sweep_runs(client_for(shared_server.uri), "s")
     assert parent.info.status == "FINISHED" and sorted(kids) == ["h-ew", "hs-ew", "ph-ew"]
     assert kids.pop("hs-ew").info.status == "FAILED"
     for name, r in kids.items():
@@ -95,7 +96,7 @@ def test_a_ray_head_that_does_not_answer_fails_in_seconds(shared_server, tmp_pat
     assert f"{ray_check.SETTING}={address}: no Ray cluster answers" in err
     assert "Traceback" not in err and err.count("no Ray cluster answers") == 1
     assert wall < 30, wall
-    client = tracking.client_for(shared_server.uri)
+    client = client_for(shared_server.uri)
     exp = client.get_experiment_by_name("ray-unanswered")
     assert exp is None or not client.search_runs([exp.experiment_id])
 

@@ -8,15 +8,16 @@ import pytest
 from scipy import stats
 
 from mtlpose import runs
-from mtlpose.sweep import report, tracking
+from mtlpose.record.store import client_for, experiment_id
+from mtlpose.sweep import report
 from mtlpose.sweep.report import stats as boot
 from tests.helpers.mlflow_runs import cell_tags, child_run, log_per_image
 from tests.stores import empty_store
 
 
 def _sweep(client, name, seeds=(0,)):
-    exp_id = tracking.experiment_id(client, name)
-    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": name, "grid/weighting": "ew,rlw,dwa,gradnorm"}
+    exp_id = experiment_id(client, name)
+    tags = {"kind": runs.SWEEP_KIND, "sweep_id": name, "grid/weighting": "ew,rlw,dwa,gradnorm"}
     parent = client.create_run(exp_id, tags=tags).info.run_id
     for s in seeds:
         child_run(
@@ -75,8 +76,8 @@ def test_single_seed_tables_match_hand_computation(tmp_path, store):
 def test_report_flags_medians_that_are_the_failure_value(tmp_path, store):
     """A median of pi + 1 means more than half the images failed: the report says so, per head."""
     _, client = store
-    exp_id = tracking.experiment_id(client, "fails")
-    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "fails"}).info.run_id
+    exp_id = experiment_id(client, "fails")
+    parent = client.create_run(exp_id, tags={"kind": runs.SWEEP_KIND, "sweep_id": "fails"}).info.run_id
     fail = float(np.pi) + 1
     iqr = {"test/P/speed_iqr": 0.1, "test/H/speed_iqr": 0.0}
     child_run(client, exp_id, parent, "h", "ew", 0, {"test/H/speed_median": fail, **iqr})
@@ -133,7 +134,7 @@ def test_cli_rebuilds_the_latest_sweep(tmp_path):
     import sys
 
     uri = empty_store(tmp_path / "mlflow.db")
-    _sweep(tracking.client_for(uri), "cli")
+    _sweep(client_for(uri), "cli")
     exe = str(Path(sys.executable).parent / "mtlpose-report")
     out = subprocess.run(
         [exe, f"tracking.uri={uri}", "tracking.experiment_name=cli", f"out_dir={tmp_path / 'rep'}"],
@@ -158,8 +159,8 @@ def test_one_seed_intervals_are_bootstraps_over_the_logged_test_images(tmp_path,
     interval from the bootstrap variance of its log, and a paired interval that is exactly 0 for an
     identical cell and exactly the scale for a uniformly scaled one; the label prior beside them."""
     _, client = store
-    exp_id = tracking.experiment_id(client, "boot")
-    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "boot"}).info.run_id
+    exp_id = experiment_id(client, "boot")
+    parent = client.create_run(exp_id, tags={"kind": runs.SWEEP_KIND, "sweep_id": "boot"}).info.run_id
     rng = np.random.default_rng(0)
     h = rng.exponential(0.3, size=120)
     ref = {"prior/speed_median": 1.0}
@@ -192,8 +193,8 @@ def test_test_domains_are_reported_side_by_side(tmp_path, store):
     """A SPEED+ sweep (``test/<domain>/<code>/...``, one per-image CSV with a domain column): every
     table and figure compares each domain's H on its own images, against that domain's prior."""
     _, client = store
-    exp_id = tracking.experiment_id(client, "domains")
-    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "d"}).info.run_id
+    exp_id = experiment_id(client, "domains")
+    parent = client.create_run(exp_id, tags={"kind": runs.SWEEP_KIND, "sweep_id": "d"}).info.run_id
     rng = np.random.default_rng(1)
     light, sun = rng.exponential(0.2, size=60), rng.exponential(0.6, size=40)  # the domain gap
 

@@ -7,8 +7,8 @@ import pytest
 
 from mtlpose.data.format import fingerprint
 from mtlpose.data.toy import write_toy_dataset
-from mtlpose.sweep import tracking
-from mtlpose.training.cell import code_hash
+from mtlpose.record.identity import code_hash
+from mtlpose.record.store import client_for
 from tests.helpers.sweeps import launch, sweep_runs
 from tests.stores import empty_store
 
@@ -53,7 +53,7 @@ def test_a_relaunch_trains_again_what_other_code_or_data_trained(tmp_path):
     on the console); under reuse=config (reused though the data changed) and reuse=never (trained)."""
     data = write_toy_dataset(tmp_path / "data")
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
+    client = client_for(uri)
     cell = ("tasks=h", "weighting=ew", f"data.root={data}")
 
     def run(name, *extra):

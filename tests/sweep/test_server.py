@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from mtlpose.sweep import tracking
+from mtlpose.record.store import TrackingUnreachable, check_reachable, client_for, experiment_id
 from tests.helpers.processes import session_processes
 from tests.helpers.sweeps import TINY, TRAIN
 
@@ -51,11 +51,11 @@ def refusing():
 
 def test_a_server_that_answers_health_but_refuses_the_api_is_unreachable(refusing):
     credentials = refusing(401, b"You are not authenticated.")
-    with pytest.raises(tracking.TrackingUnreachable, match="HTTP 401.*MLFLOW_TRACKING_USERNAME"):
-        tracking.check_reachable(credentials)
+    with pytest.raises(TrackingUnreachable, match="HTTP 401.*MLFLOW_TRACKING_USERNAME"):
+        check_reachable(credentials)
     hosts = refusing(403, b"Invalid Host header - possible DNS rebinding attack detected")
-    with pytest.raises(tracking.TrackingUnreachable, match="HTTP 403.*--allowed-hosts naming '127.0.0.1'"):
-        tracking.check_reachable(hosts)
+    with pytest.raises(TrackingUnreachable, match="HTTP 403.*--allowed-hosts naming '127.0.0.1'"):
+        check_reachable(hosts)
 
 
 @pytest.mark.slow  # starts a real mlflow server twice
@@ -66,8 +66,8 @@ def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     uri = f"http://127.0.0.1:{port}"
-    with pytest.raises(tracking.TrackingUnreachable, match="cannot be reached"):
-        tracking.check_reachable(uri, timeout_s=1)
+    with pytest.raises(TrackingUnreachable, match="cannot be reached"):
+        check_reachable(uri, timeout_s=1)
     handler = type("H", (_Refusing,), {"code": 404, "body": b'{"error_code": "RESOURCE_DOES_NOT_EXIST"}'})
     server = http.server.ThreadingHTTPServer(("127.0.0.1", port), handler, bind_and_activate=False)
 
@@ -80,7 +80,7 @@ def test_a_cell_that_starts_while_the_server_restarts_waits_for_it():
     threading.Timer(2.0, back).start()
     t0 = time.time()
     try:
-        tracking.check_reachable(uri, timeout_s=1, wait_s=60)
+        check_reachable(uri, timeout_s=1, wait_s=60)
         assert 1.5 < time.time() - t0 < 30
     finally:
         server.shutdown()
@@ -119,8 +119,8 @@ def test_a_sweep_whose_parent_run_cannot_be_created_stops_before_any_job(tmp_pat
     from tests.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
-    client = tracking.client_for(uri)
-    client.delete_experiment(tracking.experiment_id(client, "it"))
+    client = client_for(uri)
+    client.delete_experiment(experiment_id(client, "it"))
     out, _ = _failed_setup(tmp_path, uri)
     assert "active" in out, out
     assert not client.search_runs([client.get_experiment_by_name("it").experiment_id], run_view_type=3)
@@ -163,21 +163,21 @@ def test_the_documented_shared_server_refuses_other_hosts_and_strangers(tmp_path
         deadline = time.time() + 120
         while True:
             try:
-                tracking.check_reachable(by_ip, timeout_s=2)
+                check_reachable(by_ip, timeout_s=2)
                 pytest.fail("a host the server does not allow was let through")
-            except tracking.TrackingUnreachable as e:
+            except TrackingUnreachable as e:
                 if "refuses" in str(e):
                     assert "HTTP 403" in str(e) and "--allowed-hosts naming '127.0.0.1'" in str(e), e
                     break
             assert proc.poll() is None and time.time() < deadline, (tmp_path / "server.log").read_text()
             time.sleep(0.5)
-        with pytest.raises(tracking.TrackingUnreachable, match="HTTP 401.*MLFLOW_TRACKING_USERNAME"):
-            tracking.check_reachable(by_name)
+        with pytest.raises(TrackingUnreachable, match="HTTP 401.*MLFLOW_TRACKING_USERNAME"):
+            check_reachable(by_name)
         monkeypatch.setenv("MLFLOW_TRACKING_USERNAME", "admin")
         monkeypatch.setenv("MLFLOW_TRACKING_PASSWORD", "a-long-admin-secret")
-        tracking.check_reachable(by_name, experiment="shared")
-        client = tracking.client_for(by_name)
-        run = client.create_run(tracking.experiment_id(client, "shared"))
+        check_reachable(by_name, experiment="shared")
+        client = client_for(by_name)
+        run = client.create_run(experiment_id(client, "shared"))
         client.log_metric(run.info.run_id, "loss", 1.0)
         assert client.get_run(run.info.run_id).data.metrics == {"loss": 1.0}
     finally:
@@ -199,9 +199,9 @@ def _until_up(uri, proc, log, timeout_s=120):
     deadline = time.time() + timeout_s
     while True:
         try:
-            tracking.check_reachable(uri, timeout_s=2)
+            check_reachable(uri, timeout_s=2)
             return
-        except tracking.TrackingUnreachable:
+        except TrackingUnreachable:
             assert proc.poll() is None and time.time() < deadline, log.read_text()[-2000:]
             time.sleep(0.3)
 
@@ -242,8 +242,8 @@ def test_a_tracking_server_restart_mid_sweep_loses_nothing(toy_root, tmp_path):
         server = _serve(store, port, log)
         out, _ = sweep.communicate(timeout=600)
         assert sweep.returncode == 0 and "0 failed" in out, out[-3000:]
-        client = tracking.client_for(uri)
-        exp = tracking.experiment_id(client, "it")
+        client = client_for(uri)
+        exp = experiment_id(client, "it")
         cells = [r for r in client.search_runs([exp]) if r.data.tags.get("kind") != "sweep"]
         assert len(cells) == 2
         for r in cells:

@@ -7,7 +7,8 @@ import pytest
 
 from mtlpose import runs
 from mtlpose.data.format import read_split
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
 from tests.helpers.sweeps import TINY, launch
 
 CELLS = 4
@@ -40,8 +41,8 @@ def test_cells_side_by_side_log_every_step_through_the_shared_server(shared_serv
     )
     wall = time.time() - t0
     assert f"{CELLS} jobs, {CELLS} at a time" in out and f"{CELLS} cells, 0 failed" in out, out[-3000:]
-    client = tracking.client_for(shared_server.uri)  # as the same user (the test's environment: below)
-    exp_id = tracking.experiment_id(client, "shared-four")
+    client = client_for(shared_server.uri)  # as the same user (the test's environment: below)
+    exp_id = experiment_id(client, "shared-four")
     parent = tracking.find_parent(client, exp_id, "four")
     cells = tracking.children(client, exp_id, parent)
     assert client.get_run(parent).info.status == "FINISHED"

@@ -13,7 +13,8 @@ import time
 import pytest
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
 from tests.helpers import slurm
 from tests.helpers.sweeps import TINY, TRAIN
 
@@ -61,8 +62,8 @@ def _lines(log: str) -> list[str]:
 
 def _cells(server, exp):
     """The launch's parent run and its cells (MLflow runs) by run name."""
-    client = tracking.client_for(server)
-    exp_id = tracking.experiment_id(client, exp)
+    client = client_for(server)
+    exp_id = experiment_id(client, exp)
     parent = tracking.latest_parent(client, exp_id)
     assert parent, f"no parent run in experiment {exp}"
     kids = tracking.children(client, exp_id, parent)
@@ -131,10 +132,10 @@ def test_a_stopped_sweep_cancels_its_jobs_through_the_scheduler(
         tmp_path, cluster, mlflow_server, exp, *CPU_SLOTS, *ENDLESS, f"data.root={toy_root}",
         f"tasks={','.join(['ph', 'hb'][:n])}", "weighting=ew",
     )  # fmt: skip
-    client = tracking.client_for(mlflow_server)
+    client = client_for(mlflow_server)
 
     def training():
-        exp_id = tracking.experiment_id(client, exp)
+        exp_id = experiment_id(client, exp)
         parent = tracking.latest_parent(client, exp_id)
         kids = tracking.children(client, exp_id, parent) if parent else []
         return sum(any(m.startswith("train/") for m in k.data.metrics) for k in kids) == n

@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.store import client_for, experiment_id
 from tests.helpers.sweeps import TINY, TRAIN, launch, runs_by_name, sweep_runs
 from tests.stores import empty_store
 
@@ -33,7 +34,7 @@ def test_grid_on_a_real_server_relaunch_and_failure(mlflow_server, toy, tmp_path
     """One grid end to end on a real ``mlflow server``: the console, the cells' tags and metrics, the
     extra cells and what the report makes of them, the printed URL in a real browser; a relaunch
     reuses every cell; a failing cell is recorded FAILED and the others finish."""
-    client = tracking.client_for(mlflow_server)
+    client = client_for(mlflow_server)
     with_extra = [o for o in TINY if not o.startswith("hydra.sweeper.extra")]
     # two listed GPUs, which the two workers of local_parallel share out (on a CPU: trained on the CPU)
     gpus = {"CUDA_VISIBLE_DEVICES": "5,7"}
@@ -189,7 +190,7 @@ def test_other_launchers_run_a_tiny_grid(launcher, toy, tmp_path):
         f"data.root={toy['masks']}",
         f"hydra/launcher={launcher}",
     )
-    _, kids = sweep_runs(tracking.client_for(uri), "s")
+    _, kids = sweep_runs(client_for(uri), "s")
     assert {n: r.info.status for n, r in kids.items() if n.startswith("ph")} == {
         "ph-ew": "FINISHED",
         "ph-rlw": "FINISHED",
@@ -210,7 +211,7 @@ def test_a_sweep_with_a_failed_cell_exits_non_zero(launcher, toy, tmp_path):
     )  # fmt: skip
     assert "1 cells, 1 failed (0 trained, 1 failed)" in log and "1 FAILED cell: exit status 1" in log
     assert "Traceback" not in log
-    _, kids = sweep_runs(tracking.client_for(uri), "s")
+    _, kids = sweep_runs(client_for(uri), "s")
     assert {n: r.info.status for n, r in kids.items()} == {"hs-ew": "FAILED"}
     assert (tmp_path / "s" / "report" / "report.md").is_file()
 
@@ -234,8 +235,8 @@ def test_ctrl_c_leaves_no_run_running(toy, tmp_path):
         "weighting=ew",
         f"data.root={toy['masks']}",
     ]
-    client = tracking.client_for(uri)  # the store exists before the sweep writes to it
-    exp_id = tracking.experiment_id(client, "it")
+    client = client_for(uri)  # the store exists before the sweep writes to it
+    exp_id = experiment_id(client, "it")
     # A shell's background job inherits SIGINT ignored, and Python then never raises
     # KeyboardInterrupt: give the sweep the default disposition, as an interactive terminal does.
     proc = subprocess.Popen(
@@ -380,5 +381,5 @@ def test_a_cluster_launch_that_cannot_work_is_refused_before_anything_starts(
     assert "Traceback" not in out and "Ray" not in out.split("cannot start")[0]
     assert not (tmp_path / "s" / ".submitit").exists() and not list((tmp_path / "s").glob("0-*"))
     if uri.startswith("sqlite"):
-        client = tracking.client_for(uri)
+        client = client_for(uri)
         assert not client.search_runs([e.experiment_id for e in client.search_experiments()])

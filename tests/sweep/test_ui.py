@@ -3,14 +3,16 @@
 import json
 import textwrap
 
+from mtlpose import runs
 from mtlpose.paths import CONF
-from mtlpose.sweep import tracking, ui
+from mtlpose.record.store import experiment_id
+from mtlpose.sweep import ui
 from tests.helpers.mlflow_runs import cell_tags
 
 
 def test_a_sweep_stores_its_view_and_the_url_opens_it(store):
     _, client = store
-    exp_id = tracking.experiment_id(client, "view")
+    exp_id = experiment_id(client, "view")
     key = ui.share_view(client, exp_id, "20260101-120000")
     state = json.loads(client.get_experiment(exp_id).tags[f"mlflow.sharedViewState.{key}"])
     assert state["searchFilter"] == "tags.sweep_id = '20260101-120000' and tags.tasks != ''"
@@ -30,7 +32,7 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
     """With test domains the view's columns are each pose head's SPEED on each domain, side by side,
     and the rows are sorted by a column the runs have."""
     _, client = store
-    exp_id = tracking.experiment_id(client, "view-domains")
+    exp_id = experiment_id(client, "view-domains")
     heads = ui.known_heads(["lightbox", "sunlamp"])
     assert heads == ["lightbox/H", "sunlamp/H", "lightbox/P", "sunlamp/P"]
     key = ui.share_view(client, exp_id, "d", heads)
@@ -61,8 +63,8 @@ def test_a_speedplus_sweeps_view_shows_each_domains_columns(store):
 
 def test_the_ui_command_prints_the_latest_sweeps_view_with_its_domains(store, monkeypatch, capsys):
     uri, client = store
-    exp_id = tracking.experiment_id(client, "view-cli")
-    tags = {"kind": tracking.SWEEP_KIND, "sweep_id": "s1", "test_domains": "lightbox,sunlamp"}
+    exp_id = experiment_id(client, "view-cli")
+    tags = {"kind": runs.SWEEP_KIND, "sweep_id": "s1", "test_domains": "lightbox,sunlamp"}
     client.create_run(exp_id, tags=tags)
     monkeypatch.setattr("sys.argv", ["ui", uri, "view-cli"])
     ui.main()
@@ -95,7 +97,7 @@ def test_the_view_shows_a_pose_task_of_another_config_folder(tmp_path, monkeypat
 def test_a_sweeps_view_shows_the_heads_its_cells_ran(store):
     """Once cells ran, the UI command shows their pose heads (their task_meta tags), not the config's."""
     _, client = store
-    exp_id = tracking.experiment_id(client, "view-cells")
-    parent = client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": "c"}).info.run_id
+    exp_id = experiment_id(client, "view-cells")
+    parent = client.create_run(exp_id, tags={"kind": runs.SWEEP_KIND, "sweep_id": "c"}).info.run_id
     client.create_run(exp_id, tags=cell_tags(parent, "hb", "ew", 0))
     assert ui.cell_heads(client, exp_id, parent, ["lightbox"]) == ["lightbox/H"]

@@ -11,7 +11,8 @@ import textwrap
 
 import pytest
 
-from mtlpose.sweep import report, tracking
+from mtlpose.record.store import client_for
+from mtlpose.sweep import report
 from mtlpose.training.train import train
 from tests.overrides import TINY_MODEL
 from tests.stores import empty_store
@@ -113,7 +114,7 @@ def test_value_new_task_trains_tracks_and_reports(new_task, toy_root, tmp_path, 
     metrics = train(cfg)
     # trained and tested: the new task's metrics sit beside P's, named by its code
     assert metrics["test/C/err_px_median"] > 0 and "test/P/speed_median" in metrics
-    client = tracking.client_for(cfg.tracking.uri)
+    client = client_for(cfg.tracking.uri)
     exp_id = client.get_experiment_by_name("ext").experiment_id
     (run,) = client.search_runs([exp_id])
     assert run.data.metrics["test/C/err_px_median"] == pytest.approx(metrics["test/C/err_px_median"])

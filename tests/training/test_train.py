@@ -209,7 +209,7 @@ def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg
     caller. A run the caller opened (a sweep job, which then records KILLED) stays RUNNING for the
     caller's record, so a job killed in between cannot leave an interrupted cell FAILED; a run train()
     opened itself ends FAILED, as Lightning marks it."""
-    from mtlpose.training import store
+    from mtlpose.record import store
 
     stop = "+callbacks.stop._target_=tests.helpers.callbacks.StopAtFirstStep"
     db = tmp_path / "m.db"

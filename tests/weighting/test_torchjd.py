@@ -175,9 +175,9 @@ def test_nash_mtl_is_torchjd_where_torchjd_converges(case):
 
 def docs_yaml_and_command() -> tuple[str, list[str]]:
     """The yaml and the command line of docs/extending.md's TorchJD example, as written there."""
-    from tests.weighting.test_extension import DOCS
+    from mtlpose.paths import ROOT
 
-    text = DOCS.read_text()
+    text = (ROOT / "docs" / "extending.md").read_text()
     section = text[text.index("### A TorchJD weighting with a yaml alone") :]
     section = section[: section.index("\n### ", 1)]
     (yaml,) = re.findall(r"```yaml\n(.*?)```", section, re.S)

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mtlpose import runs
 from mtlpose.geometry import Camera
 
 SPLITS = ("train", "validation", "test")
@@ -352,8 +353,10 @@ def describe(root: Path) -> dict[str, str]:
     r = poses.get("range_m")
     spread = poses.get("attitude_spread_deg", 180)
     attitude = "all attitudes" if spread >= 180 else f"attitudes within {spread} deg of a nominal view"
-    out["data/poses"] = f"{poses.get('mode', 'random')} poses, {r[0]:g}-{r[1]:g} m, {attitude}" if r else "?"
-    out["data/images"] = f"{s.get('num_images', '?')} at {s.get('write_resolution', '?')} px"
+    out[runs.PARAM_POSES] = (
+        f"{poses.get('mode', 'random')} poses, {r[0]:g}-{r[1]:g} m, {attitude}" if r else "?"
+    )
+    out[runs.PARAM_IMAGES] = f"{s.get('num_images', '?')} at {s.get('write_resolution', '?')} px"
     return out
 
 

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 from omegaconf import DictConfig, open_dict
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import store, tracking
 
 __all__ = ["grid_parent", "hold", "mean_weights", "missing", "source_run", "twin_jobs"]
 
@@ -96,9 +96,9 @@ def hold(cfg: DictConfig, tasks: str) -> None:
     of = cfg.weighting.get("of")
     if not of or cfg.weighting.get("source"):
         return
-    client = tracking.client_for(cfg.tracking.uri)
+    client = store.client_for(cfg.tracking.uri)
     name = cfg.tracking.experiment_name
-    exp_id = tracking.experiment_id(client, name)
+    exp_id = store.experiment_id(client, name)
     parent = os.environ.get(runs.FRONT_ENV) or grid_parent(client, exp_id, name)
     run = source_run(client, exp_id, parent, tasks, of, int(cfg.seed))
     if run is None:

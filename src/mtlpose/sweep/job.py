@@ -18,11 +18,11 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import front, gpus, lifecycle, tracking
+from mtlpose.record import store, tracking
+from mtlpose.sweep import front, gpus, lifecycle
 from mtlpose.sweep.console import status_file
 from mtlpose.sweep.launch_hooks import refuse_subprocess_ddp, sweep_id_of
 from mtlpose.sweep.ranks import Ranks, job_ranks
-from mtlpose.training import store
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +70,7 @@ class _Job:
     parent_id: str | None  # the launch's parent run, named by the launching process (not to a Ray worker)
     out: Path
     resumed: int | None
-    status: dict
+    status: runs.StatusLine
     t0: float = field(default_factory=time.time)
     tasks: Ranks = field(default_factory=Ranks)  # the launcher's tasks of this job (rank 0: this one)
     requeued: bool = False  # SLURM requeued the job (a time limit, a preemption): its next start goes on
@@ -92,7 +92,7 @@ class _Job:
         out = Path(cfg.paths.output_dir)
         resumed = resume_epoch(out)
         # hydra.job.num is set in a multirun only (a single run leaves it missing)
-        status = {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
+        status: runs.StatusLine = {"job": int(hc.job.num) if multirun else 0, "status": "FAILED"}
         if resumed is not None:
             status[runs.RESUMED_FROM_EPOCH] = resumed
         parent_id = os.environ.get(runs.PARENT_ENV) if multirun else None
@@ -105,8 +105,8 @@ class _Job:
             dict(hc.runtime.choices),
             self.sweep_id,
             swallow_errors=self.multirun,
-            resume_run_id=tracking.saved_run_id(self.cfg),
-            resume_file=self.out / tracking.RUN_ID_FILE,
+            resume_run_id=store.saved_run_id(self.cfg),
+            resume_file=self.out / store.RUN_ID_FILE,
             claim_dir=hc.sweep.dir if self.multirun else None,
             parent_id=self.parent_id,
             resumed_from_epoch=self.resumed,
@@ -250,11 +250,11 @@ def _end(job: _Job, watch, interrupted: bool) -> None:
         os._exit(130)
 
 
-def _close_orphan(cfg: DictConfig, status: dict, parent_id: str | None) -> None:
+def _close_orphan(cfg: DictConfig, status: runs.StatusLine, parent_id: str | None) -> None:
     """The launching process died without closing the sweep: mark this job's cell (when it is still
     RUNNING) and the parent run KILLED."""
     try:
-        client = tracking.client_for(cfg.tracking.uri)
+        client = store.client_for(cfg.tracking.uri)
         for run_id in (status.get("run_id"), parent_id):
             if run_id and client.get_run(run_id).info.status == "RUNNING":
                 client.set_tag(run_id, runs.ERROR, "the sweep's launching process died")
@@ -263,7 +263,7 @@ def _close_orphan(cfg: DictConfig, status: dict, parent_id: str | None) -> None:
         log.error("could not record the orphaned sweep KILLED: %s", e)
 
 
-def _write_status(path: Path, status: dict, cfg: DictConfig) -> None:
+def _write_status(path: Path, status: runs.StatusLine, cfg: DictConfig) -> None:
     """The cell's line for the sweep console; a failure to write it is logged, never raised (it would
     replace the cell's own error, or end the sweep)."""
     try:
@@ -316,6 +316,6 @@ def cell_error(run_id: str | None, cfg: DictConfig) -> str:
     if not run_id:
         return ""
     try:
-        return tracking.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get(runs.ERROR, "")[:200]
+        return store.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get(runs.ERROR, "")[:200]
     except Exception:  # noqa: BLE001 - the status line must not fail the job
         return ""

@@ -22,7 +22,8 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.sweep import console, front, lifecycle, ranks, ray_check, report, slurm, tracking, ui
+from mtlpose.record import identity, store, tracking
+from mtlpose.sweep import console, front, lifecycle, ranks, ray_check, report, slurm, ui
 
 log = logging.getLogger(__name__)
 
@@ -108,7 +109,7 @@ class SweepCallback(Callback):
         except SystemExit:
             raise
         except Exception as e:  # noqa: BLE001 - re-raised as the exit Hydra lets through
-            known = isinstance(e, (ValueError, ray_check.RayUnreachable, tracking.TrackingUnreachable))
+            known = isinstance(e, (ValueError, ray_check.RayUnreachable, store.TrackingUnreachable))
             what = str(e) if known else f"{type(e).__name__}: {e}"
             raise SystemExit(f"the sweep cannot start (no job was launched): {what}") from e
 
@@ -126,17 +127,17 @@ class SweepCallback(Callback):
         ray_check.check_ray_address(config.hydra.launcher)
         # a refusal or an answer (403, 401) is at once; a shared server busy with other sweeps' cells
         # may take seconds to answer, and is waited for before the launch calls it unreachable
-        tracking.check_reachable(uri, timeout_s=30.0, experiment=config.tracking.experiment_name)
+        store.check_reachable(uri, timeout_s=30.0, experiment=config.tracking.experiment_name)
         ray_check.connect(config.hydra.launcher)  # the MLflow credentials reach the workers
-        client = tracking.client_for(uri)
-        exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
+        client = store.client_for(uri)
+        exp_id = store.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)
         jobs = console.grid_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
         front_of = self._front_of(client, exp_id, config, jobs) if self.front else None
         # Jobs find their parent by this id; launchers that start workers later inherit it.
         os.environ[runs.SWEEP_ENV] = sweep_id
         grid = config.hydra.runtime.choices.get("sweep") or "custom"
-        domains = tracking.data_domains(config.get("data"))
+        domains = identity.data_domains(config.get("data"))
         run = client.create_run(
             exp_id,
             tags={
@@ -145,7 +146,7 @@ class SweepCallback(Callback):
                 runs.SWEEP_ID: sweep_id,
                 runs.GRID: grid,
                 runs.RUN_NAME: f"sweep-{grid}-{sweep_id}",
-                runs.GIT_SHA: tracking.git_sha(config.paths.root),
+                runs.GIT_SHA: identity.git_sha(config.paths.root),
                 runs.SWEEP_DIR: str(config.hydra.sweep.dir),
                 # the grid's order (the report keeps it), command-line values first
                 **{runs.grid_tag(k): grid_values(config, k) for k in (runs.TASKS, runs.WEIGHTING)},
@@ -242,9 +243,9 @@ class SweepCallback(Callback):
             self._cancel_scheduled()  # an exit on an error: no job outlives the launch
             lifecycle.stop_tree(grace_s=5.0)
         self._restore_signal_handlers()
-        client = tracking.client_for(uri)
+        client = store.client_for(uri)
         # A cell in a worker process (joblib, submitit) may not see the signal the launcher got.
-        exp_id = tracking.experiment_id(client, exp_name)
+        exp_id = store.experiment_id(client, exp_name)
         progress, self.progress = self.progress, None
         if progress is not None:
             progress.stop()
@@ -280,8 +281,8 @@ class SweepCallback(Callback):
             return
         self._restore_signal_handlers()
         counts = self.progress.stop() if self.progress else {}
-        client = tracking.client_for(config.tracking.uri)
-        exp_id = tracking.experiment_id(client, config.tracking.experiment_name)
+        client = store.client_for(config.tracking.uri)
+        exp_id = store.experiment_id(client, config.tracking.experiment_name)
         out = Path(config.hydra.sweep.dir) / runs.REPORT_DIR
         report.build(client, exp_id, self.report_of or self.parent_id, out)
         own = tracking.children(client, exp_id, self.parent_id)
@@ -301,7 +302,7 @@ class SweepCallback(Callback):
             f"sweep done in {console.duration(wall)}: {cells} cells, {failed} failed ({what})"
             + (f"; MLflow holds {len(own)} cells of this launch, {n_bad} not FINISHED" if differs else "")
             + (f"\n  {data_note}" if data_note else "")
-            + f"\n  report    {out / 'report.md'}  (also on the parent run {self.report_of or parent}, "
+            + f"\n  report    {out / runs.REPORT_MD}  (also on the parent run {self.report_of or parent}, "
             "folder report/)" + f"\n  MLflow UI {ui_command(config.tracking.uri, self.url)}",
             flush=True,
         )

@@ -114,7 +114,7 @@ def record_lost(
     folders = sorted(Path(sweep_dir).glob(f"{job_num}-*"))
     state = (state or "UNKNOWN").split()[0]  # sacct's "CANCELLED by <uid>"
     why = f"SLURM job {job_id} ended {state} without a result (its log: {log_file})"
-    status = {
+    status: runs.StatusLine = {
         "job": job_num,
         "name": folders[0].name.split("-", 1)[1] if folders else f"job {job_num}",
         "status": "FAILED",
@@ -143,17 +143,18 @@ def _elapsed_s(job_id: str) -> float:
 
 
 def _run_of(folder: Path) -> str | None:
-    from mtlpose.sweep.tracking import RUN_ID_FILE
+    from mtlpose.record.tracking import RUN_ID_FILE
 
     file = folder / RUN_ID_FILE
     return (file.read_text().strip() or None) if file.is_file() else None
 
 
 def _fail_run(uri: str, run_id: str, parent_id: str | None, why: str) -> None:
-    from mtlpose.sweep import tracking
+
+    from mtlpose.record import store
 
     try:
-        client = tracking.client_for(uri)
+        client = store.client_for(uri)
         run = client.get_run(run_id)
         if run.info.status == "RUNNING" and run.data.tags.get(runs.PARENT) == parent_id:
             client.set_tag(run_id, runs.ERROR, why)

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import store, tracking
 
 __all__ = ["cell_heads", "columns", "header_width", "known_heads", "share_view", "ui_base", "view_url"]
 
@@ -148,7 +148,7 @@ def view_url(base: str, exp_id: str, key: str) -> str:
 def main() -> None:
     uri = sys.argv[1] if len(sys.argv) > 1 else "sqlite:///outputs/mlflow.db"
     name = sys.argv[2] if len(sys.argv) > 2 else "quick"
-    client = tracking.client_for(uri)
+    client = store.client_for(uri)
     exp = client.get_experiment_by_name(name)
     parent = tracking.latest_parent(client, exp.experiment_id) if exp else None
     if parent is None:

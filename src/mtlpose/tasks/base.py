@@ -19,7 +19,7 @@ from mtlpose.data.dataset import DataInfo, Labels
 from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score, thresholded_speed
 from mtlpose.runs import FAILURE_ROT_RAD
 
-__all__ = ["Task", "pose_metrics", "summarize_pose"]
+__all__ = ["Task", "build_tasks", "pose_metrics", "summarize_pose"]
 
 
 class Task(abc.ABC):
@@ -38,7 +38,7 @@ class Task(abc.ABC):
         higher_is_better: the headline's direction.
 
     Attributes:
-        name: the task's key in ``cfg.tasks`` (set by :func:`mtlpose.training.module.build_tasks`).
+        name: the task's key in ``cfg.tasks`` (set by :func:`build_tasks`).
         info: the data facts (keypoints, input size), set by :meth:`setup`.
     """
 
@@ -140,3 +140,20 @@ def summarize_pose(per_image: Mapping[str, np.ndarray]) -> dict[str, float]:
         out[f"{key}_mean"] = float(v.mean())
     out["failures"] = float(np.sum(per_image["failure"]))
     return out
+
+
+def build_tasks(tasks_cfg: Mapping) -> list[Task]:
+    """Instantiate ``cfg.tasks`` (name -> config with ``_target_``) in order; each task keeps its name."""
+    from hydra.utils import instantiate
+
+    tasks = []
+    for name, cfg in tasks_cfg.items():
+        task = instantiate(cfg)
+        if not isinstance(task, Task):
+            raise TypeError(f"cfg.tasks.{name} built a {type(task).__name__}, not a Task")
+        task.name = name
+        tasks.append(task)
+    codes = [t.code for t in tasks]
+    if len(set(codes)) != len(codes):
+        raise ValueError(f"two tasks share a code: {codes}")
+    return tasks

@@ -24,10 +24,10 @@ from lightning.pytorch.loggers import MLFlowLogger
 
 from mtlpose import runs
 from mtlpose.data.format import describe
+from mtlpose.record.store import uninterrupted
 from mtlpose.runs import WEIGHTS  # re-exported: where a finished run keeps its weights
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.prior import prior_metrics
-from mtlpose.training.store import uninterrupted
 
 __all__ = ["WEIGHTS", "EpochCurve", "References", "RunLogger", "RunParams", "TestOutputs", "Timings"]
 
@@ -75,7 +75,7 @@ class RunParams(L.Callback):
             **describe(self.data_root),
             **{f"n_params/{k}": v for k, v in counts.items()},
             "n_params/inference": counts["backbone"] + sum(counts[t.code] for t in tasks if t.produces_pose),
-            "backbone_weights": net.backbone.weights,
+            runs.PARAM_BACKBONE_WEIGHTS: net.backbone.weights,
         }
         trainer.logger.log_hyperparams(params)
         log.info("parameters %s", counts)

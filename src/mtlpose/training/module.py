@@ -16,7 +16,6 @@ from collections.abc import Callable, Mapping, Sequence
 import lightning as L
 import numpy as np
 import torch
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from torch import Tensor
 
@@ -24,7 +23,7 @@ from mtlpose import runs
 from mtlpose.model.network import MultiTaskNet
 from mtlpose.parallel import global_batch, world_size
 from mtlpose.paths import task_config
-from mtlpose.tasks.base import Task
+from mtlpose.tasks.base import Task, build_tasks
 from mtlpose.weighting.base import StepContext, Weighting
 
 # relative deviation from uniform weights above which a strategy counts as acting at a step
@@ -33,21 +32,6 @@ ACTING_TOL = 0.01
 __all__ = ["MTLModule", "build_tasks"]
 
 log = logging.getLogger(__name__)
-
-
-def build_tasks(tasks_cfg: Mapping) -> list[Task]:
-    """Instantiate ``cfg.tasks`` (name -> config with ``_target_``) in order; each task keeps its name."""
-    tasks = []
-    for name, cfg in tasks_cfg.items():
-        task = instantiate(cfg)
-        if not isinstance(task, Task):
-            raise TypeError(f"cfg.tasks.{name} built a {type(task).__name__}, not a Task")
-        task.name = name
-        tasks.append(task)
-    codes = [t.code for t in tasks]
-    if len(set(codes)) != len(codes):
-        raise ValueError(f"two tasks share a code: {codes}")
-    return tasks
 
 
 def load_tasks(names: Sequence[str], overrides: Mapping[str, Mapping] | None = None) -> list[Task]:

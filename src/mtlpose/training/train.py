@@ -29,7 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from mtlpose import runs
 from mtlpose.data.datamodule import SpacecraftDataModule
 from mtlpose.model.network import sync_batchnorm
-from mtlpose.training import store
+from mtlpose.record import store
 from mtlpose.training.callbacks import RunLogger
 from mtlpose.training.guards import check_tasks, require_accelerator
 from mtlpose.training.module import MTLModule, build_tasks
@@ -200,7 +200,7 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``).
 
     ``run_id``: the MLflow run to log into (the sweep layer opens it with the cell's tags); None
-    opens one here with the same tags (:func:`mtlpose.training.store.open_run`).
+    opens one here with the same tags (:func:`mtlpose.record.store.open_run`).
     """
     require_accelerator(cfg.trainer)
     _configure_torch(cfg)

@@ -16,7 +16,8 @@ from pathlib import Path
 
 from mlflow.entities import Metric, Param
 
-from mtlpose.sweep import report, tracking
+from mtlpose.record.store import client_for, experiment_id
+from mtlpose.sweep import report
 
 RECORDED = Path(__file__).parent
 PARENTS = {"grid": "1" * 32, "domains": "2" * 32}
@@ -25,7 +26,7 @@ PARENTS = {"grid": "1" * 32, "domains": "2" * 32}
 def replay(client, record: dict) -> tuple[str, dict[str, str]]:
     """The recorded runs in ``client``'s store, in their order (a parent before its children, a
     trained run before its reuse); returns the experiment and {recorded id: new id}."""
-    exp_id = tracking.experiment_id(client, record["experiment"])
+    exp_id = experiment_id(client, record["experiment"])
     ids: dict[str, str] = {}
     for r in record["runs"]:
         links = ("mlflow.parentRunId", "reused_from")  # run ids: the new ones
@@ -59,7 +60,7 @@ def regenerate(out: Path = RECORDED) -> None:
     from tests.stores import empty_store
 
     with tempfile.TemporaryDirectory() as tmp:
-        client = tracking.client_for(empty_store(Path(tmp) / "mlflow.db"))
+        client = client_for(empty_store(Path(tmp) / "mlflow.db"))
         exp_id, ids = replay(client, json.loads((RECORDED / "store.json").read_text()))
         for sweep, parent in PARENTS.items():
             built = Path(tmp) / sweep

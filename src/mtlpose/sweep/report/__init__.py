@@ -149,9 +149,9 @@ def build(client, exp_id: str, parent_id: str, out_dir: Path, log_to_parent: boo
     if not cells.empty:
         parts += ["\n## All cells (test median SPEED [95 % CI])\n", page.md(page.cells_table(cells, est))]
     parts += _qualitative(client, cells, out, order, files) + page.status_section(cells)
-    (out / "report.md").write_text("\n".join(parts))
-    write_html(out / "report.md", out / "report.html")
-    files[:0] = [out / "report.md", out / "report.html"]
+    (out / runs.REPORT_MD).write_text("\n".join(parts))
+    write_html(out / runs.REPORT_MD, out / runs.REPORT_HTML)
+    files[:0] = [out / runs.REPORT_MD, out / runs.REPORT_HTML]
     if log_to_parent:
         query.log_files(client, parent_id, files)
         query.log_bounds(client, tables.bounds(cells, est))

@@ -10,7 +10,7 @@ from omegaconf import DictConfig
 
 from mtlpose import runs
 from mtlpose.paths import CONF
-from mtlpose.sweep import tracking
+from mtlpose.record import store, tracking
 from mtlpose.sweep.report import build
 
 __all__ = ["app"]
@@ -18,7 +18,7 @@ __all__ = ["app"]
 
 @hydra.main(config_path=str(CONF), config_name="report", version_base="1.3")
 def app(cfg: DictConfig) -> None:
-    client = tracking.client_for(cfg.tracking.uri)
+    client = store.client_for(cfg.tracking.uri)
     exp = client.get_experiment_by_name(cfg.tracking.experiment_name)
     if exp is None:
         raise SystemExit(f"no experiment {cfg.tracking.experiment_name!r} in {cfg.tracking.uri}")
@@ -30,5 +30,5 @@ def app(cfg: DictConfig) -> None:
         cfg.out_dir or Path(cfg.paths.output_root) / "reports" / cfg.tracking.experiment_name / sweep_id
     )
     build(client, exp.experiment_id, parent, out, log_to_parent=cfg.log_to_parent)
-    print((out / "report.md").read_text())
+    print((out / runs.REPORT_MD).read_text())
     print(f"report written to {out}")

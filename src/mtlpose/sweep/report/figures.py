@@ -109,7 +109,8 @@ def plot_front(fr, path: Path) -> None:
     for i, (_, strategy, twin, mine, _) in enumerate(t for t in fr.twins if t[0] == "ph"):
         c = colors[i % len(colors)]
         a = draw(ax, mine, fmt="s", ms=6, color=c, label=f"PH-{strategy.upper()}")
-        b = draw(ax, twin, fmt="s", ms=6, mfc="none", color=c, label="its weights held fixed")
+        held = f"PH-{strategy.upper()} mean weights held fixed"
+        b = draw(ax, twin, fmt="s", ms=6, mfc="none", color=c, label=held)
         if a and b:
             ax.plot([a[0], b[0]], [a[1], b[1]], "--", color=c, lw=0.8)
     ax.set_xlabel("P median SPEED (lower is better)")

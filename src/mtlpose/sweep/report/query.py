@@ -12,7 +12,7 @@ from pathlib import Path
 import pandas as pd
 
 from mtlpose import runs
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
 
 __all__ = [
     "cells",
@@ -135,16 +135,17 @@ def profile_of(client, cells: pd.DataFrame) -> dict[str, str]:
     run = client.get_run(row.reused_from or row.run_id)
     params, tags = run.data.params, run.data.tags
     steps = run.data.metrics.get(runs.STEPS)
-    data = f"{params['data/poses']}; {params.get('data/images', '?')} in " if "data/poses" in params else ""
+    p = {k: params.get(k, "?") for k in runs.CONFIG_PARAMS}
+    poses, images = params.get(runs.PARAM_POSES), params.get(runs.PARAM_IMAGES, "?")
     out = {
         "profile": tags.get(runs.PROFILE, "?"),
-        "data": data + params.get("data_root", "?"),
-        "input": f"{params.get('image_size', '?')} px",
-        "backbone": f"{params.get('backbone', '?')}, weights {params.get('backbone_weights', '?')}, "
-        f"{params.get('freeze', '0')} leading stages frozen (the stem counts as one)",
-        "training": f"{params.get('epochs', '?')} epochs, "
+        "data": (f"{poses}; {images} in " if poses else "") + p["data_root"],
+        "input": f"{p['image_size']} px",
+        "backbone": f"{p['backbone']}, weights {params.get(runs.PARAM_BACKBONE_WEIGHTS, '?')}, "
+        f"{p['freeze']} leading stages frozen (the stem counts as one)",
+        "training": f"{p['epochs']} epochs, "
         + (f"{int(steps)} steps, " if steps is not None else "")
-        + f"batch {params.get('batch_size', '?')}, lr {params.get('lr', '?')}",
+        + f"batch {p['batch_size']}, lr {p['lr']}",
     }
     if tags.get(runs.PROFILE_NOTE):
         out["cannot show"] = tags[runs.PROFILE_NOTE]

@@ -1,7 +1,7 @@
 """The MLflow store a training run logs into: reachable or refused before anything starts, the
 client (a new sqlite store created under a lock), the experiment, and the run of a training
 started on its own (a new run with the cell's tags, or the saved one of a training that resumes).
-The sweep (:mod:`mtlpose.sweep.tracking`) opens its cells' runs through the same functions.
+The sweep (:mod:`mtlpose.record.tracking`) opens its cells' runs through the same functions.
 Writes in a training's hot path run :func:`uninterrupted`, so an interrupt lands between them.
 """
 
@@ -20,8 +20,8 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from mtlpose import runs
+from mtlpose.record.identity import cell_of, git_sha
 from mtlpose.runs import GIT_SHA, RUN_ID_FILE
-from mtlpose.training.cell import cell_of, git_sha
 
 __all__ = [
     "HTTP_RETRIES",

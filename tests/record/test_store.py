@@ -4,6 +4,6 @@
 def test_the_schema_head_read_from_the_migration_scripts_is_mlflows():
     from mlflow.store.db.utils import _get_latest_schema_revision
 
-    from mtlpose.training.store import _schema_head
+    from mtlpose.record.store import _schema_head
 
     assert _schema_head.__wrapped__() == _get_latest_schema_revision()

@@ -1,9 +1,9 @@
-"""MLflow bookkeeping of a sweep: its parent runs, the cells' runs, resume and failure records.
+"""The cells' runs: a sweep's parent runs, a cell's run (opened, reused or resumed) and how it ended.
 
 Runs: one parent per sweep launch (tag ``kind=sweep``, ``sweep_id``), one child per cell with the
-cell's tags (:class:`mtlpose.runs.Cell`, from :func:`mtlpose.training.cell.cell_of`). The store
+cell's tags (:class:`mtlpose.runs.Cell`, from :func:`mtlpose.record.identity.cell_of`). The store
 itself (reachability, client, experiment) and the run of a training started on its own are
-:mod:`mtlpose.training.store`'s; this module opens the run of a cell inside a sweep. A relaunch
+:mod:`mtlpose.record.store`'s; this module opens the run of a cell inside a sweep. A relaunch
 finds FINISHED runs by ``config_hash`` and records them in the new sweep as *reused* children
 (``reused_from`` tag, every metric and parameter copied) instead of training again.
 """
@@ -21,43 +21,30 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from mtlpose import runs
-from mtlpose.runs import SWEEP_KIND, Cell, split_domains
-from mtlpose.training.cell import cell_of, data_domains, git_sha
-from mtlpose.training.store import (
-    RUN_ID_FILE,
-    TrackingUnreachable,
+from mtlpose.record.identity import cell_of, git_sha
+from mtlpose.record.store import (
     changed,
     check_reachable,
     client_for,
     experiment_id,
     resumable,
-    saved_run_id,
     set_aside,
     start_run,
 )
+from mtlpose.runs import SWEEP_KIND, Cell
 
-__all__ = [  # the store's names too: the sweep's modules reach the store through this one
-    "RUN_ID_FILE",
-    "SWEEP_KIND",
+__all__ = [
     "CellRecord",
     "TrackingRecordError",
-    "TrackingUnreachable",
-    "cell_of",
     "cell_record",
-    "check_reachable",
     "children",
+    "children_filter",
     "claim",
-    "client_for",
-    "data_domains",
-    "experiment_id",
     "find_parent",
     "finished_runs",
-    "git_sha",
     "latest_parent",
     "reuse",
     "reuse_policy",
-    "saved_run_id",
-    "split_domains",
 ]
 
 log = logging.getLogger(__name__)

@@ -91,7 +91,7 @@ def config_hash(cfg: DictConfig) -> str:
 
 def cell_of(cfg: DictConfig, choices: dict[str, str] | None = None) -> runs.Cell:
     """The cell a resolved job config describes (``choices``: Hydra's runtime choices)."""
-    from mtlpose.training.module import build_tasks
+    from mtlpose.tasks.base import build_tasks
 
     choices = hydra_choices() if choices is None else choices
     tasks = build_tasks(cfg.get("tasks") or {})

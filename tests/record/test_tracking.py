@@ -3,8 +3,11 @@
 import pytest
 from omegaconf import OmegaConf
 
+from mtlpose import runs
 from mtlpose.paths import task_config
-from mtlpose.sweep import tracking
+from mtlpose.record import tracking
+from mtlpose.record.identity import cell_of
+from mtlpose.record.store import RUN_ID_FILE, TrackingUnreachable, check_reachable, client_for, experiment_id
 from tests.stores import empty_store
 
 
@@ -27,22 +30,21 @@ def _choices(tasks="ph", weighting="ew"):
 
 def test_cell_hash_ignores_paths_and_weighting_of_single_task(tmp_path, store):
     uri, _ = store
-    a = tracking.cell_of(_cfg(uri, tmp_path), _choices())
-    b = tracking.cell_of(_cfg(uri, tmp_path / "elsewhere"), _choices())
+    a = cell_of(_cfg(uri, tmp_path), _choices())
+    b = cell_of(_cfg(uri, tmp_path / "elsewhere"), _choices())
     assert a.config_hash == b.config_hash
-    assert tracking.cell_of(_cfg(uri, tmp_path, lr=2e-3), _choices()).config_hash != a.config_hash
+    assert cell_of(_cfg(uri, tmp_path, lr=2e-3), _choices()).config_hash != a.config_hash
     assert (
-        tracking.cell_of(_cfg(uri, tmp_path, weighting="dwa"), _choices(weighting="dwa")).config_hash
-        != a.config_hash
+        cell_of(_cfg(uri, tmp_path, weighting="dwa"), _choices(weighting="dwa")).config_hash != a.config_hash
     )
-    p_ew = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",)), _choices("p"))
-    p_dwa = tracking.cell_of(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa"), _choices("p", "dwa"))
+    p_ew = cell_of(_cfg(uri, tmp_path, tasks=("pose",)), _choices("p"))
+    p_dwa = cell_of(_cfg(uri, tmp_path, tasks=("pose",), weighting="dwa"), _choices("p", "dwa"))
     assert p_ew.single_task and p_ew.config_hash == p_dwa.config_hash
 
 
 def _parent(client, exp_name, sweep_id):
-    exp_id = tracking.experiment_id(client, exp_name)
-    client.create_run(exp_id, tags={"kind": tracking.SWEEP_KIND, "sweep_id": sweep_id})
+    exp_id = experiment_id(client, exp_name)
+    client.create_run(exp_id, tags={"kind": runs.SWEEP_KIND, "sweep_id": sweep_id})
     return exp_id
 
 
@@ -115,11 +117,11 @@ def test_unreachable_server_fails_fast():
     import time
 
     t0 = time.time()
-    with pytest.raises(tracking.TrackingUnreachable, match="cannot be reached"):
-        tracking.check_reachable("http://127.0.0.1:9", timeout_s=2)
+    with pytest.raises(TrackingUnreachable, match="cannot be reached"):
+        check_reachable("http://127.0.0.1:9", timeout_s=2)
     assert time.time() - t0 < 5
-    with pytest.raises(tracking.TrackingUnreachable, match="file store"):
-        tracking.check_reachable("./mlruns")
+    with pytest.raises(TrackingUnreachable, match="file store"):
+        check_reachable("./mlruns")
 
 
 def test_a_cell_is_claimed_once_per_sweep_across_processes(tmp_path):
@@ -136,13 +138,13 @@ def test_a_cell_is_claimed_once_per_sweep_across_processes(tmp_path):
 def other_store(tmp_path_factory):
     """A second sqlite store: the one a grid is relaunched into."""
     uri = empty_store(tmp_path_factory.mktemp("mlflow_b") / "mlflow.db")
-    return uri, tracking.client_for(uri)
+    return uri, client_for(uri)
 
 
 def _stale_id(store, tmp_path):
     """The run id a first launch (into ``store``) left in the cell folder."""
     uri, client = store
-    run_id = client.create_run(tracking.experiment_id(client, "stale")).info.run_id
+    run_id = client.create_run(experiment_id(client, "stale")).info.run_id
     path = tmp_path / "o" / "mlflow_run_id.txt"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(run_id)
@@ -247,7 +249,7 @@ def test_a_resume_point_of_other_code_is_set_aside_not_resumed(tmp_path, store):
     out = tmp_path / "o"
     (out / "checkpoints").mkdir(parents=True)
     (out / "checkpoints" / "last.ckpt").write_bytes(b"a resume point")
-    resume = {"resume_run_id": first.run_id, "resume_file": out / tracking.RUN_ID_FILE}
+    resume = {"resume_run_id": first.run_id, "resume_file": out / RUN_ID_FILE}
     cfg.reuse = {"mode": "config"}
     with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True, **resume) as kept:
         assert kept.run_id == first.run_id and kept.retrained is None
