@@ -201,6 +201,12 @@ def _create_store(db: Path) -> None:
     from mlflow.tracking import MlflowClient
 
     private = db.with_name(f".{db.name}.new-{os.getpid()}")
+    # MLflow announces each new database's migration at INFO on the console; a new store is this
+    # module's business, not the sweep's console's (warnings and errors still reach it)
+    chatty = [logging.getLogger(n) for n in ("mlflow.store.db.utils", "alembic")]
+    levels = [log_.level for log_ in chatty]
+    for log_ in chatty:
+        log_.setLevel(logging.WARNING)
     try:
         client = MlflowClient(tracking_uri=SQLITE + str(private))
         client.search_experiments(max_results=1)  # opening runs the migrations
@@ -210,6 +216,8 @@ def _create_store(db: Path) -> None:
         pass
     finally:
         private.unlink(missing_ok=True)
+        for log_, level in zip(chatty, levels, strict=True):
+            log_.setLevel(level)
 
 
 @functools.cache
