@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import pandas as pd
 
 from mtlpose import runs
@@ -216,9 +215,3 @@ def front_claims(fr: Front) -> list[dict]:
 
 def _keys(fr: Front) -> set:
     return set().union(*(set(e.configs.index) for e in fr.est.values())) if fr.est else set()
-
-
-def points_of(fr: Front, head: str) -> np.ndarray:
-    """(n, 3) median, lo, hi of ``head`` along the PH front, by ratio (for the figure)."""
-    e = fr.est[head]
-    return np.array([tuple(e.interval(k)) for _, k in fr.ph if k in e.configs.index])
