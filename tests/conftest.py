@@ -32,7 +32,7 @@ def toy_root(tmp_path_factory):
 def store(tmp_path_factory):
     """A real MLflow tracking store (sqlite) shared by a test module; migrations run once."""
     from mtlpose.record.store import client_for
-    from tests.stores import empty_store
+    from tests.helpers.stores import empty_store
 
     uri = empty_store(tmp_path_factory.mktemp("mlflow") / "mlflow.db")
     return uri, client_for(uri)
@@ -41,11 +41,11 @@ def store(tmp_path_factory):
 @pytest.fixture(scope="session")
 def speedplus_root(tmp_path_factory):
     """A SPEED+-layout copy of 40 of our renders (192 x 120, SPEED+'s lens, grayscale JPEG), see
-    :mod:`tests.speedplus`; the keypoints stay out of the folder, as in SPEED+
+    :mod:`tests.helpers.speedplus`; the keypoints stay out of the folder, as in SPEED+
     (:func:`speedplus_keypoints`)."""
     from mtlpose.render.dataset import render_dataset
     from tests.helpers.render import small_settings
-    from tests.speedplus import write_speedplus_copy
+    from tests.helpers.speedplus import write_speedplus_copy
 
     src = tmp_path_factory.mktemp("renders")
     render_dataset(

@@ -131,3 +131,16 @@ def test_no_test_module_imports_another_or_a_conftest():
             if n.startswith("tests") and n.rsplit(".", 1)[-1].startswith(("test_", "conftest"))
         }
         assert not bad, (str(path.relative_to(ROOT)), bad)
+
+
+def test_what_tests_of_several_packages_share_lives_in_helpers():
+    """A helper module beside one package's tests (``tests/weighting/toy.py``) serves that package;
+    one that tests elsewhere import belongs in tests/helpers/, where the next engineer looks."""
+    tests = ROOT / "tests"
+    for path in tests.rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+        names |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        own = ".".join(path.relative_to(ROOT).parts[:2])  # tests.<package> (tests.<file> at the top)
+        for name in (n for n in names if n.startswith("tests.") and not n.startswith("tests.helpers")):
+            assert name.startswith(own + ".") or name == own, (str(path.relative_to(ROOT)), name)

@@ -1,7 +1,7 @@
 """SPEED+ as a dataset: its layout, its lens, its grayscale non-square JPEGs, its domains.
 
 The folder is a SPEED+-layout copy of our renders with SPEED+'s distortion applied to the images
-(``tests/speedplus.py``); the truth is OpenCV (``cv2.projectPoints``, ``cv2.solvePnP``'s inputs).
+(``tests/helpers/speedplus.py``); the truth is OpenCV (``cv2.projectPoints``, ``cv2.solvePnP``'s inputs).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from mtlpose.data.dataset import SpacecraftDataset
 from mtlpose.data.format import DatasetError, read_split
 from mtlpose.geometry import quaternion_to_rotation_matrix, speed_score
 from mtlpose.training.module import load_tasks
-from tests.speedplus import SPEEDPLUS_DIST, speedplus_keypoints
+from tests.helpers.speedplus import SPEEDPLUS_DIST, speedplus_keypoints
 
 SIZE = (128, 96)  # from 192 x 120: x scaled by 2/3, y by 4/5
 

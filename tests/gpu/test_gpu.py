@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from mtlpose.data.format import SPLITS, read_split
-from tests.overrides import TINY_MODEL
-from tests.stores import empty_store
+from tests.helpers.overrides import TINY_MODEL
+from tests.helpers.stores import empty_store
 
 pytestmark = [pytest.mark.gpu, pytest.mark.slow]
 

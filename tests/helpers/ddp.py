@@ -30,9 +30,9 @@ from torch.utils.data import DataLoader, DistributedSampler
 from mtlpose.paths import CONF
 from mtlpose.training.train import build, for_ranks
 from tests.helpers.configs import compose_config
+from tests.helpers.overrides import TINY_MODEL
 from tests.helpers.processes import as_rank
 from tests.helpers.trainers import bare_trainer
-from tests.overrides import TINY_MODEL
 
 TASKS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
 WEIGHTINGS = sorted(p.stem for p in (CONF / "weighting").glob("*.yaml"))

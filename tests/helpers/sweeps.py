@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mtlpose.record import tracking
 from mtlpose.record.store import experiment_id
-from tests.overrides import TINY_MODEL
+from tests.helpers.overrides import TINY_MODEL
 
 TRAIN = str(Path(sys.executable).parent / "mtlpose-train")
 TINY = [

@@ -8,7 +8,7 @@ from mtlpose.paths import task_config
 from mtlpose.record import tracking
 from mtlpose.record.identity import cell_of
 from mtlpose.record.store import RUN_ID_FILE, TrackingUnreachable, check_reachable, client_for, experiment_id
-from tests.stores import empty_store
+from tests.helpers.stores import empty_store
 
 
 def _cfg(uri, tmp_path, tasks=("pose", "heatmap"), weighting="ew", seed=0, lr=1e-3, exp="t"):
@@ -53,7 +53,7 @@ def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
     cfg = _cfg(uri, tmp_path, exp="reuse")
     exp_id = _parent(client, "reuse", "s1")
     trained = []
-    with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True) as run:
+    with tracking.cell_record(client, cfg, _choices(), "s1", swallow_errors=True) as run:
         assert run.skipped is None
         client.log_metric(run.run_id, "test/P/speed_median", 0.25)
         trained.append(run.run_id)
@@ -67,7 +67,7 @@ def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
     )
 
     _parent(client, "reuse", "s2")
-    with tracking.cell_record(cfg, _choices(), "s2", swallow_errors=True) as run:
+    with tracking.cell_record(client, cfg, _choices(), "s2", swallow_errors=True) as run:
         assert run.skipped and trained[0] in run.skipped
         reused = client.get_run(run.run_id)
     assert reused.data.tags["reused_from"] == trained[0]
@@ -75,9 +75,10 @@ def test_finished_cell_is_reused_by_a_relaunch(tmp_path, store):
     assert reused.data.tags["mlflow.parentRunId"] == tracking.find_parent(client, exp_id, "s2")
     # a single-task duplicate inside the same sweep is skipped without another child
     p_cfg = _cfg(uri, tmp_path, tasks=("pose",), exp="reuse")
-    with tracking.cell_record(p_cfg, _choices("p"), "s2", swallow_errors=True) as run:
+    with tracking.cell_record(client, p_cfg, _choices("p"), "s2", swallow_errors=True) as run:
         assert run.skipped is None
     with tracking.cell_record(
+        client,
         _cfg(uri, tmp_path, tasks=("pose",), weighting="dwa", exp="reuse"),
         _choices("p", "dwa"),
         "s2",
@@ -92,14 +93,14 @@ def test_failure_is_recorded_and_swallowed_in_a_sweep(tmp_path, store):
     uri, client = store
     cfg = _cfg(uri, tmp_path, lr=5.0, exp="fail")
     exp_id = _parent(client, "fail", "s1")
-    with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True) as run:
+    with tracking.cell_record(client, cfg, _choices(), "s1", swallow_errors=True) as run:
         raise FloatingPointError("loss is NaN at step 3")
     r = client.get_run(run.run_id)
     assert r.info.status == "FAILED" and "loss is NaN" in r.data.tags["error"]
     # a failed cell is not reused: the relaunch trains it again
     assert not tracking.finished_runs(client, exp_id, run.cell.config_hash)
     with pytest.raises(FloatingPointError):
-        with tracking.cell_record(cfg, _choices(), None, swallow_errors=False):
+        with tracking.cell_record(client, cfg, _choices(), None, swallow_errors=False):
             raise FloatingPointError("again")
 
 
@@ -107,7 +108,7 @@ def test_interrupt_marks_killed(tmp_path, store):
     uri, client = store
     with pytest.raises(KeyboardInterrupt):
         with tracking.cell_record(
-            _cfg(uri, tmp_path, lr=7.0, exp="kill"), _choices(), None, swallow_errors=True
+            client, _cfg(uri, tmp_path, lr=7.0, exp="kill"), _choices(), None, swallow_errors=True
         ) as run:
             raise KeyboardInterrupt
     assert client.get_run(run.run_id).info.status == "KILLED"
@@ -155,6 +156,7 @@ def test_resume_id_of_another_store_warns_and_opens_a_new_run(tmp_path, store, o
     stale, path = _stale_id(store, tmp_path)
     uri, client = other_store
     with tracking.cell_record(
+        client,
         _cfg(uri, tmp_path, lr=11.0, exp="stale"),
         _choices(),
         None,
@@ -185,7 +187,7 @@ def test_a_failure_to_record_failed_never_replaces_the_cells_error(
     cfg = _cfg(uri, tmp_path, lr=12.0 + swallow, exp="stale")
     try:
         with tracking.cell_record(
-            cfg, _choices(), None, swallow_errors=swallow, resume_run_id=stale, resume_file=path
+            client, cfg, _choices(), None, swallow_errors=swallow, resume_run_id=stale, resume_file=path
         ) as run:
             _vanish(client, run.run_id)
             raise FloatingPointError("loss is NaN")
@@ -201,6 +203,7 @@ def test_a_failure_to_record_killed_still_propagates_the_interrupt(tmp_path, sto
     uri, client = other_store
     with pytest.raises(KeyboardInterrupt):
         with tracking.cell_record(
+            client,
             _cfg(uri, tmp_path, lr=14.0, exp="stale"),
             _choices(),
             None,
@@ -221,13 +224,20 @@ def test_a_stopped_job_started_again_resumes_its_own_claim(tmp_path, store):
     parent = tracking.find_parent(client, exp_id, "s1")
     sweep = {"claim_dir": tmp_path / "sweep", "parent_id": parent, "swallow_errors": True}
     with pytest.raises(KeyboardInterrupt):  # preempted: SIGTERM is an interrupt in the job
-        with tracking.cell_record(cfg, _choices(), "s1", claimant="job 3", **sweep) as first:
+        with tracking.cell_record(client, cfg, _choices(), "s1", claimant="job 3", **sweep) as first:
             raise KeyboardInterrupt
     assert client.get_run(first.run_id).info.status == "KILLED"
-    with tracking.cell_record(cfg, _choices(), "s1", claimant="job 4", **sweep) as other:
+    with tracking.cell_record(client, cfg, _choices(), "s1", claimant="job 4", **sweep) as other:
         assert other.skipped == "the same cell runs in this sweep under another name"
     with tracking.cell_record(
-        cfg, _choices(), "s1", claimant="job 3", resume_run_id=first.run_id, resumed_from_epoch=2, **sweep
+        client,
+        cfg,
+        _choices(),
+        "s1",
+        claimant="job 3",
+        resume_run_id=first.run_id,
+        resumed_from_epoch=2,
+        **sweep,
     ) as again:
         assert again.skipped is None and again.run_id == first.run_id
         assert client.get_run(first.run_id).info.status == "RUNNING"
@@ -243,7 +253,7 @@ def test_a_resume_point_of_other_code_is_set_aside_not_resumed(tmp_path, store):
     cfg = _cfg(uri, tmp_path, lr=11.0, exp="stale")
     _parent(client, "stale", "s1")
     with pytest.raises(KeyboardInterrupt):
-        with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True) as first:
+        with tracking.cell_record(client, cfg, _choices(), "s1", swallow_errors=True) as first:
             raise KeyboardInterrupt
     client.set_tag(first.run_id, "code_hash", "0123456789abcdef")  # as another version recorded it
     out = tmp_path / "o"
@@ -251,12 +261,12 @@ def test_a_resume_point_of_other_code_is_set_aside_not_resumed(tmp_path, store):
     (out / "checkpoints" / "last.ckpt").write_bytes(b"a resume point")
     resume = {"resume_run_id": first.run_id, "resume_file": out / RUN_ID_FILE}
     cfg.reuse = {"mode": "config"}
-    with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True, **resume) as kept:
+    with tracking.cell_record(client, cfg, _choices(), "s1", swallow_errors=True, **resume) as kept:
         assert kept.run_id == first.run_id and kept.retrained is None
     assert (out / "checkpoints" / "last.ckpt").is_file()
     cfg.reuse = {"mode": "same_code"}
     client.set_terminated(first.run_id, "KILLED")
-    with tracking.cell_record(cfg, _choices(), "s1", swallow_errors=True, **resume) as fresh:
+    with tracking.cell_record(client, cfg, _choices(), "s1", swallow_errors=True, **resume) as fresh:
         assert fresh.run_id != first.run_id
         assert fresh.retrained == f"code changed since the resume point of run {first.run_id}"
     assert not (out / "checkpoints").exists()

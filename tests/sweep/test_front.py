@@ -232,16 +232,16 @@ def test_a_twin_holds_the_mean_weights_of_the_cell_that_trained(store, monkeypat
     monkeypatch.delenv(runs.FRONT_ENV, raising=False)
     overrides = [f"tracking.uri={uri}", "tracking.experiment_name=front-twin", "tasks=ph", "weighting=static"]
     cfg = compose_config("train", [*overrides, "weighting.of=rlw"])
-    front.hold(cfg, "ph")
+    front.hold(client, cfg, "ph")
     assert cfg.weighting.source == trained
     assert cfg.weighting.weights.P == pytest.approx(0.47) and cfg.weighting.weights.H == pytest.approx(0.53)
     assert cfg.weighting.weights.B == 1.0  # not a task of the cell: as the yaml gives it
     missing = compose_config("train", [*overrides, "weighting.of=dwa"])
     with pytest.raises(ValueError, match=r"no FINISHED ph-dwa-s0 cell.*tasks=ph weighting=dwa"):
-        front.hold(missing, "ph")
+        front.hold(client, missing, "ph")
     monkeypatch.setenv(runs.FRONT_ENV, first)  # a front launch names its grid sweep: the older one here
     again = compose_config("train", [*overrides, "weighting.of=rlw"])
-    front.hold(again, "ph")
+    front.hold(client, again, "ph")
     assert again.weighting.source == trained
 
 
@@ -264,8 +264,8 @@ def test_a_front_launch_adds_to_the_grid_and_its_report(toy, tmp_path):
     whose weights are RLW's logged mean; the grid stays the experiment's latest sweep and its report
     gains the front; a relaunch reuses both cells (a front without its grid's cells is refused before
     any job: the tests above)."""
+    from tests.helpers.stores import empty_store
     from tests.helpers.sweeps import launch
-    from tests.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
     client = client_for(uri)

@@ -16,8 +16,8 @@ from mtlpose import runs
 from mtlpose.record import tracking
 from mtlpose.record.store import client_for, experiment_id
 from tests.helpers.processes import session_processes
+from tests.helpers.stores import empty_store
 from tests.helpers.sweeps import TINY, TRAIN, sweep_runs
-from tests.stores import empty_store
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -12,7 +12,7 @@ from mtlpose.runs import SWEEP_ENV
 from mtlpose.sweep import job
 from mtlpose.sweep.console import CELLS_DIR
 from tests.helpers.configs import compose_config
-from tests.stores import empty_store
+from tests.helpers.stores import empty_store
 
 
 @pytest.fixture
@@ -61,7 +61,7 @@ def test_relaunch_into_another_store_trains_in_a_new_run(job_cfg, stores, tmp_pa
     cfg = job_cfg(stores[1], multirun=multirun)
     seen = []
 
-    def fake_train(cfg, run_id):
+    def fake_train(cfg, run_id, client):
         seen.append((run_id, (out / RUN_ID_FILE).read_text()))
         return {"test/P/speed_median": 0.5}
 
@@ -78,8 +78,8 @@ def test_relaunch_into_another_store_trains_in_a_new_run(job_cfg, stores, tmp_pa
 
 
 def _failing_train(uri):
-    def train(cfg, run_id):
-        client_for(uri).delete_run(run_id)  # the store loses the run: recording FAILED fails
+    def train(cfg, run_id, client):
+        client.delete_run(run_id)  # the store loses the run: recording FAILED fails
         raise FloatingPointError("loss is NaN")
 
     return train
@@ -109,10 +109,10 @@ def test_a_finished_cell_started_again_in_its_folder_is_reused_not_retrained(
     still there) it is found by its config and reused, never trained again from scratch."""
     out = tmp_path / "cell"
     cfg = job_cfg(stores[0], multirun=multirun)
-    assert job.run_cell(cfg, lambda cfg, run_id: {"test/P/speed_median": 0.5}) == 0.5
+    assert job.run_cell(cfg, lambda cfg, run_id, client: {"test/P/speed_median": 0.5}) == 0.5
     assert (out / RUN_ID_FILE).is_file() and not (out / "checkpoints").exists()
 
-    def must_not_train(cfg, run_id):
+    def must_not_train(cfg, run_id, client):
         raise AssertionError("a finished cell was trained again")
 
     job.run_cell(job_cfg(stores[0], multirun=multirun), must_not_train)
@@ -120,6 +120,36 @@ def test_a_finished_cell_started_again_in_its_folder_is_reused_not_retrained(
     runs = client.search_runs([experiment_id(client, "jobs")])
     assert sorted(r.info.status for r in runs) == ["FINISHED", "FINISHED"]
     assert sum("reused_from" in r.data.tags for r in runs) == 1
+
+
+def test_a_job_opens_one_mlflow_client_and_hands_it_to_the_training(job_cfg, stores, tmp_path, monkeypatch):
+    """The job's record, its training and its FAILED status line share the one client of the store."""
+    from mlflow.tracking import MlflowClient
+
+    from mtlpose.record import store
+
+    made = []
+    init = MlflowClient.__init__
+
+    def counting(self, *args, **kwargs):
+        made.append(self)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(store, "_clients", {})  # as in a new process
+    monkeypatch.setattr(MlflowClient, "__init__", counting)
+    handed = []
+
+    def train(cfg, run_id, client):
+        handed.append(client)
+        client.log_metric(run_id, "train/loss", 1.0)
+        raise FloatingPointError("loss is NaN at step 3")
+
+    cfg = job_cfg(stores[0], multirun=True, seed=3)
+    assert job.run_cell(cfg, train) is None
+    assert len(made) == 1 and handed == made
+    status = json.loads((tmp_path / "sweep" / CELLS_DIR / "0.json").read_text())
+    assert status["status"] == "FAILED" and "loss is NaN at step 3" in status["note"]
+    assert store.client_for(stores[0]) is made[0]
 
 
 def test_an_interrupt_during_a_store_write_is_raised_when_the_write_is_done(tmp_path):

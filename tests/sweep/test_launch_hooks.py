@@ -97,7 +97,7 @@ def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
     from mtlpose.record.store import client_for, experiment_id
     from mtlpose.sweep import console
     from mtlpose.sweep.launch_hooks import SweepCallback
-    from tests.stores import empty_store
+    from tests.helpers.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
     client = client_for(uri)
@@ -111,11 +111,12 @@ def test_a_stopped_sweep_prints_each_killed_cell_once(tmp_path, capsys):
     cb = SweepCallback()
     cb.t0 = time.time()
     cb.parent_id, cb.progress = parent, console.Progress(tmp_path, total=2, parallel=2, out=out)
+    cb.client = client  # as the launch's start opened it
     folder = tmp_path / console.CELLS_DIR
     folder.mkdir(parents=True)
     status = {"job": 0, "name": "hb-ew-s0", "run_id": cells["hb-ew-s0"], "status": "KILLED", "wall_s": 8.0}
     (folder / "0.json").write_text(json.dumps(status))
-    cb._close_interrupted(uri, "it")
+    cb._close_interrupted("it")
     lines = [x for x in out.getvalue().splitlines() if x.startswith("[")]
     assert len(lines) == 2 and sum("hb-ew-s0" in x for x in lines) == 1 and "ph-ew-s0" in lines[1]
     assert "2 cells, 2 failed (0 trained, 2 killed)" in capsys.readouterr().out  # as many as lines

@@ -13,8 +13,8 @@ from omegaconf import OmegaConf
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.paths import CONF
 from mtlpose.record.store import client_for
+from tests.helpers.stores import empty_store
 from tests.helpers.sweeps import PAPER_SHRUNK, launch, runs_by_name
-from tests.stores import empty_store
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 

@@ -9,8 +9,8 @@ import pytest
 from mtlpose.data.format import read_split
 from mtlpose.record.store import client_for, experiment_id
 from mtlpose.sweep.ranks import Ranks
+from tests.helpers.stores import empty_store
 from tests.helpers.sweeps import launch, sweep_runs
-from tests.stores import empty_store
 
 
 def test_a_follower_trains_under_the_decision_of_its_own_attempt_only(tmp_path):

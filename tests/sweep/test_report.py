@@ -12,7 +12,7 @@ from mtlpose.record.store import client_for, experiment_id
 from mtlpose.sweep import report
 from mtlpose.sweep.report import stats as boot
 from tests.helpers.mlflow_runs import cell_tags, child_run, log_per_image
-from tests.stores import empty_store
+from tests.helpers.stores import empty_store
 
 
 def _sweep(client, name, seeds=(0,)):

@@ -9,8 +9,8 @@ from mtlpose.data.format import fingerprint
 from mtlpose.data.toy import write_toy_dataset
 from mtlpose.record.identity import code_hash
 from mtlpose.record.store import client_for
+from tests.helpers.stores import empty_store
 from tests.helpers.sweeps import launch, sweep_runs
-from tests.stores import empty_store
 
 
 def test_the_code_hash_follows_every_source_file_and_nothing_else(tmp_path):

@@ -116,7 +116,7 @@ def test_a_sweep_against_a_refusing_server_stops_before_any_job(refusing, tmp_pa
 @pytest.mark.slow
 def test_a_sweep_whose_parent_run_cannot_be_created_stops_before_any_job(tmp_path):
     """The experiment was deleted (MLflow refuses runs in it): no parent, so no sweep, and no cell."""
-    from tests.stores import empty_store
+    from tests.helpers.stores import empty_store
 
     uri = empty_store(tmp_path / "mlflow.db")
     client = client_for(uri)

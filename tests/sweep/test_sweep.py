@@ -13,8 +13,8 @@ import pytest
 from mtlpose import runs
 from mtlpose.record import tracking
 from mtlpose.record.store import client_for, experiment_id
+from tests.helpers.stores import empty_store
 from tests.helpers.sweeps import TINY, TRAIN, launch, runs_by_name, sweep_runs
-from tests.stores import empty_store
 
 REPO = Path(__file__).resolve().parents[2]
 

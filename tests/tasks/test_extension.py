@@ -14,8 +14,8 @@ import pytest
 from mtlpose.record.store import client_for
 from mtlpose.sweep import report
 from mtlpose.training.train import train
-from tests.overrides import TINY_MODEL
-from tests.stores import empty_store
+from tests.helpers.overrides import TINY_MODEL
+from tests.helpers.stores import empty_store
 
 TASK = '''
 """C: the target's centre in the image, regressed from the coarsest neck level."""

@@ -13,7 +13,7 @@ import pytest
 
 from mtlpose.data.format import read_split
 from mtlpose.training.train import train
-from tests.overrides import train_overrides as overrides
+from tests.helpers.overrides import train_overrides as overrides
 
 
 @pytest.mark.slow

@@ -4,7 +4,7 @@ import matplotlib.image as mpimg
 
 from mtlpose.training.figures import prediction_figure
 from mtlpose.training.train import build
-from tests.overrides import TINY_MODEL
+from tests.helpers.overrides import TINY_MODEL
 
 
 def test_smoke_figure_phbs(toy_root, make_cfg, tmp_path):

@@ -8,8 +8,8 @@ from mtlpose.training.module import MTLModule
 from mtlpose.training.train import build as train_build
 from mtlpose.weighting.base import Weighting
 from tests.helpers.configs import compose_config
+from tests.helpers.overrides import TINY_MODEL
 from tests.helpers.trainers import bare_trainer
-from tests.overrides import TINY_MODEL
 
 TINY = TINY_MODEL
 

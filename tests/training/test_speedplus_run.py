@@ -7,9 +7,9 @@ import mlflow
 import pytest
 
 from mtlpose.training.train import train
-from tests.overrides import TINY_MODEL
-from tests.speedplus import speedplus_keypoints
-from tests.stores import empty_store
+from tests.helpers.overrides import TINY_MODEL
+from tests.helpers.speedplus import speedplus_keypoints
+from tests.helpers.stores import empty_store
 
 
 @pytest.mark.slow

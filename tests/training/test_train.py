@@ -16,8 +16,8 @@ from mtlpose.tasks.pose import PoseHead
 from mtlpose.training.guards import TaskSetError
 from mtlpose.training.prior import prior_metrics
 from mtlpose.training.train import build, load_run, train
-from tests.overrides import TINY_MODEL
-from tests.overrides import train_overrides as overrides
+from tests.helpers.overrides import TINY_MODEL
+from tests.helpers.overrides import train_overrides as overrides
 
 TINY = TINY_MODEL
 
@@ -224,6 +224,23 @@ def test_a_stopped_run_is_left_to_whoever_opened_it(toy_root, tmp_path, make_cfg
         train(make_cfg(overrides(toy_root, tmp_path / "b", db, "tasks=h", stop)))
     (own,) = [r for r in client.search_runs([exp_id]) if r.info.run_id != owned]
     assert own.info.status == "FAILED"
+
+
+def test_the_logger_writes_through_the_client_it_is_handed(toy_root, tmp_path, make_cfg, monkeypatch):
+    """A job hands train() its MLflow client; Lightning's logger writes through that one, not a
+    client of its own."""
+    from mtlpose.record import store
+
+    stop = "+callbacks.stop._target_=tests.helpers.callbacks.StopAtFirstStep"
+    cfg = make_cfg(overrides(toy_root, tmp_path / "a", tmp_path / "m.db", "tasks=h", stop))
+    client = store.client_for(cfg.tracking.uri)
+    run_id = client.create_run(store.experiment_id(client, cfg.tracking.experiment_name)).info.run_id
+    writes = []
+    log_batch = client.log_batch
+    monkeypatch.setattr(client, "log_batch", lambda *a, **kw: writes.append(kw) or log_batch(*a, **kw))
+    with pytest.raises(SystemExit):
+        train(cfg, run_id, client)
+    assert any(w.get("params") for w in writes) and client.get_run(run_id).data.params
 
 
 @pytest.mark.slow

@@ -9,7 +9,7 @@ import torch
 from mtlpose.paths import CONF
 from mtlpose.training.train import build
 from tests.helpers.configs import compose_config
-from tests.overrides import TINY_MODEL
+from tests.helpers.overrides import TINY_MODEL
 
 TASKS = sorted(p.stem for p in (CONF / "tasks").glob("*.yaml"))
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.helpers.configs import compose_config
-from tests.stores import empty_store
+from tests.helpers.stores import empty_store
 from tests.weighting.toy import compose_strategy as _compose_strategy
 from tests.weighting.toy import fit
 

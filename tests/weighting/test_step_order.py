@@ -24,8 +24,8 @@ import torch
 from mtlpose.paths import CONF
 from mtlpose.training.train import build
 from tests.helpers.configs import compose_config
+from tests.helpers.overrides import TINY_MODEL
 from tests.helpers.trainers import bare_trainer
-from tests.overrides import TINY_MODEL
 
 WEIGHTINGS = sorted(p.stem for p in (CONF / "weighting").glob("*.yaml"))
 LR = 5e-4

@@ -1,6 +1,7 @@
 """The MLflow store a training run logs into: reachable or refused before anything starts, the
-client (a new sqlite store created under a lock), the experiment, and the run of a training
-started on its own (a new run with the cell's tags, or the saved one of a training that resumes).
+process's one client of it (a new sqlite store created under a lock), the experiment, the reuse
+policy, and the run of a training started on its own (a new run with the cell's tags, or the saved
+one of a training that resumes).
 The sweep (:mod:`mtlpose.record.tracking`) opens its cells' runs through the same functions.
 Writes in a training's hot path run :func:`uninterrupted`, so an interrupt lands between them.
 """
@@ -15,6 +16,7 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+import uuid
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
@@ -30,8 +32,11 @@ __all__ = [
     "artifact_location",
     "check_reachable",
     "client_for",
+    "connect",
     "experiment_id",
     "open_run",
+    "REUSE_POLICIES",
+    "reuse_policy",
     "resumable",
     "saved_run_id",
     "set_aside",
@@ -170,17 +175,42 @@ HTTP_RETRIES = {
 }
 
 
+_clients: dict[tuple[int, str], object] = {}  # (process, uri): the one client of each store
+
+
 def client_for(uri: str):
-    """An MLflow client of ``uri``. A new sqlite store is created and migrated where no other client
-    can see it, then linked into place: jobs that start side by side, and any other MLflow client
-    (the UI, a notebook) that opens the same new file, would otherwise run its migrations at once and
-    fail with alembic errors. A store another client is migrating is waited for, not raced."""
+    """This process's MLflow client of ``uri``: made at the first call, the same object after it
+    (a new process, a fork's child too, makes its own). An entry point (a job, the launch, the
+    report) asks once and hands it to whatever it calls; this module's functions and the sweep's
+    take a client, never a URI.
+
+    A new sqlite store is created and migrated where no other client can see it, then linked into
+    place: jobs that start side by side, and any other MLflow client (the UI, a notebook) that opens
+    the same new file, would otherwise run its migrations at once and fail with alembic errors. A
+    store another client is migrating is waited for, not raced. A sqlite file removed since its
+    client was made is created again, with a new client."""
+    import mlflow
+
+    mlflow.set_tracking_uri(uri)  # MLflow's fluent API (the report's run search) reads this
+    key = (os.getpid(), uri)
+    client = _clients.get(key)
+    if client is None or (uri.startswith(SQLITE) and not Path(uri[len(SQLITE) :]).exists()):
+        client = _clients[key] = _open_client(uri)
+    return client
+
+
+def connect(cfg: DictConfig, wait_s: float = 0.0):
+    """The client of ``cfg.tracking.uri`` once the store answers (:func:`check_reachable`, which
+    waits ``wait_s`` for a server that does not answer)."""
+    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name, wait_s=wait_s)
+    return client_for(cfg.tracking.uri)
+
+
+def _open_client(uri: str):
     import fcntl
 
-    import mlflow
     from mlflow.tracking import MlflowClient
 
-    mlflow.set_tracking_uri(uri)
     if not uri.startswith(SQLITE):
         for k, v in HTTP_RETRIES.items():  # this process's requests, and its workers'
             os.environ.setdefault(k, v)
@@ -200,7 +230,9 @@ def _create_store(db: Path) -> None:
     client created ``db`` meanwhile (then that one's migration is waited for)."""
     from mlflow.tracking import MlflowClient
 
-    private = db.with_name(f".{db.name}.new-{os.getpid()}")
+    # a name of its own every time: MLflow keeps a store for each URI it opened in a process, and a
+    # second creation under a name it has seen would find that store's engine, not a migration
+    private = db.with_name(f".{db.name}.new-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     # MLflow announces each new database's migration at INFO on the console; a new store is this
     # module's business, not the sweep's console's (warnings and errors still reach it)
     chatty = [logging.getLogger(n) for n in ("mlflow.store.db.utils", "alembic")]
@@ -330,6 +362,18 @@ def changed(cell: runs.Cell, run) -> str | None:
     return f"{' and '.join(what)} changed" if what else None
 
 
+REUSE_POLICIES = ("same_code", "config", "never")
+
+
+def reuse_policy(cfg: DictConfig) -> str:
+    """``reuse.mode`` (conf/reuse/): what a relaunch may reuse (same_code without the group), read
+    and checked here only."""
+    mode = str((cfg.get("reuse") or {}).get("mode", "same_code"))
+    if mode not in REUSE_POLICIES:
+        raise ValueError(f"reuse.mode={mode!r}: use reuse= one of {', '.join(REUSE_POLICIES)}")
+    return mode
+
+
 def set_aside(out: Path) -> None:
     """Move a resume point of other code out of the way (kept, renamed: nothing is deleted)."""
     ckpts = out / runs.CHECKPOINTS_DIR
@@ -337,17 +381,15 @@ def set_aside(out: Path) -> None:
         ckpts.rename(out / f"{runs.CHECKPOINTS_DIR}.other-code-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def open_run(cfg: DictConfig) -> str:
+def open_run(client, cfg: DictConfig) -> str:
     """The run of a training started outside a sweep job: the saved one when it resumes, else a new
     run with the cell's name and tags."""
-    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name)
-    client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     saved = saved_run_id(cfg)
     cell = cell_of(cfg)
     if saved and resumable(client, exp_id, saved):
         stale = changed(cell, client.get_run(saved))
-        if stale is None or str((cfg.get("reuse") or {}).get("mode")) == "config":
+        if stale is None or reuse_policy(cfg) == "config":
             client.update_run(saved, status="RUNNING")
             return saved
         log.warning("the resume point of run %s is of %s: trained from the start, in a new run", saved, stale)

@@ -24,10 +24,9 @@ from mtlpose import runs
 from mtlpose.record.identity import cell_of, git_sha
 from mtlpose.record.store import (
     changed,
-    check_reachable,
-    client_for,
     experiment_id,
     resumable,
+    reuse_policy,
     set_aside,
     start_run,
 )
@@ -44,7 +43,6 @@ __all__ = [
     "finished_runs",
     "latest_parent",
     "reuse",
-    "reuse_policy",
 ]
 
 log = logging.getLogger(__name__)
@@ -132,6 +130,7 @@ class CellRecord:
 
 @contextmanager
 def cell_record(
+    client,
     cfg: DictConfig,
     choices: dict[str, str],
     sweep_id: str | None,
@@ -144,7 +143,8 @@ def cell_record(
     resumed_from_epoch: int | None = None,
     claimant: str = "",
 ):
-    """Open (or reuse) the MLflow run of one cell and record how it ends.
+    """Open (or reuse) the MLflow run of one cell in ``client``'s store (the job's, opened by
+    :func:`mtlpose.record.store.connect`) and record how it ends.
 
     Yields a :class:`CellRecord`. When ``skipped`` is set the body must not train (:func:`_not_trained`
     says when). An exception in the body marks the run FAILED, Ctrl-C or SIGTERM KILLED
@@ -156,9 +156,6 @@ def cell_record(
     ``sweep_id``). ``resumed_from_epoch``: the epoch the training goes on from, tagged on the run.
     ``claimant``: the job claiming the cell (:func:`claim`).
     """
-    # the sweep checked the store at its start: a cell that starts while it restarts waits for it
-    check_reachable(cfg.tracking.uri, experiment=cfg.tracking.experiment_name, wait_s=300 if sweep_id else 0)
-    client = client_for(cfg.tracking.uri)
     exp_id = experiment_id(client, cfg.tracking.experiment_name)
     cell = cell_of(cfg, choices)
     parent = parent_id or (find_parent(client, exp_id, sweep_id) if sweep_id else None)
@@ -188,17 +185,6 @@ def cell_record(
         client.set_tag(run_id, runs.RESUMED_FROM_EPOCH, str(resumed_from_epoch))
     with _recording(client, run_id, cell, swallow_errors):
         yield CellRecord(run_id, cell, parent_id=parent, retrained=decision.retrained)
-
-
-REUSE_POLICIES = ("same_code", "config", "never")
-
-
-def reuse_policy(cfg: DictConfig) -> str:
-    """``reuse.mode`` (conf/reuse/): what a relaunch may reuse; same_code without the group."""
-    mode = str((cfg.get("reuse") or {}).get("mode", "same_code"))
-    if mode not in REUSE_POLICIES:
-        raise ValueError(f"reuse.mode={mode!r}: use reuse= one of {', '.join(REUSE_POLICIES)}")
-    return mode
 
 
 def _not_trained(

@@ -88,7 +88,7 @@ def missing(client, exp_id: str, parent: str, twins: Iterable[tuple[str, str, in
     ]
 
 
-def hold(cfg: DictConfig, tasks: str) -> None:
+def hold(client, cfg: DictConfig, tasks: str) -> None:
     """A twin's config (``weighting.of`` set) completed in place: ``weighting.weights`` the mean
     weights of its strategy's cell, ``weighting.source`` that cell's run. The grid sweep is the front
     launch's (its jobs' environment), else the experiment's latest. Raises ValueError naming the
@@ -96,7 +96,6 @@ def hold(cfg: DictConfig, tasks: str) -> None:
     of = cfg.weighting.get("of")
     if not of or cfg.weighting.get("source"):
         return
-    client = store.client_for(cfg.tracking.uri)
     name = cfg.tracking.experiment_name
     exp_id = store.experiment_id(client, name)
     parent = os.environ.get(runs.FRONT_ENV) or grid_parent(client, exp_id, name)

@@ -12,6 +12,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
@@ -26,7 +27,8 @@ from mtlpose.sweep.ranks import Ranks, job_ranks
 
 log = logging.getLogger(__name__)
 
-TrainFn = Callable[[DictConfig, str], dict[str, float]]
+# (config, run id, the job's MLflow client) -> the test metrics: mtlpose.training.train.train
+TrainFn = Callable[[DictConfig, str, Any], dict[str, float]]
 
 
 # the stop signals a job handles itself: SIGINT raises KeyboardInterrupt by itself
@@ -74,6 +76,7 @@ class _Job:
     t0: float = field(default_factory=time.time)
     tasks: Ranks = field(default_factory=Ranks)  # the launcher's tasks of this job (rank 0: this one)
     requeued: bool = False  # SLURM requeued the job (a time limit, a preemption): its next start goes on
+    client: Any = None  # the process's MLflow client (store.connect), handed to all the job calls
 
     @classmethod
     def of(cls, cfg: DictConfig) -> _Job:
@@ -101,6 +104,7 @@ class _Job:
     def record(self):
         hc = HydraConfig.get()
         return tracking.cell_record(
+            self.client,
             self.cfg,
             dict(hc.runtime.choices),
             self.sweep_id,
@@ -122,17 +126,22 @@ def run_cell(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks | None = None) -> 
     None); rank 0 runs the cell, the others train under its run (:func:`_follow`).
     """
     tasks = tasks or job_ranks()
-    if cfg.get("weighting") is not None and cfg.weighting.get("of"):  # a held-fixed twin: its weights
-        front.hold(cfg, dict(HydraConfig.get().runtime.choices).get("tasks", "custom"))
     if not tasks.lead:
-        return _follow(cfg, tasks, train_fn)
+        client = store.client_for(cfg.tracking.uri)  # rank 0 found it reachable
+        _hold(client, cfg)
+        return _follow(cfg, client, tasks, train_fn)
     try:
         return _lead(cfg, train_fn, tasks)
     finally:
         tasks.announce(Path(cfg.paths.output_dir), None)  # nothing announced yet: nothing to train
 
 
-def _follow(cfg: DictConfig, tasks: Ranks, train_fn: TrainFn) -> None:
+def _hold(client, cfg: DictConfig) -> None:
+    if cfg.get("weighting") is not None and cfg.weighting.get("of"):  # a held-fixed twin: its weights
+        front.hold(client, cfg, dict(HydraConfig.get().runtime.choices).get("tasks", "custom"))
+
+
+def _follow(cfg: DictConfig, client, tasks: Ranks, train_fn: TrainFn) -> None:
     """A rank > 0 of a job: train under the run rank 0 announces; no record, no status line (rank 0
     records the cell). Inside a multirun its failure is logged: the job's result is rank 0's."""
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
@@ -143,7 +152,7 @@ def _follow(cfg: DictConfig, tasks: Ranks, train_fn: TrainFn) -> None:
         log.info("rank %d: rank 0 trains nothing in this job", tasks.rank)
         return None
     try:
-        train_fn(cfg, run_id)
+        train_fn(cfg, run_id, client)
     except Exception as e:  # noqa: BLE001 - rank 0 records the cell FAILED
         if not multirun:
             raise
@@ -163,10 +172,13 @@ def _lead(cfg: DictConfig, train_fn: TrainFn, tasks: Ranks) -> float | None:
     if job.multirun:
         quiet_console()
     if watch is not None:
-        watch.on_orphan = lambda: _close_orphan(cfg, job.status, job.parent_id)
+        watch.on_orphan = lambda: _close_orphan(job)
         watch.running = True
     interrupted = False
     try:
+        # the sweep checked the store at its start: a cell that starts while it restarts waits for it
+        job.client = store.connect(cfg, wait_s=300 if job.multirun else 0)
+        _hold(job.client, cfg)
         with job.record() as record:
             return _train(job, record, train_fn)
     except (KeyboardInterrupt, SystemExit):
@@ -228,7 +240,7 @@ def _train(job: _Job, record: tracking.CellRecord, train_fn: TrainFn) -> float |
         job.status["retrained"] = record.retrained
         if "resume point" in record.retrained:
             job.status.pop(runs.RESUMED_FROM_EPOCH, None)
-    metrics = train_fn(job.cfg, record.run_id)
+    metrics = train_fn(job.cfg, record.run_id, job.client)
     poses = record.cell.pose_outputs
     job.status.update(status="FINISHED", heads=_head_summaries(job.out, metrics, poses))
     # the sweepers' objective: the first pose head's median SPEED
@@ -240,9 +252,9 @@ def _end(job: _Job, watch, interrupted: bool) -> None:
     if job.multirun and not job.requeued:
         hc = HydraConfig.get()
         job.status["wall_s"] = round(time.time() - job.t0, 1)
-        _write_status(status_file(hc.sweep.dir, job.parent_id, hc.job.num), job.status, job.cfg)
+        _write_status(status_file(hc.sweep.dir, job.parent_id, hc.job.num), job.status, job.client)
     if watch is not None and watch.orphaned:
-        _close_orphan(job.cfg, job.status, job.parent_id)
+        _close_orphan(job)
     if interrupted and lifecycle.in_worker():
         # A job process of a stopping sweep: its cell is recorded, nothing more runs here.
         sys.stdout.flush()
@@ -250,12 +262,12 @@ def _end(job: _Job, watch, interrupted: bool) -> None:
         os._exit(130)
 
 
-def _close_orphan(cfg: DictConfig, status: runs.StatusLine, parent_id: str | None) -> None:
+def _close_orphan(job: _Job) -> None:
     """The launching process died without closing the sweep: mark this job's cell (when it is still
     RUNNING) and the parent run KILLED."""
     try:
-        client = store.client_for(cfg.tracking.uri)
-        for run_id in (status.get("run_id"), parent_id):
+        client = job.client or store.client_for(job.cfg.tracking.uri)  # died before the job connected
+        for run_id in (job.status.get("run_id"), job.parent_id):
             if run_id and client.get_run(run_id).info.status == "RUNNING":
                 client.set_tag(run_id, runs.ERROR, "the sweep's launching process died")
                 client.set_terminated(run_id, "KILLED")
@@ -263,12 +275,12 @@ def _close_orphan(cfg: DictConfig, status: runs.StatusLine, parent_id: str | Non
         log.error("could not record the orphaned sweep KILLED: %s", e)
 
 
-def _write_status(path: Path, status: runs.StatusLine, cfg: DictConfig) -> None:
+def _write_status(path: Path, status: runs.StatusLine, client) -> None:
     """The cell's line for the sweep console; a failure to write it is logged, never raised (it would
     replace the cell's own error, or end the sweep)."""
     try:
         if status["status"] == "FAILED":
-            status["note"] = cell_error(status.get("run_id"), cfg)
+            status["note"] = cell_error(client, status.get("run_id"))
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(status, default=str))
     except Exception as e:  # noqa: BLE001
@@ -311,11 +323,11 @@ def _head_summaries(out: Path, metrics: dict[str, float], heads: list[str]) -> d
     return summary
 
 
-def cell_error(run_id: str | None, cfg: DictConfig) -> str:
+def cell_error(client, run_id: str | None) -> str:
     """The error tag of a cell's run (what the console prints for a FAILED cell)."""
     if not run_id:
         return ""
     try:
-        return store.client_for(cfg.tracking.uri).get_run(run_id).data.tags.get(runs.ERROR, "")[:200]
+        return client.get_run(run_id).data.tags.get(runs.ERROR, "")[:200]
     except Exception:  # noqa: BLE001 - the status line must not fail the job
         return ""

@@ -95,10 +95,12 @@ class SweepCallback(Callback):
         self._handlers: dict = {}  # the signal handlers this launch replaced
         self._stopping = False
         self._scheduled: str | None = None  # SLURM's submitit folder: jobs a stop cancels by scancel
+        self.client = None  # the launch's MLflow client, opened at the start, used to its end
 
     def __getstate__(self) -> dict:
-        # Launchers pickle the callbacks for their workers; the console belongs to this process.
-        return {**self.__dict__, "progress": None, "_handlers": {}}
+        # Launchers pickle the callbacks for their workers; the console and the client belong to
+        # this process (a job opens its own)
+        return {**self.__dict__, "progress": None, "_handlers": {}, "client": None}
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         """The sweep's setup. Hydra turns a callback's Exception into a warning and launches the
@@ -129,7 +131,7 @@ class SweepCallback(Callback):
         # may take seconds to answer, and is waited for before the launch calls it unreachable
         store.check_reachable(uri, timeout_s=30.0, experiment=config.tracking.experiment_name)
         ray_check.connect(config.hydra.launcher)  # the MLflow credentials reach the workers
-        client = store.client_for(uri)
+        client = self.client = store.client_for(uri)
         exp_id = store.experiment_id(client, config.tracking.experiment_name)
         sweep_id = sweep_id_of(config.hydra.sweep.dir)
         jobs = console.grid_jobs(config.hydra.sweeper, list(config.hydra.overrides.task))
@@ -159,7 +161,7 @@ class SweepCallback(Callback):
         if slurm.is_slurm(config.hydra.launcher):
             self._scheduled = str(config.hydra.launcher.submitit_folder)
         # Ctrl-C ends the process without on_multirun_end: leave no parent RUNNING.
-        atexit.register(self._close_interrupted, uri, config.tracking.experiment_name)
+        atexit.register(self._close_interrupted, config.tracking.experiment_name)
         # Jobs write their status under this launch's parent and watch this process (lifecycle).
         os.environ[runs.PARENT_ENV] = self.parent_id
         os.environ[runs.LAUNCHER_ENV] = lifecycle.process_token()
@@ -236,14 +238,14 @@ class SweepCallback(Callback):
             print(f"  cancelling SLURM jobs {', '.join(ids)} (scancel)", file=sys.stderr, flush=True)
             slurm.cancel(folder, self.t0)
 
-    def _close_interrupted(self, uri: str, exp_name: str) -> None:
+    def _close_interrupted(self, exp_name: str) -> None:
         if self.parent_id is None:
             return
         if not self._stopping and threading.current_thread() is threading.main_thread():
             self._cancel_scheduled()  # an exit on an error: no job outlives the launch
             lifecycle.stop_tree(grace_s=5.0)
         self._restore_signal_handlers()
-        client = store.client_for(uri)
+        client = self.client
         # A cell in a worker process (joblib, submitit) may not see the signal the launcher got.
         exp_id = store.experiment_id(client, exp_name)
         progress, self.progress = self.progress, None
@@ -281,7 +283,7 @@ class SweepCallback(Callback):
             return
         self._restore_signal_handlers()
         counts = self.progress.stop() if self.progress else {}
-        client = store.client_for(config.tracking.uri)
+        client = self.client
         exp_id = store.experiment_id(client, config.tracking.experiment_name)
         out = Path(config.hydra.sweep.dir) / runs.REPORT_DIR
         report.build(client, exp_id, self.report_of or self.parent_id, out)

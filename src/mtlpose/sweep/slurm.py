@@ -143,14 +143,11 @@ def _elapsed_s(job_id: str) -> float:
 
 
 def _run_of(folder: Path) -> str | None:
-    from mtlpose.record.tracking import RUN_ID_FILE
-
-    file = folder / RUN_ID_FILE
+    file = folder / runs.RUN_ID_FILE
     return (file.read_text().strip() or None) if file.is_file() else None
 
 
 def _fail_run(uri: str, run_id: str, parent_id: str | None, why: str) -> None:
-
     from mtlpose.record import store
 
     try:

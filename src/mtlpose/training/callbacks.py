@@ -252,6 +252,15 @@ class RunLogger(MLFlowLogger):
 
     records_failure = True
 
+    def __init__(self, *args, client=None, **kwargs) -> None:
+        """``client``: the process's MLflow client of ``tracking_uri``, written through instead of
+        the one Lightning's constructor makes."""
+        super().__init__(*args, **kwargs)
+        if client is not None:
+            if client.tracking_uri != self._tracking_uri:
+                raise ValueError(f"the client of {client.tracking_uri} logs to {self._tracking_uri}")
+            self._mlflow_client = client
+
     def log_metrics(self, metrics, step=None) -> None:  # every step: an interrupt waits for the write
         with uninterrupted():
             super().log_metrics(metrics, step)

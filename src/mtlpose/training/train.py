@@ -196,11 +196,12 @@ def make_trainer(**kwargs) -> L.Trainer:
         return L.Trainer(**kwargs)
 
 
-def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
+def train(cfg: DictConfig, run_id: str | None = None, client=None) -> dict[str, float]:
     """Fit, validate and test one configuration; returns the test metrics (``test/<code>/<metric>``).
 
     ``run_id``: the MLflow run to log into (the sweep layer opens it with the cell's tags); None
-    opens one here with the same tags (:func:`mtlpose.record.store.open_run`).
+    opens one here with the same tags (:func:`mtlpose.record.store.open_run`). ``client``: the
+    caller's MLflow client of ``cfg.tracking.uri``, which the logger writes through; None connects.
     """
     require_accelerator(cfg.trainer)
     _configure_torch(cfg)
@@ -208,7 +209,8 @@ def train(cfg: DictConfig, run_id: str | None = None) -> dict[str, float]:
     trainer_args = OmegaConf.to_container(cfg.trainer, resolve=True)
     spread = for_ranks(module, dm, trainer_args)
     last = Path(cfg.paths.output_dir) / runs.LAST_CHECKPOINT
-    logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(cfg))
+    client = client or store.connect(cfg)
+    logger = instantiate(cfg.tracking.logger, run_id=run_id or store.open_run(client, cfg), client=client)
     if isinstance(logger, RunLogger):  # a run opened by the caller: the caller records its end
         logger.records_failure = run_id is None
     if spread:

@@ -57,7 +57,7 @@ def recorded_ids(text: str, ids: dict[str, str]) -> str:
 
 def regenerate(out: Path = RECORDED) -> None:
     """Write ``<sweep>/``: the report's text files with the recorded ids, and the list of its files."""
-    from tests.stores import empty_store
+    from tests.helpers.stores import empty_store
 
     with tempfile.TemporaryDirectory() as tmp:
         client = client_for(empty_store(Path(tmp) / "mlflow.db"))

@@ -1,6 +1,6 @@
 """Config overrides shared by tests that train: timm's tiny test backbone, random init, a narrow neck."""
 
-from tests.stores import empty_store
+from tests.helpers.stores import empty_store
 
 TINY_MODEL = [
     "model.backbone.name=test_efficientnet",
