@@ -152,18 +152,22 @@ def _stale_id(store, tmp_path):
     return run_id, path
 
 
-def test_resume_id_of_another_store_warns_and_opens_a_new_run(tmp_path, store, other_store, caplog):
+def _relaunched(store, other_store, tmp_path, lr: float, swallow: bool):
+    """The cell's record in the relaunch's store (``other_store``), given the run id the first
+    launch (into ``store``) left in its folder: (the record, that id, its file)."""
     stale, path = _stale_id(store, tmp_path)
     uri, client = other_store
-    with tracking.cell_record(
-        client,
-        _cfg(uri, tmp_path, lr=11.0, exp="stale"),
-        _choices(),
-        None,
-        swallow_errors=False,
-        resume_run_id=stale,
-        resume_file=path,
-    ) as run:
+    cfg = _cfg(uri, tmp_path, lr=lr, exp="stale")
+    record = tracking.cell_record(
+        client, cfg, _choices(), None, swallow_errors=swallow, resume_run_id=stale, resume_file=path
+    )
+    return record, stale, path
+
+
+def test_resume_id_of_another_store_warns_and_opens_a_new_run(tmp_path, store, other_store, caplog):
+    uri, client = other_store
+    record, stale, path = _relaunched(store, other_store, tmp_path, lr=11.0, swallow=False)
+    with record as run:
         assert run.skipped is None and run.run_id != stale
     assert client.get_run(run.run_id).info.status == "FINISHED"
     warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
@@ -182,13 +186,10 @@ def _vanish(client, run_id):
 def test_a_failure_to_record_failed_never_replaces_the_cells_error(
     tmp_path, store, other_store, swallow, caplog
 ):
-    stale, path = _stale_id(store, tmp_path)
-    uri, client = other_store
-    cfg = _cfg(uri, tmp_path, lr=12.0 + swallow, exp="stale")
+    client = other_store[1]
+    record, _, _ = _relaunched(store, other_store, tmp_path, lr=12.0 + swallow, swallow=swallow)
     try:
-        with tracking.cell_record(
-            client, cfg, _choices(), None, swallow_errors=swallow, resume_run_id=stale, resume_file=path
-        ) as run:
+        with record as run:
             _vanish(client, run.run_id)
             raise FloatingPointError("loss is NaN")
     except FloatingPointError:
@@ -199,18 +200,10 @@ def test_a_failure_to_record_failed_never_replaces_the_cells_error(
 
 
 def test_a_failure_to_record_killed_still_propagates_the_interrupt(tmp_path, store, other_store):
-    stale, path = _stale_id(store, tmp_path)
-    uri, client = other_store
+    client = other_store[1]
+    record, _, _ = _relaunched(store, other_store, tmp_path, lr=14.0, swallow=True)
     with pytest.raises(KeyboardInterrupt):
-        with tracking.cell_record(
-            client,
-            _cfg(uri, tmp_path, lr=14.0, exp="stale"),
-            _choices(),
-            None,
-            swallow_errors=True,
-            resume_run_id=stale,
-            resume_file=path,
-        ) as run:
+        with record as run:
             _vanish(client, run.run_id)
             raise KeyboardInterrupt
 
